@@ -1,0 +1,384 @@
+"""PandaActiveSearch-v1: find a coloured cube by choosing where the hand camera looks.
+
+**Task description.** A Panda arm with a camera in its hand (``panda_wristcam``)
+stands in front of a plain, matte grey table holding a red, a green and a blue
+cube of one fixed size. Each step the agent picks one of ``grid_rows x
+grid_cols`` candidate poses at a fixed height; the arm moves there (joint
+positions from inverse kinematics solved once per pose) and the hand camera,
+pointing straight down, renders an RGB image. The agent must reach the pose
+above the target cube.
+
+**Randomizations.** From the scene seed alone (``reset(seed=...)``): the grid
+cell of each cube (distinct cells, ``placement='cell'``) or its position anywhere
+on the workspace (``placement='uniform'``), an offset of up to ``cell_jitter_m``
+from the cell centre, and a yaw in [0, pi/2). The target colour comes from
+``options['target']`` or, if absent, from the scene seed (``envs.splits.target_for``).
+
+**Success conditions.** The arm is at the goal pose, the grid pose whose view
+centre is nearest (in xy) to the target cube: the episode terminates. Reward is
+-1 per step; episodes truncate after ``max_steps`` choices.
+
+**Observations** (batched over ``num_envs`` in this raw form): ``image`` uint8
+(H, W, 3); ``pose`` the camera's 7-D viewpoint (x, y, z, qw, qx, qy, qz);
+``pose_index`` in 0..N-1, or N meaning "no view yet" (after reset, with an
+all-zero image and pose); ``target`` colour index; ``preferred`` the image seen
+from above the target cube alone on the table, centred under the camera.
+
+``gymnasium.make("PandaActiveSearch-v1")`` wraps this in
+``envs.wrappers.SingleEnvNumpy`` (NumPy, unbatched, ``Discrete`` actions); pass
+``batched=True`` for this raw ManiSkill form.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import sapien
+import torch
+from mani_skill.agents.robots import PandaWristCam
+from mani_skill.envs.sapien_env import BaseEnv
+from mani_skill.sensors.camera import Camera
+from mani_skill.utils.building import actors
+from mani_skill.utils.registration import register_env
+from mani_skill.utils.structs.pose import Pose
+from mani_skill.utils.structs.types import SimConfig
+
+from envs.config import COLOUR_RGBA, COLOURS, SearchConfig, colour_index
+from envs.scene import SceneSpec, camera_poses, sample_scene, validate_action
+from envs.splits import target_for
+
+ENV_ID = "PandaActiveSearch-v1"
+ROBOT_BASE_XYZ = (-0.615, 0.0, 0.0)
+HAND_CAMERA = "hand_camera"
+PARKED_XYZ = (0.0, 0.0, -5.0)
+"""Where cubes go when they must be out of every view (below the floor)."""
+
+
+def _solve_grid_ik(robot: Any, camera_link_name: str, poses: np.ndarray) -> np.ndarray:
+    """Joint positions that put the camera link at every grid pose, (N, dof)."""
+    articulation = robot._objs[0]
+    model = articulation.create_pinocchio_model()
+    names = [link.name for link in articulation.links]
+    link_index = next(i for i, n in enumerate(names) if n.split("_", 1)[-1].endswith(camera_link_name))
+    dof = articulation.dof
+    home = np.asarray(PandaWristCam.keyframes["rest"].qpos, dtype=np.float64)
+    base = sapien.Pose(p=list(ROBOT_BASE_XYZ))
+    mask = np.ones(dof, dtype=np.int32)
+    mask[-2:] = 0  # fingers stay closed: they do not move the camera
+    solutions = []
+    q0 = home.copy()
+    for pose in poses:
+        target = base.inv() * sapien.Pose(p=pose[:3].tolist(), q=pose[3:].tolist())
+        best = None
+        for start in (q0, home):
+            qpos, ok, err = model.compute_inverse_kinematics(
+                link_index, target, initial_qpos=start, active_qmask=mask, max_iterations=500
+            )
+            if ok:
+                best = np.asarray(qpos)
+                break
+        if best is None:
+            raise RuntimeError(
+                f"inverse kinematics failed for camera pose {pose[:3].round(3).tolist()}: "
+                "the grid is out of the Panda's reach; move workspace_center_xy or change height_m"
+            )
+        best[-2:] = 0.0
+        solutions.append(best)
+        q0 = best
+    return np.stack(solutions).astype(np.float32)
+
+
+@register_env(ENV_ID, max_episode_steps=None)
+class PandaActiveSearchEnv(BaseEnv):
+    """ManiSkill task for the paper's active visual search (see module docstring)."""
+
+    SUPPORTED_ROBOTS = ["panda_wristcam"]
+    agent: PandaWristCam
+
+    def __init__(
+        self,
+        *args: Any,
+        robot_uids: str = "panda_wristcam",
+        search_config: SearchConfig | dict | None = None,
+        **kwargs: Any,
+    ) -> None:
+        if isinstance(search_config, dict):
+            search_config = SearchConfig.from_dict(search_config)
+        self.search_config: SearchConfig = search_config or SearchConfig()
+        cfg = self.search_config
+        self.grid_poses = camera_poses(cfg)
+        self.num_poses = cfg.num_poses
+        size = cfg.image_size
+        sensor_overrides = dict(width=size, height=size, fov=cfg.fov_rad, near=0.01, far=10.0)
+        kwargs.setdefault("sensor_configs", {})
+        kwargs["sensor_configs"] = {HAND_CAMERA: {**sensor_overrides, **kwargs["sensor_configs"]}}
+        kwargs.setdefault("obs_mode", "rgb")
+        kwargs.setdefault("render_mode", "rgb_array")
+        self._preferred_cache: torch.Tensor | None = None
+        super().__init__(*args, robot_uids=robot_uids, **kwargs)
+        self.single_action_space = gym.spaces.Discrete(self.num_poses)
+        self._orig_single_action_space = self.single_action_space
+        self.action_space = gym.spaces.MultiDiscrete([self.num_poses] * self.num_envs)
+
+    # ------------------------------------------------------------------ config
+    @property
+    def _default_sim_config(self) -> SimConfig:
+        return SimConfig(sim_freq=100, control_freq=20)
+
+    @property
+    def _default_sensor_configs(self) -> list:
+        return []  # the robot's own hand camera is the only sensor
+
+    @property
+    def _default_human_render_camera_configs(self) -> list:
+        from mani_skill.sensors.camera import CameraConfig
+        from mani_skill.utils import sapien_utils
+
+        pose = sapien_utils.look_at(eye=[0.45, 0.75, 0.65], target=[-0.15, 0.0, 0.05])
+        return [CameraConfig("render_camera", pose, 384, 384, 1.0, 0.01, 100)]
+
+    # ------------------------------------------------------------------ hooks
+    def _load_agent(self, options: dict) -> None:
+        super()._load_agent(options, sapien.Pose(p=list(ROBOT_BASE_XYZ)))
+
+    def _load_scene(self, options: dict) -> None:
+        cfg = self.search_config
+        matte = dict(roughness=1.0, specular=0.0, metallic=0.0)
+        table = self.scene.create_actor_builder()
+        table_half = [0.6, 0.6, 0.025]
+        table.add_box_collision(half_size=table_half)
+        table.add_box_visual(
+            half_size=table_half,
+            material=sapien.render.RenderMaterial(base_color=[*cfg.table_rgb, 1.0], **matte),
+        )
+        table.initial_pose = sapien.Pose(p=[-0.1, 0.0, -table_half[2]])
+        self.table = table.build_static(name="table")
+        floor = self.scene.create_actor_builder()
+        floor.add_box_visual(
+            half_size=[3.0, 3.0, 0.01],
+            material=sapien.render.RenderMaterial(base_color=[0.35, 0.35, 0.35, 1.0], **matte),
+        )
+        floor.initial_pose = sapien.Pose(p=[0.0, 0.0, -0.8])
+        self.floor = floor.build_static(name="floor")
+        self.cubes = []
+        for name in COLOURS:
+            builder = self.scene.create_actor_builder()
+            half = [cfg.cube_half_size_m] * 3
+            builder.add_box_visual(
+                half_size=half,
+                material=sapien.render.RenderMaterial(base_color=list(COLOUR_RGBA[name]), **matte),
+            )
+            builder.initial_pose = sapien.Pose(p=[0.0, 0.0, -1.0 - len(self.cubes)])
+            self.cubes.append(builder.build_kinematic(name=f"{name}_cube"))
+
+    def _after_reconfigure(self, options: dict) -> None:
+        self.grid_qpos = torch.as_tensor(
+            _solve_grid_ik(self.agent.robot, "camera_link", self.grid_poses), device=self.device
+        )
+        self._camera: Camera = self.scene.sensors[HAND_CAMERA]
+        self._robot_render_bodies = [
+            body
+            for link in self.agent.robot.get_links()
+            for obj in link._objs
+            if (body := obj.entity.find_component_by_type(sapien.render.RenderBodyComponent))
+            is not None
+        ]
+        n = self.num_envs
+        self.scene_specs: list[SceneSpec | None] = [None] * n
+        self.pose_index = torch.full((n,), self.num_poses, dtype=torch.long, device=self.device)
+        self.goal_index = torch.zeros(n, dtype=torch.long, device=self.device)
+        self.target = torch.zeros(n, dtype=torch.long, device=self.device)
+        self.cube_xyz = torch.zeros((n, len(COLOURS), 3), device=self.device)
+        self.visited = torch.zeros((n, self.num_poses), dtype=torch.bool, device=self.device)
+        self._preferred_cache = None
+
+    def _initialize_episode(self, env_idx: torch.Tensor, options: dict) -> None:
+        targets = options.get("target")
+        for i in env_idx.tolist():
+            seed = int(self._episode_seed[i])
+            spec = sample_scene(seed, self.search_config)
+            self.scene_specs[i] = spec
+            if targets is None:
+                target = target_for(seed)
+            elif isinstance(targets, list | tuple | np.ndarray | torch.Tensor):
+                target = colour_index(targets[i] if len(targets) > 1 else targets[0])
+            else:
+                target = colour_index(targets)
+            self.target[i] = target
+            self.goal_index[i] = int(spec.goal_index[target])
+            self.cube_xyz[i] = torch.as_tensor(spec.cube_xyz, dtype=torch.float32)
+        self._place_cubes(env_idx)
+        home = torch.as_tensor(PandaWristCam.keyframes["rest"].qpos, dtype=torch.float32)
+        home[-2:] = 0.0
+        qpos = self.agent.robot.get_qpos().clone()
+        qpos[env_idx] = home.to(qpos.device)
+        self.agent.robot.set_qpos(qpos)
+        self.pose_index[env_idx] = self.num_poses
+        self.visited[env_idx] = False
+
+    def _place_cubes(self, env_idx: torch.Tensor) -> None:
+        idx = env_idx.tolist()
+        for c, cube in enumerate(self.cubes):
+            p = torch.stack([torch.as_tensor(self.scene_specs[i].cube_xyz[c]) for i in idx])
+            yaw = torch.tensor([self.scene_specs[i].cube_yaw_rad[c] for i in idx])
+            q = torch.stack(
+                [torch.cos(yaw / 2), torch.zeros_like(yaw), torch.zeros_like(yaw), torch.sin(yaw / 2)],
+                dim=1,
+            )
+            full_p = cube.pose.p.clone()
+            full_q = cube.pose.q.clone()
+            full_p[env_idx] = p.float().to(full_p.device)
+            full_q[env_idx] = q.float().to(full_q.device)
+            cube.set_pose(Pose.create_from_pq(full_p, full_q))
+
+    def reset(self, seed: int | list[int] | None = None, options: dict | None = None):  # type: ignore[override]
+        # gymnasium's checker (and users) expect env.np_random seeded by reset(seed=...).
+        if isinstance(seed, int):
+            self._np_random, self._np_random_seed = gym.utils.seeding.np_random(seed)
+        return super().reset(seed=seed, options=options)
+
+    # ------------------------------------------------------------------ step
+    def _step_action(self, action: Any) -> torch.Tensor:
+        indices = self._validate_batched_action(action)
+        qpos = self.agent.robot.get_qpos().clone()
+        qpos[:] = self.grid_qpos[indices]
+        self.agent.robot.set_qpos(qpos)
+        self.pose_index[:] = indices
+        self.visited[torch.arange(self.num_envs), indices] = True
+        return indices
+
+    def _validate_batched_action(self, action: Any) -> torch.Tensor:
+        if action is None:
+            raise ValueError("PandaActiveSearch-v1 needs a pose index as action, got None")
+        arr = action.detach().cpu().numpy() if isinstance(action, torch.Tensor) else np.asarray(action)
+        if arr.ndim == 0 or arr.size == 1 and self.num_envs == 1:
+            arr = arr.reshape(1)
+        if arr.shape != (self.num_envs,):
+            raise ValueError(
+                f"action must hold one pose index per environment, shape ({self.num_envs},); got {arr.shape}"
+            )
+        idx = [validate_action(a, self.num_poses) for a in arr]
+        return torch.as_tensor(idx, dtype=torch.long, device=self.device)
+
+    def evaluate(self) -> dict[str, torch.Tensor]:
+        success = self.pose_index == self.goal_index
+        return dict(
+            success=success,
+            goal_index=self.goal_index.clone(),
+            pose_index=self.pose_index.clone(),
+            target=self.target.clone(),
+            cube_xyz=self.cube_xyz.clone(),
+            steps=self._elapsed_steps.clone(),
+        )
+
+    def compute_dense_reward(self, obs: Any, action: Any, info: dict) -> torch.Tensor:
+        return -torch.ones(self.num_envs, device=self.device)
+
+    def compute_normalized_dense_reward(self, obs: Any, action: Any, info: dict) -> torch.Tensor:
+        return self.compute_dense_reward(obs, action, info)
+
+    def step(self, action: Any):  # type: ignore[override]
+        obs, reward, terminated, _, info = super().step(action)
+        truncated = (self._elapsed_steps >= self.search_config.max_steps) & ~terminated
+        return obs, reward, terminated, truncated, info
+
+    # ------------------------------------------------------------------ observations
+    def render_hand_camera(self) -> torch.Tensor:
+        """(num_envs, H, W, 3) uint8 image from the hand camera at the arm's current pose.
+
+        The robot's own meshes are hidden while the hand camera renders: looking
+        straight down it would only ever see a constant sliver of finger, yet its
+        ~100k triangles cost lavapipe ~97% of the frame (34 ms of 35 ms measured on
+        2 CPU cores; see ``benchmarks/render_speed.py``). Other cameras (videos)
+        still see the robot.
+        """
+        self.scene.update_render(update_sensors=True, update_human_render_cameras=False)
+        for body in self._robot_render_bodies:
+            body.visibility = 0.0
+        try:
+            self._camera.capture()
+            obs = self._camera.get_obs(rgb=True, depth=False, position=False, segmentation=False)
+        finally:
+            for body in self._robot_render_bodies:
+                body.visibility = 1.0
+        return obs["rgb"]
+
+    def camera_pose7(self) -> torch.Tensor:
+        """(num_envs, 7) the grid viewpoint of the current pose (zeros before the first view)."""
+        pose = torch.zeros((self.num_envs, 7), device=self.device)
+        seen = self.pose_index < self.num_poses
+        grid = torch.as_tensor(self.grid_poses, device=self.device)
+        pose[seen] = grid[self.pose_index[seen]]
+        return pose
+
+    def preferred_images(self) -> torch.Tensor:
+        """(3, H, W, 3) uint8: each cube alone on the table, centred under the camera.
+
+        Rendered once per environment instance (deterministic: centre grid pose,
+        yaw 0), then restored to the scene as it was.
+        """
+        if self._preferred_cache is not None:
+            return self._preferred_cache
+        cfg = self.search_config
+        centre = self.num_poses // 2
+        saved_qpos = self.agent.robot.get_qpos().clone()
+        saved = [(c.pose.p.clone(), c.pose.q.clone()) for c in self.cubes]
+        parked = torch.tensor(PARKED_XYZ, dtype=torch.float32).expand(self.num_envs, 3)
+        unit_q = torch.tensor([1.0, 0.0, 0.0, 0.0]).expand(self.num_envs, 4)
+        for cube in self.cubes:
+            cube.set_pose(Pose.create_from_pq(parked, unit_q))
+        qpos = saved_qpos.clone()
+        qpos[:] = self.grid_qpos[centre]
+        self.agent.robot.set_qpos(qpos)
+        images = []
+        xy = self.grid_poses[centre, :2]
+        for cube in self.cubes:
+            p = torch.tensor([xy[0], xy[1], cfg.cube_half_size_m], dtype=torch.float32)
+            cube.set_pose(Pose.create_from_pq(p.expand(self.num_envs, 3), unit_q))
+            images.append(self.render_hand_camera()[0].clone())
+            cube.set_pose(Pose.create_from_pq(parked, unit_q))
+        for cube, (p, q) in zip(self.cubes, saved, strict=True):
+            cube.set_pose(Pose.create_from_pq(p, q))
+        self.agent.robot.set_qpos(saved_qpos)
+        self._preferred_cache = torch.stack(images).cpu()
+        return self._preferred_cache
+
+    def get_obs(self, info: dict | None = None, unflattened: bool = False) -> dict:  # type: ignore[override]
+        size = self.search_config.image_size
+        seen = self.pose_index < self.num_poses
+        if bool(seen.any()):
+            image = self.render_hand_camera().to(torch.uint8)
+            image[~seen] = 0
+        else:
+            image = torch.zeros((self.num_envs, size, size, 3), dtype=torch.uint8, device=self.device)
+        preferred = self.preferred_images().to(self.device)[self.target]
+        return dict(
+            image=image,
+            pose=self.camera_pose7(),
+            pose_index=self.pose_index.clone(),
+            target=self.target.clone(),
+            preferred=preferred,
+        )
+
+    @property
+    def single_observation_space(self) -> gym.spaces.Dict:  # type: ignore[override]
+        return observation_space(self.search_config)
+
+    @property
+    def observation_space(self) -> gym.spaces.Dict:  # type: ignore[override]
+        return gym.vector.utils.batch_space(self.single_observation_space, self.num_envs)
+
+
+def observation_space(config: SearchConfig) -> gym.spaces.Dict:
+    """The unbatched observation space shared by the live task and the view bank."""
+    size = config.image_size
+    image = gym.spaces.Box(0, 255, (size, size, 3), dtype=np.uint8)
+    return gym.spaces.Dict(
+        image=image,
+        pose=gym.spaces.Box(-2.0, 2.0, (7,), dtype=np.float32),
+        pose_index=gym.spaces.Discrete(config.num_poses + 1),
+        target=gym.spaces.Discrete(len(COLOURS)),
+        preferred=gym.spaces.Box(0, 255, (size, size, 3), dtype=np.uint8),
+    )

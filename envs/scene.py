@@ -1,0 +1,104 @@
+"""Scenes as pure data: grid geometry, cube placement from a seed, goal poses.
+
+Nothing here touches the simulator, so it is cheap, exact and shared by the live
+task, the view bank and every agent.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from envs.config import COLOURS, SearchConfig
+
+
+class SceneSpec(NamedTuple):
+    """One scene, fully determined by its seed and the configuration."""
+
+    seed: int
+    cube_xyz: np.ndarray
+    """(3, 3) cube centres in world coordinates, metres, rows in ``COLOURS`` order."""
+    cube_yaw_rad: np.ndarray
+    """(3,) rotation of each cube about the vertical axis, radians."""
+    goal_index: np.ndarray
+    """(3,) goal pose index for each colour (pose whose view centre is nearest the cube)."""
+
+
+def grid_xy(config: SearchConfig) -> np.ndarray:
+    """(N, 2) world xy of the candidate camera poses, metres.
+
+    Pose ``i`` sits at row ``i // grid_cols`` and column ``i % grid_cols``
+    (row-major). Row 0 is the far edge (largest x) and column 0 the robot's left
+    (largest y), so a grid of images drawn row by row from the top matches the
+    layout inside each image (image up = world +x, image left = world +y).
+    """
+    rows = ((config.grid_rows - 1) / 2 - np.arange(config.grid_rows)) * config.spacing_m
+    cols = ((config.grid_cols - 1) / 2 - np.arange(config.grid_cols)) * config.spacing_m
+    xx, yy = np.meshgrid(rows, cols, indexing="ij")
+    centre = np.asarray(config.workspace_center_xy)
+    return np.stack([xx.ravel(), yy.ravel()], axis=1) + centre
+
+
+def camera_poses(config: SearchConfig) -> np.ndarray:
+    """(N, 7) camera poses (x, y, z, qw, qx, qy, qz), the paper's 7-D viewpoint.
+
+    Every pose looks straight down with the same orientation: SAPIEN cameras look
+    along their local +x, so a +90 degree turn about world y points it at -z, and
+    the image's up direction is world +x.
+    """
+    xy = grid_xy(config)
+    z = np.full((len(xy), 1), config.height_m)
+    quat = np.tile([np.cos(np.pi / 4), 0.0, np.sin(np.pi / 4), 0.0], (len(xy), 1))
+    return np.concatenate([xy, z, quat], axis=1).astype(np.float32)
+
+
+def goal_indices(cube_xy: np.ndarray, config: SearchConfig) -> np.ndarray:
+    """Index of the pose whose view centre is nearest (in xy) to each cube."""
+    poses = grid_xy(config)
+    dist = np.linalg.norm(poses[None, :, :] - np.asarray(cube_xy)[:, None, :2], axis=-1)
+    return np.argmin(dist, axis=1)
+
+
+def sample_scene(seed: int, config: SearchConfig) -> SceneSpec:
+    """Place a red, a green and a blue cube from ``seed`` alone.
+
+    'cell' placement puts each cube on its own random grid cell, within
+    ``cell_jitter_m`` of the cell centre; 'uniform' places them anywhere on the
+    gridded workspace without overlap.
+    """
+    if int(seed) != seed or seed < 0:
+        raise ValueError(f"scene seed must be a non-negative integer, got {seed!r}")
+    rng = np.random.default_rng(int(seed))
+    poses = grid_xy(config)
+    n = len(COLOURS)
+    if config.placement == "cell":
+        cells = rng.choice(len(poses), size=n, replace=False)
+        xy = poses[cells] + rng.uniform(-config.cell_jitter_m, config.cell_jitter_m, size=(n, 2))
+    else:
+        lo = poses.min(axis=0) - config.spacing_m / 2
+        hi = poses.max(axis=0) + config.spacing_m / 2
+        min_gap = 2.0 * np.sqrt(2.0) * config.cube_half_size_m
+        placed: list[np.ndarray] = []
+        while len(placed) < n:
+            candidate = rng.uniform(lo, hi)
+            if all(np.linalg.norm(candidate - p) > min_gap for p in placed):
+                placed.append(candidate)
+        xy = np.stack(placed)
+    yaw = rng.uniform(0.0, np.pi / 2, size=n)
+    z = np.full((n, 1), config.cube_half_size_m)
+    cube_xyz = np.concatenate([xy, z], axis=1)
+    return SceneSpec(int(seed), cube_xyz, yaw, goal_indices(xy, config))
+
+
+def validate_action(action: object, num_poses: int) -> int:
+    """Turn an action into a pose index, or raise a clear error (never clamp)."""
+    arr = np.asarray(action)
+    if arr.size != 1:
+        raise ValueError(f"action must be a single pose index, got shape {arr.shape}")
+    if arr.dtype.kind not in "iu":
+        raise TypeError(f"action must be an integer pose index, got dtype {arr.dtype}")
+    index = int(arr.reshape(()))
+    if not 0 <= index < num_poses:
+        raise ValueError(f"action {index} is off the grid: valid pose indices are 0..{num_poses - 1}")
+    return index

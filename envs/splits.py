@@ -1,0 +1,81 @@
+"""Fixed, disjoint scene splits by seed, and parsing of seed lists.
+
+- ``train``: seeds 0..249, the paper's 250 training scenes.
+- ``dev``: seeds 10_000..10_039, for model selection and training-time evaluation.
+- ``validation``: seeds 20_000..20_029, the 30 held-out scenes of the final table,
+  used for nothing else. Each has a fixed target colour drawn from ``VALIDATION_TARGET_SEED``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from envs.config import COLOURS
+
+SPLITS: dict[str, range] = {
+    "train": range(0, 250),
+    "dev": range(10_000, 10_040),
+    "validation": range(20_000, 20_030),
+}
+VALIDATION_TARGET_SEED = 7_031
+"""Seed of the generator that draws each validation scene's target colour."""
+
+
+def split_of(seed: int) -> str | None:
+    """Name of the split a scene seed belongs to, or None."""
+    for name, seeds in SPLITS.items():
+        if seed in seeds:
+            return name
+    return None
+
+
+def target_for(seed: int) -> int:
+    """The fixed target colour index of a scene.
+
+    Validation scenes use the split's fixed draw; any other scene draws its
+    target from its own seed, so the same scene always asks for the same cube.
+    """
+    val = SPLITS["validation"]
+    if seed in val:
+        targets = np.random.default_rng(VALIDATION_TARGET_SEED).integers(0, len(COLOURS), len(val))
+        return int(targets[seed - val.start])
+    return int(np.random.default_rng([int(seed), 1]).integers(0, len(COLOURS)))
+
+
+def parse_seeds(spec: str) -> list[int]:
+    """Seeds from a split name, a range ``a-b`` (inclusive) or a list ``a,b,c``."""
+    spec = spec.strip()
+    if spec in SPLITS:
+        return list(SPLITS[spec])
+    seeds: list[int] = []
+    for part in spec.split(","):
+        part = part.strip()
+        if not part:
+            continue
+        try:
+            if "-" in part:
+                lo, hi = (int(x) for x in part.split("-", 1))
+                if hi < lo:
+                    raise ValueError
+                seeds.extend(range(lo, hi + 1))
+            else:
+                seeds.append(int(part))
+        except ValueError:
+            raise ValueError(
+                f"bad scene seed spec {part!r}: use a split name {list(SPLITS)}, 'a-b' or 'a,b,c'"
+            ) from None
+    if not seeds:
+        raise ValueError(f"scene seed spec {spec!r} names no seeds")
+    if any(s < 0 for s in seeds):
+        raise ValueError("scene seeds must be non-negative")
+    return seeds
+
+
+def refuse_split(seeds: list[int], forbidden: str, purpose: str) -> None:
+    """Raise if any seed belongs to the ``forbidden`` split (e.g. train seeds for evaluation)."""
+    bad = [s for s in seeds if s in SPLITS[forbidden]]
+    if bad:
+        raise ValueError(
+            f"{len(bad)} scene seed(s) belong to the {forbidden!r} split and cannot be used "
+            f"for {purpose} (first: {bad[:5]}); {forbidden} seeds are {SPLITS[forbidden]}"
+        )

@@ -1,0 +1,317 @@
+"""The view bank: every (scene, pose) view rendered once, and an env that replays it.
+
+The scene is static, so the image at a pose depends only on (scene, pose). One
+compressed ``.npz`` holds, for a list of scene seeds, all grid views, the poses,
+cube positions, goal indices, targets, the preferred images and a JSON manifest
+(task version, configuration, seeds, checksum). This is the paper's dataset (25
+(image, viewpoint) pairs per scene); it feeds model training and PPO training at
+memory speed.
+
+Command line::
+
+    python -m envs.view_bank --split train --out data/banks/train.npz
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import tyro
+from tqdm import tqdm
+
+from envs.active_search import observation_space
+from envs.config import COLOURS, TASK_VERSION, SearchConfig, colour_index
+from envs.io import atomic_write, sha256_bytes
+from envs.scene import camera_poses, validate_action
+from envs.splits import parse_seeds, target_for
+
+BANK_FORMAT = 1
+
+
+class ViewBankError(ValueError):
+    """A view bank that is damaged or was made for another configuration."""
+
+
+@dataclass
+class ViewBank:
+    """All grid views of a list of scenes, in memory."""
+
+    config: SearchConfig
+    seeds: np.ndarray
+    """(S,) scene seeds."""
+    images: np.ndarray
+    """(S, N, H, W, 3) uint8 view of scene s from pose n."""
+    poses: np.ndarray
+    """(N, 7) camera pose of each grid index."""
+    cube_xyz: np.ndarray
+    """(S, 3, 3) cube centres, metres."""
+    goal_index: np.ndarray
+    """(S, 3) goal pose per colour."""
+    targets: np.ndarray
+    """(S,) the scene's fixed target colour (``envs.splits.target_for``)."""
+    preferred: np.ndarray
+    """(3, H, W, 3) uint8 preferred observation per colour."""
+
+    def index_of(self, seed: int) -> int:
+        hits = np.flatnonzero(self.seeds == seed)
+        if len(hits) == 0:
+            lo, hi = int(self.seeds.min()), int(self.seeds.max())
+            raise KeyError(f"scene seed {seed} is not in this view bank ({len(self.seeds)} scenes, {lo}..{hi})")
+        return int(hits[0])
+
+    def checksum(self) -> str:
+        return sha256_bytes(self.seeds.tobytes(), self.images.tobytes(), self.preferred.tobytes())
+
+    def manifest(self) -> dict[str, Any]:
+        return dict(
+            format=BANK_FORMAT,
+            task_version=TASK_VERSION,
+            config=self.config.to_dict(),
+            fingerprint=self.config.fingerprint(),
+            resolution=[self.config.image_size, self.config.image_size],
+            grid=[self.config.grid_rows, self.config.grid_cols],
+            camera=dict(fov_rad=self.config.fov_rad, height_m=self.config.height_m),
+            seeds=self.seeds.tolist(),
+            checksum=self.checksum(),
+        )
+
+    def save(self, path: str | Path) -> Path:
+        manifest = json.dumps(self.manifest())
+
+        def write(tmp: Path) -> None:
+            with open(tmp, "wb") as fh:
+                np.savez_compressed(
+                    fh,
+                    manifest=np.frombuffer(manifest.encode(), dtype=np.uint8),
+                    seeds=self.seeds,
+                    images=self.images,
+                    poses=self.poses,
+                    cube_xyz=self.cube_xyz,
+                    goal_index=self.goal_index,
+                    targets=self.targets,
+                    preferred=self.preferred,
+                )
+
+        return atomic_write(path, write)
+
+    @classmethod
+    def load(cls, path: str | Path, expect: SearchConfig | None = None) -> ViewBank:
+        """Load and verify a bank; refuse it if damaged or made for another config."""
+        path = Path(path)
+        if not path.exists():
+            raise FileNotFoundError(f"no view bank at {path}; render one with `python -m envs.view_bank`")
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                arrays = {k: data[k] for k in data.files}
+            manifest = json.loads(arrays.pop("manifest").tobytes().decode())
+        except Exception as exc:  # zip, npy or JSON damage all mean the same to a user
+            raise ViewBankError(f"view bank {path} is damaged or not a view bank: {exc}") from exc
+        if manifest.get("format") != BANK_FORMAT or manifest.get("task_version") != TASK_VERSION:
+            raise ViewBankError(
+                f"view bank {path} has format {manifest.get('format')} / task version "
+                f"{manifest.get('task_version')}; this code needs {BANK_FORMAT} / {TASK_VERSION}: re-render it"
+            )
+        config = SearchConfig.from_dict(manifest["config"])
+        if expect is not None and config != expect:
+            raise ViewBankError(
+                f"view bank {path} was rendered with another configuration: "
+                + "; ".join(expect.differences(config))
+            )
+        bank = cls(config=config, **arrays)
+        if bank.checksum() != manifest["checksum"]:
+            raise ViewBankError(f"view bank {path} is damaged: checksum mismatch")
+        return bank
+
+
+def render_bank(
+    seeds: list[int],
+    config: SearchConfig,
+    out: str | Path,
+    chunk_size: int = 10,
+    progress: bool = True,
+) -> ViewBank:
+    """Render all grid views of ``seeds`` into ``out``; resumes from finished chunks.
+
+    Chunks are written atomically into ``<out>.parts/`` as they finish, so a killed
+    run continues where it stopped; the final file is assembled atomically and
+    the chunks removed.
+    """
+    from envs import make_env
+
+    out = Path(out)
+    parts = out.with_name(out.name + ".parts")
+    parts.mkdir(parents=True, exist_ok=True)
+    chunks = [seeds[i : i + chunk_size] for i in range(0, len(seeds), chunk_size)]
+    env = None
+    bar = tqdm(total=len(seeds), desc=f"rendering {out.name}", unit="scene", disable=not progress)
+    loaded: list[ViewBank] = []
+    for k, chunk in enumerate(chunks):
+        part = parts / f"chunk_{k:05d}.npz"
+        if part.exists():
+            try:
+                bank = ViewBank.load(part, expect=config)
+                if bank.seeds.tolist() == chunk:
+                    loaded.append(bank)
+                    bar.update(len(chunk))
+                    continue
+            except ViewBankError:
+                pass  # a stale or torn chunk is simply rendered again
+        if env is None:
+            env = make_env(search_config=config)
+        loaded.append(_render_chunk(env, chunk, config, bar))
+        loaded[-1].save(part)
+    bar.close()
+    if env is not None:
+        env.close()
+    bank = ViewBank(
+        config=config,
+        seeds=np.concatenate([b.seeds for b in loaded]),
+        images=np.concatenate([b.images for b in loaded]),
+        poses=loaded[0].poses,
+        cube_xyz=np.concatenate([b.cube_xyz for b in loaded]),
+        goal_index=np.concatenate([b.goal_index for b in loaded]),
+        targets=np.concatenate([b.targets for b in loaded]),
+        preferred=loaded[0].preferred,
+    )
+    bank.save(out)
+    shutil.rmtree(parts, ignore_errors=True)
+    return bank
+
+
+def _render_chunk(env: gym.Env, seeds: list[int], config: SearchConfig, bar: tqdm) -> ViewBank:
+    n, size = config.num_poses, config.image_size
+    images = np.zeros((len(seeds), n, size, size, 3), dtype=np.uint8)
+    cube_xyz = np.zeros((len(seeds), len(COLOURS), 3))
+    goal = np.zeros((len(seeds), len(COLOURS)), dtype=np.int64)
+    base = env.unwrapped
+    for s, seed in enumerate(seeds):
+        env.reset(seed=int(seed))
+        spec = base.scene_specs[0]
+        cube_xyz[s], goal[s] = spec.cube_xyz, spec.goal_index
+        for a in range(n):
+            obs, *_ = env.step(a)
+            images[s, a] = obs["image"]
+        bar.update(1)
+    return ViewBank(
+        config=config,
+        seeds=np.asarray(seeds, dtype=np.int64),
+        images=images,
+        poses=camera_poses(config),
+        cube_xyz=cube_xyz,
+        goal_index=goal,
+        targets=np.asarray([target_for(s) for s in seeds], dtype=np.int64),
+        preferred=base.preferred_images().numpy(),
+    )
+
+
+class ViewBankSearchEnv(gym.Env):
+    """The task replayed from a view bank: same spaces and semantics as the live task.
+
+    ``reset(seed=s)`` loads scene ``s`` (which must be in the bank); with no seed a
+    bank scene is drawn from ``np_random``. ``options={"target": ...}`` overrides
+    the scene's fixed target colour.
+    """
+
+    metadata: dict[str, Any] = {"render_modes": []}
+
+    def __init__(self, bank: ViewBank) -> None:
+        self.bank = bank
+        self.config = bank.config
+        self.num_poses = self.config.num_poses
+        self.observation_space = observation_space(self.config)
+        self.action_space = gym.spaces.Discrete(self.num_poses)
+        self._scene = 0
+        self._target = 0
+        self._pose = self.num_poses
+        self._steps = 0
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        options = options or {}
+        if seed is not None and "scene_index" not in options:
+            super().reset(seed=seed)
+            self._scene = self.bank.index_of(int(seed))
+        else:
+            super().reset(seed=seed)
+            if "scene_index" in options:
+                self._scene = int(options["scene_index"])
+            else:
+                self._scene = int(self.np_random.integers(len(self.bank.seeds)))
+        target = options.get("target")
+        self._target = int(self.bank.targets[self._scene]) if target is None else colour_index(target)
+        self._pose = self.num_poses
+        self._steps = 0
+        return self._obs(), self._info()
+
+    def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        self._pose = validate_action(action, self.num_poses)
+        self._steps += 1
+        info = self._info()
+        terminated = info["success"]
+        truncated = (not terminated) and self._steps >= self.config.max_steps
+        return self._obs(), -1.0, terminated, truncated, info
+
+    @property
+    def goal_index(self) -> int:
+        return int(self.bank.goal_index[self._scene, self._target])
+
+    def _obs(self) -> dict[str, np.ndarray]:
+        size = self.config.image_size
+        if self._pose < self.num_poses:
+            image = self.bank.images[self._scene, self._pose]
+            pose = self.bank.poses[self._pose].astype(np.float32)
+        else:
+            image = np.zeros((size, size, 3), dtype=np.uint8)
+            pose = np.zeros(7, dtype=np.float32)
+        return dict(
+            image=image.copy(),
+            pose=pose,
+            pose_index=np.int64(self._pose),
+            target=np.int64(self._target),
+            preferred=self.bank.preferred[self._target].copy(),
+        )
+
+    def _info(self) -> dict[str, Any]:
+        return dict(
+            success=self._pose == self.goal_index,
+            goal_index=self.goal_index,
+            pose_index=self._pose,
+            target=self._target,
+            cube_xyz=self.bank.cube_xyz[self._scene].copy(),
+            steps=self._steps,
+            scene_seed=int(self.bank.seeds[self._scene]),
+        )
+
+
+@dataclass
+class RenderBankArgs:
+    """Render every grid view of a list of scenes into one compressed view bank."""
+
+    out: Path
+    """Output .npz path (written atomically; partial chunks in <out>.parts/ allow resuming)."""
+    split: str = "train"
+    """Scene seeds: a split name (train, dev, validation), a range 'a-b' or a list 'a,b,c'."""
+    config: SearchConfig = dataclasses.field(default_factory=SearchConfig)
+    """Task configuration the views are rendered with."""
+    chunk_size: int = 10
+    """Scenes per resumable chunk."""
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = tyro.cli(RenderBankArgs, args=argv)
+    seeds = parse_seeds(args.split)
+    bank = render_bank(seeds, args.config, args.out, chunk_size=args.chunk_size)
+    print(f"wrote {args.out}: {len(bank.seeds)} scenes x {bank.images.shape[1]} views, checksum {bank.checksum()[:12]}", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()
