@@ -225,6 +225,7 @@ class ViewBankSearchEnv(gym.Env):
     def __init__(self, bank: ViewBank) -> None:
         self.bank = bank
         self.config = bank.config
+        self.search_config = bank.config
         self.num_poses = self.config.num_poses
         self.observation_space = observation_space(self.config)
         self.action_space = gym.spaces.Discrete(self.num_poses)

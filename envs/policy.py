@@ -1,0 +1,80 @@
+"""The one interface every agent implements, and the episode loop that runs it.
+
+Active-inference agents, PPO and the hand-written baselines are all ``Policy``
+objects, so the evaluation runs each of them the same way on the live task or
+on a view bank.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any, NamedTuple, Protocol, runtime_checkable
+
+import gymnasium as gym
+import numpy as np
+
+from envs.scene import grid_xy
+
+
+@runtime_checkable
+class Policy(Protocol):
+    """Chooses the next pose index from what has been observed so far."""
+
+    name: str
+
+    def reset(self, target: int, preferred: np.ndarray, seed: int) -> None:
+        """Start an episode: which colour to find, its preferred image, an RNG seed."""
+
+    def act(self, obs: dict[str, np.ndarray]) -> int:
+        """The next pose index, given the latest observation (reset obs first)."""
+
+
+class EpisodeResult(NamedTuple):
+    """What one search episode did."""
+
+    steps: int
+    """Poses visited, the goal pose included (the home configuration is not a step)."""
+    success: bool
+    """Whether the goal pose was reached before truncation."""
+    poses: list[int]
+    """Visited pose indices, in order."""
+    travel_m: float
+    """Camera travel between consecutive visited poses, metres (straight lines)."""
+    decision_s: float
+    """Mean wall time of one ``act`` call, seconds."""
+    goal_index: int
+    target: int
+
+
+def run_episode(
+    env: gym.Env,
+    policy: Policy,
+    scene_seed: int,
+    target: int | None = None,
+    policy_seed: int = 0,
+) -> EpisodeResult:
+    """Run ``policy`` on one scene until success or truncation."""
+    options: dict[str, Any] = {} if target is None else {"target": target}
+    obs, info = env.reset(seed=int(scene_seed), options=options)
+    policy.reset(int(obs["target"]), obs["preferred"], seed=policy_seed)
+    xy = grid_xy(env.unwrapped.search_config)
+    poses: list[int] = []
+    think_s = 0.0
+    done = False
+    while not done:
+        t0 = time.perf_counter()
+        action = policy.act(obs)
+        think_s += time.perf_counter() - t0
+        obs, _, terminated, truncated, info = env.step(action)
+        poses.append(int(action))
+        done = terminated or truncated
+    travel = float(np.linalg.norm(np.diff(xy[poses], axis=0), axis=1).sum()) if len(poses) > 1 else 0.0
+    return EpisodeResult(
+        steps=len(poses),
+        success=bool(info["success"]),
+        poses=poses,
+        travel_m=travel,
+        decision_s=think_s / len(poses),
+        goal_index=int(info["goal_index"]),
+        target=int(info["target"]),
+    )
