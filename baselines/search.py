@@ -66,7 +66,9 @@ class RandomSearch:
         self._visited = set()
 
     def act(self, obs: dict[str, np.ndarray]) -> int:
-        options = [p for p in range(self.num_poses) if self.with_replacement or p not in self._visited]
+        options = [
+            p for p in range(self.num_poses) if self.with_replacement or p not in self._visited
+        ]
         if not options:  # every pose seen: start a new sweep
             self._visited.clear()
             options = list(range(self.num_poses))
@@ -101,7 +103,9 @@ def privileged_goal(env: object) -> Callable[[], int]:
     return goal
 
 
-def colour_mask(image: np.ndarray, target: int, dominance: float = 1.6, floor: int = 60) -> np.ndarray:
+def colour_mask(
+    image: np.ndarray, target: int, dominance: float = 1.6, floor: int = 60
+) -> np.ndarray:
     """Pixels whose target channel (0 red, 1 green, 2 blue) clearly dominates the others.
 
     The table is neutral grey, so the cube's colour is the only strong chroma in view.

@@ -40,7 +40,6 @@ import torch
 from mani_skill.agents.robots import PandaWristCam
 from mani_skill.envs.sapien_env import BaseEnv
 from mani_skill.sensors.camera import Camera
-from mani_skill.utils.building import actors
 from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs.pose import Pose
 from mani_skill.utils.structs.types import SimConfig
@@ -61,7 +60,9 @@ def _solve_grid_ik(robot: Any, camera_link_name: str, poses: np.ndarray) -> np.n
     articulation = robot._objs[0]
     model = articulation.create_pinocchio_model()
     names = [link.name for link in articulation.links]
-    link_index = next(i for i, n in enumerate(names) if n.split("_", 1)[-1].endswith(camera_link_name))
+    link_index = next(
+        i for i, n in enumerate(names) if n.split("_", 1)[-1].endswith(camera_link_name)
+    )
     dof = articulation.dof
     home = np.asarray(PandaWristCam.keyframes["rest"].qpos, dtype=np.float64)
     base = sapien.Pose(p=list(ROBOT_BASE_XYZ))
@@ -162,7 +163,7 @@ class PandaActiveSearchEnv(BaseEnv):
         )
         floor.initial_pose = sapien.Pose(p=[0.0, 0.0, -0.8])
         self.floor = floor.build_static(name="floor")
-        self.cubes = []
+        self.cubes: list[Any] = []
         for name in COLOURS:
             builder = self.scene.create_actor_builder()
             half = [cfg.cube_half_size_m] * 3
@@ -203,7 +204,8 @@ class PandaActiveSearchEnv(BaseEnv):
             if targets is None:
                 target = target_for(seed)
             elif isinstance(targets, list | tuple | np.ndarray | torch.Tensor):
-                target = colour_index(targets[i] if len(targets) > 1 else targets[0])
+                chosen = targets[i] if len(targets) > 1 else targets[0]
+                target = colour_index(int(chosen) if isinstance(chosen, torch.Tensor) else chosen)
             else:
                 target = colour_index(targets)
             self.target[i] = target
@@ -224,7 +226,12 @@ class PandaActiveSearchEnv(BaseEnv):
             p = torch.stack([torch.as_tensor(self.scene_specs[i].cube_xyz[c]) for i in idx])
             yaw = torch.tensor([self.scene_specs[i].cube_yaw_rad[c] for i in idx])
             q = torch.stack(
-                [torch.cos(yaw / 2), torch.zeros_like(yaw), torch.zeros_like(yaw), torch.sin(yaw / 2)],
+                [
+                    torch.cos(yaw / 2),
+                    torch.zeros_like(yaw),
+                    torch.zeros_like(yaw),
+                    torch.sin(yaw / 2),
+                ],
                 dim=1,
             )
             full_p = cube.pose.p.clone()
@@ -252,7 +259,11 @@ class PandaActiveSearchEnv(BaseEnv):
     def _validate_batched_action(self, action: Any) -> torch.Tensor:
         if action is None:
             raise ValueError("PandaActiveSearch-v1 needs a pose index as action, got None")
-        arr = action.detach().cpu().numpy() if isinstance(action, torch.Tensor) else np.asarray(action)
+        arr = (
+            action.detach().cpu().numpy()
+            if isinstance(action, torch.Tensor)
+            else np.asarray(action)
+        )
         if arr.ndim == 0 or arr.size == 1 and self.num_envs == 1:
             arr = arr.reshape(1)
         if arr.shape != (self.num_envs,):
@@ -352,7 +363,9 @@ class PandaActiveSearchEnv(BaseEnv):
             image = self.render_hand_camera().to(torch.uint8)
             image[~seen] = 0
         else:
-            image = torch.zeros((self.num_envs, size, size, 3), dtype=torch.uint8, device=self.device)
+            image = torch.zeros(
+                (self.num_envs, size, size, 3), dtype=torch.uint8, device=self.device
+            )
         preferred = self.preferred_images().to(self.device)[self.target]
         return dict(
             image=image,
@@ -368,7 +381,9 @@ class PandaActiveSearchEnv(BaseEnv):
 
     @property
     def observation_space(self) -> gym.spaces.Dict:  # type: ignore[override]
-        return gym.vector.utils.batch_space(self.single_observation_space, self.num_envs)
+        space = gym.vector.utils.batch_space(self.single_observation_space, self.num_envs)
+        assert isinstance(space, gym.spaces.Dict)
+        return space
 
 
 def observation_space(config: SearchConfig) -> gym.spaces.Dict:

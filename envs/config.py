@@ -62,7 +62,9 @@ class SearchConfig:
 
     def __post_init__(self) -> None:
         if self.grid_rows < 1 or self.grid_cols < 1:
-            raise ValueError(f"grid must be at least 1 x 1, got {self.grid_rows} x {self.grid_cols}")
+            raise ValueError(
+                f"grid must be at least 1 x 1, got {self.grid_rows} x {self.grid_cols}"
+            )
         if self.image_size < 8:
             raise ValueError(f"image_size must be >= 8 pixels, got {self.image_size}")
         if not 0.1 < self.fov_rad < 3.0:
@@ -88,7 +90,7 @@ class SearchConfig:
         unknown = set(data) - known
         if unknown:
             raise ValueError(f"unknown SearchConfig fields: {sorted(unknown)}")
-        fixed = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+        fixed: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
         return cls(**fixed)
 
     def fingerprint(self) -> str:

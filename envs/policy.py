@@ -57,7 +57,8 @@ def run_episode(
     options: dict[str, Any] = {} if target is None else {"target": target}
     obs, info = env.reset(seed=int(scene_seed), options=options)
     policy.reset(int(obs["target"]), obs["preferred"], seed=policy_seed)
-    xy = grid_xy(env.unwrapped.search_config)
+    base: Any = env.unwrapped
+    xy = grid_xy(base.search_config)
     poses: list[int] = []
     think_s = 0.0
     done = False
@@ -68,7 +69,9 @@ def run_episode(
         obs, _, terminated, truncated, info = env.step(action)
         poses.append(int(action))
         done = terminated or truncated
-    travel = float(np.linalg.norm(np.diff(xy[poses], axis=0), axis=1).sum()) if len(poses) > 1 else 0.0
+    travel = (
+        float(np.linalg.norm(np.diff(xy[poses], axis=0), axis=1).sum()) if len(poses) > 1 else 0.0
+    )
     return EpisodeResult(
         steps=len(poses),
         success=bool(info["success"]),

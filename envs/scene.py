@@ -100,5 +100,7 @@ def validate_action(action: object, num_poses: int) -> int:
         raise TypeError(f"action must be an integer pose index, got dtype {arr.dtype}")
     index = int(arr.reshape(()))
     if not 0 <= index < num_poses:
-        raise ValueError(f"action {index} is off the grid: valid pose indices are 0..{num_poses - 1}")
+        raise ValueError(
+            f"action {index} is off the grid: valid pose indices are 0..{num_poses - 1}"
+        )
     return index

@@ -64,7 +64,9 @@ class ViewBank:
         hits = np.flatnonzero(self.seeds == seed)
         if len(hits) == 0:
             lo, hi = int(self.seeds.min()), int(self.seeds.max())
-            raise KeyError(f"scene seed {seed} is not in this view bank ({len(self.seeds)} scenes, {lo}..{hi})")
+            raise KeyError(
+                f"scene seed {seed} is not in this view bank ({len(self.seeds)} scenes, {lo}..{hi})"
+            )
         return int(hits[0])
 
     def checksum(self) -> str:
@@ -107,7 +109,9 @@ class ViewBank:
         """Load and verify a bank; refuse it if damaged or made for another config."""
         path = Path(path)
         if not path.exists():
-            raise FileNotFoundError(f"no view bank at {path}; render one with `python -m envs.view_bank`")
+            raise FileNotFoundError(
+                f"no view bank at {path}; render one with `python -m envs.view_bank`"
+            )
         try:
             with np.load(path, allow_pickle=False) as data:
                 arrays = {k: data[k] for k in data.files}
@@ -191,7 +195,7 @@ def _render_chunk(env: gym.Env, seeds: list[int], config: SearchConfig, bar: tqd
     images = np.zeros((len(seeds), n, size, size, 3), dtype=np.uint8)
     cube_xyz = np.zeros((len(seeds), len(COLOURS), 3))
     goal = np.zeros((len(seeds), len(COLOURS)), dtype=np.int64)
-    base = env.unwrapped
+    base: Any = env.unwrapped
     for s, seed in enumerate(seeds):
         env.reset(seed=int(seed))
         spec = base.scene_specs[0]
@@ -248,7 +252,9 @@ class ViewBankSearchEnv(gym.Env):
             else:
                 self._scene = int(self.np_random.integers(len(self.bank.seeds)))
         target = options.get("target")
-        self._target = int(self.bank.targets[self._scene]) if target is None else colour_index(target)
+        self._target = (
+            int(self.bank.targets[self._scene]) if target is None else colour_index(target)
+        )
         self._pose = self.num_poses
         self._steps = 0
         return self._obs(), self._info()
@@ -311,7 +317,10 @@ def main(argv: list[str] | None = None) -> None:
     args = tyro.cli(RenderBankArgs, args=argv)
     seeds = parse_seeds(args.split)
     bank = render_bank(seeds, args.config, args.out, chunk_size=args.chunk_size)
-    print(f"wrote {args.out}: {len(bank.seeds)} scenes x {bank.images.shape[1]} views, checksum {bank.checksum()[:12]}", file=sys.stderr)
+    print(
+        f"wrote {args.out}: {len(bank.seeds)} scenes x {bank.images.shape[1]} views, checksum {bank.checksum()[:12]}",
+        file=sys.stderr,
+    )
 
 
 if __name__ == "__main__":

@@ -29,20 +29,24 @@ class SingleEnvNumpy(gym.Wrapper):
 
     def __init__(self, env: gym.Env) -> None:
         super().__init__(env)
-        base = env.unwrapped
+        base: Any = env.unwrapped
         if base.num_envs != 1:
-            raise ValueError(f"SingleEnvNumpy wraps exactly one environment, got num_envs={base.num_envs}")
+            raise ValueError(
+                f"SingleEnvNumpy wraps exactly one environment, got num_envs={base.num_envs}"
+            )
         self.observation_space = base.single_observation_space
-        self.action_space = gym.spaces.Discrete(base.num_poses)
+        self.num_poses: int = base.num_poses
+        self.action_space = gym.spaces.Discrete(self.num_poses)
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         obs, info = self.env.reset(seed=seed, options=options)
-        return self._obs(obs), self._info(self.env.unwrapped.get_info())
+        base: Any = self.env.unwrapped
+        return self._obs(obs), self._info(base.get_info())
 
     def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
-        index = validate_action(action, self.action_space.n)
+        index = validate_action(action, self.num_poses)
         obs, reward, terminated, truncated, info = self.env.step(np.array([index]))
         return (
             self._obs(obs),
@@ -61,7 +65,7 @@ class SingleEnvNumpy(gym.Wrapper):
 
     def _info(self, info: dict) -> dict[str, Any]:
         raw = to_numpy_unbatched(info)
-        base = self.env.unwrapped
+        base: Any = self.env.unwrapped
         return dict(
             success=bool(raw["success"]),
             goal_index=int(raw["goal_index"]),

@@ -34,4 +34,6 @@ def small_bank(tmp_path_factory: pytest.TempPathFactory, config: SearchConfig):
     from envs.view_bank import render_bank
 
     path = tmp_path_factory.mktemp("bank") / "dev_small.npz"
-    return render_bank([10_000, 10_001, 10_002, 10_003], config, path, chunk_size=2, progress=False), path
+    return render_bank(
+        [10_000, 10_001, 10_002, 10_003], config, path, chunk_size=2, progress=False
+    ), path

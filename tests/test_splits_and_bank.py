@@ -72,11 +72,20 @@ def test_bank_env_has_live_semantics(small_bank, live_env: gym.Env) -> None:
     bank_obs, bank_info = bank_env.reset(seed=seed)
     assert live_info["goal_index"] == bank_info["goal_index"]
     np.testing.assert_allclose(live_info["cube_xyz"], bank_info["cube_xyz"])
-    assert (live_obs["pose_index"], live_obs["target"]) == (bank_obs["pose_index"], bank_obs["target"])
+    assert (live_obs["pose_index"], live_obs["target"]) == (
+        bank_obs["pose_index"],
+        bank_obs["target"],
+    )
     for a in (3, 11, live_info["goal_index"]):
         lo, lr, lt, ltr, li = live_env.step(a)
         bo, br, bt, btr, bi = bank_env.step(a)
-        assert (lr, lt, ltr, li["steps"], li["success"]) == (br, bt, btr, bi["steps"], bi["success"])
+        assert (lr, lt, ltr, li["steps"], li["success"]) == (
+            br,
+            bt,
+            btr,
+            bi["steps"],
+            bi["success"],
+        )
         np.testing.assert_allclose(lo["pose"], bo["pose"], atol=1e-6)
     assert lt  # the goal was reached in both
 
@@ -109,13 +118,22 @@ def test_bank_env_refuses_unknown_scene_and_bad_action(small_bank) -> None:
 
 def test_render_bank_resumes_from_finished_chunks(tmp_path, config) -> None:
     out = tmp_path / "resume.npz"
-    first = render_bank([10_020, 10_021], config, tmp_path / "first.npz", chunk_size=1, progress=False)
+    first = render_bank(
+        [10_020, 10_021], config, tmp_path / "first.npz", chunk_size=1, progress=False
+    )
     parts = tmp_path / "resume.npz.parts"
     parts.mkdir()
     # a finished chunk from an interrupted run, and a torn one
-    ViewBank(**{**first.__dict__, "seeds": first.seeds[:1], "images": first.images[:1],
-                "cube_xyz": first.cube_xyz[:1], "goal_index": first.goal_index[:1],
-                "targets": first.targets[:1]}).save(parts / "chunk_00000.npz")
+    ViewBank(
+        **{
+            **first.__dict__,
+            "seeds": first.seeds[:1],
+            "images": first.images[:1],
+            "cube_xyz": first.cube_xyz[:1],
+            "goal_index": first.goal_index[:1],
+            "targets": first.targets[:1],
+        }
+    ).save(parts / "chunk_00000.npz")
     (parts / "chunk_00001.npz").write_bytes(b"torn")
     bank = render_bank([10_020, 10_021], config, out, chunk_size=1, progress=False)
     np.testing.assert_array_equal(bank.images, first.images)

@@ -162,5 +162,8 @@ def test_scene_sampling_places_cubes_on_distinct_cells(config: SearchConfig) -> 
 def test_uniform_placement_is_available() -> None:
     config = SearchConfig(placement="uniform")
     spec = sample_scene(3, config)
-    gaps = [np.linalg.norm(spec.cube_xyz[i, :2] - spec.cube_xyz[j, :2]) for i, j in ((0, 1), (0, 2), (1, 2))]
+    gaps = [
+        np.linalg.norm(spec.cube_xyz[i, :2] - spec.cube_xyz[j, :2])
+        for i, j in ((0, 1), (0, 2), (1, 2))
+    ]
     assert min(gaps) > 2 * config.cube_half_size_m

@@ -1,0 +1,40 @@
+# Every target sets up the environment it needs (scripts/setup.sh is idempotent).
+PY := .venv/bin/python
+SETUP := bash scripts/setup.sh
+
+.PHONY: setup test test-all compare demo lint format typecheck bench banks train-model train-ppo
+
+setup:
+	$(SETUP)
+
+## The README's test command: fast tests with real rendering.
+test:
+	$(SETUP) && $(PY) -m pytest -m "not slow" -q
+
+test-all:
+	$(SETUP) && $(PY) -m pytest -q
+
+## The README's main command: the comparison over the 30 validation scenes.
+compare:
+	$(SETUP) && $(PY) -m analysis.compare --out results/validation
+
+demo:
+	$(SETUP) && $(PY) -m envs.demo
+
+banks:
+	$(SETUP) && $(PY) -m envs.view_bank --split train --out data/banks/train.npz
+	$(PY) -m envs.view_bank --split dev --out data/banks/dev.npz
+
+lint:
+	$(PY) -m ruff check envs aif baselines analysis tests benchmarks
+	$(PY) -m ruff format --check envs aif baselines analysis tests benchmarks
+
+format:
+	$(PY) -m ruff format envs aif baselines analysis tests benchmarks
+	$(PY) -m ruff check --fix envs aif baselines analysis tests benchmarks
+
+typecheck:
+	$(PY) -m mypy envs aif baselines analysis
+
+bench:
+	$(SETUP) && $(PY) benchmarks/render_speed.py

@@ -1,0 +1,57 @@
+"""Demo: grid search and the colour heuristic on one live scene, saved as a contact sheet.
+
+    python -m envs.demo --scene-seed 10000 --out results/demo.png
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import gymnasium as gym
+import imageio.v3 as iio
+import numpy as np
+import tyro
+
+import envs  # noqa: F401
+from envs.config import COLOURS
+from envs.io import atomic_write
+
+
+@dataclass
+class DemoArgs:
+    """Render every grid view of one scene and report the goal pose."""
+
+    scene_seed: int = 10_000
+    """Scene to show."""
+    out: Path = Path("results/demo.png")
+    """Contact sheet of all grid views (row 0 at the top = far edge of the table)."""
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = tyro.cli(DemoArgs, args=argv)
+    env = gym.make("PandaActiveSearch-v1")
+    obs, info = env.reset(seed=args.scene_seed)
+    cfg = env.unwrapped.search_config  # type: ignore[attr-defined]
+    views = [env.step(a)[0]["image"] for a in range(cfg.num_poses)]
+    pad = 2
+    size = cfg.image_size
+    sheet = np.full(
+        (cfg.grid_rows * (size + pad) + pad, cfg.grid_cols * (size + pad) + pad, 3), 255, np.uint8
+    )
+    for a, img in enumerate(views):
+        r, c = divmod(a, cfg.grid_cols)
+        y, x = pad + r * (size + pad), pad + c * (size + pad)
+        if a == info["goal_index"]:
+            sheet[y - pad : y + size + pad, x - pad : x + size + pad] = (255, 0, 0)
+        sheet[y : y + size, x : x + size] = img
+    atomic_write(args.out, lambda p: iio.imwrite(p, sheet, extension=".png"))
+    print(
+        f"scene {args.scene_seed}: find the {COLOURS[info['target']]} cube; goal pose "
+        f"{info['goal_index']} (framed in red) - all {cfg.num_poses} views in {args.out}"
+    )
+    env.close()
+
+
+if __name__ == "__main__":
+    main()
