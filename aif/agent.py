@@ -1,0 +1,152 @@
+"""The active-inference agent: belief bookkeeping around ``aif.efe`` (a ``Policy``).
+
+After each real observation the belief is updated with the encoder (Kalman-style
+product of Gaussians). Each decision scores every candidate pose at once: sample
+the belief, decode every (candidate, sample) pair, re-encode the imagined views,
+and evaluate epistemic and instrumental values, all batched.
+
+Modes:
+* ``explore``: epistemic term only (paper, Section 4.1).
+* ``paper``: Eq. 2 with the paper's uniform pixel likelihood (Section 4.2, Appendix A).
+* ``centre``: Eq. 2 with a centre-weighted pixel likelihood (the suite's default ``aif``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Literal, NamedTuple
+
+import numpy as np
+import torch
+
+from aif.belief import Belief, fuse, prior
+from aif.efe import (
+    centre_window,
+    epistemic_value,
+    expected_free_energy,
+    log_likelihood_centred,
+    log_likelihood_uniform,
+)
+from aif.model import GenerativeModel, images_to_tensor
+from envs.config import COLOURS, SearchConfig
+from envs.scene import camera_poses
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    """How the agent scores candidate poses."""
+
+    mode: Literal["explore", "paper", "centre"] = "centre"
+    """Which terms of G: epistemic only, paper's Eq. 2, or Eq. 2 with a centred likelihood."""
+    num_samples: int = 8
+    """Belief samples per candidate (paper: 125)."""
+    min_var: float = 0.25
+    """Variance clamp of the posteriors in the epistemic term (paper: 0.25)."""
+    epistemic_weight: float = 1.0
+    """Weight of the epistemic value in G."""
+    instrumental_weight: float = 1.0
+    """Weight of the instrumental value in G."""
+    pixel_var: float = 1.0
+    """Variance of each pixel's Gaussian in log P(o) (paper: 1)."""
+    window_sigma_px: float = 6.0
+    """Width of the centre window of the 'centre' likelihood, pixels at 64 x 64."""
+    no_revisit: bool = False
+    """Forbid poses already visited (off by default: a calibrated belief should suffice)."""
+    threads: int = 2
+    """torch CPU threads."""
+
+
+class DecisionTerms(NamedTuple):
+    """What one decision computed, per candidate pose (for figures and tests)."""
+
+    imagined: np.ndarray
+    """(N, H, W, 3) uint8 mean imagined observation per pose."""
+    epistemic: np.ndarray
+    """(N,) epistemic value (nats)."""
+    instrumental: np.ndarray
+    """(N,) instrumental value (log-likelihood, nats; zeros in 'explore' mode)."""
+    free_energy: np.ndarray
+    """(N,) expected free energy G; the agent picks the lowest."""
+    action: int
+
+
+class ActiveInferenceAgent:
+    """Policy that minimises expected free energy over the grid poses."""
+
+    def __init__(self, model: GenerativeModel, search_config: SearchConfig, config: AgentConfig | None = None) -> None:
+        self.model = model.eval()
+        self.config = config or AgentConfig()
+        self.search_config = search_config
+        if model.config.image_size != search_config.image_size:
+            raise ValueError(
+                f"model works at {model.config.image_size} px but the task renders {search_config.image_size} px"
+            )
+        self.name = {"explore": "aif-explore", "paper": "aif-paper", "centre": "aif"}[self.config.mode]
+        self.viewpoints = torch.from_numpy(camera_poses(search_config))
+        self.num_poses = search_config.num_poses
+        scale = search_config.image_size / 64
+        self.window = centre_window(search_config.image_size, self.config.window_sigma_px * scale)
+        self.belief: Belief = prior(model.config.latent_dim)
+        self.visited: list[int] = []
+        self.preferred = torch.zeros(3, search_config.image_size, search_config.image_size)
+        self.generator = torch.Generator().manual_seed(0)
+        self.last: DecisionTerms | None = None
+
+    def with_config(self, **changes: object) -> ActiveInferenceAgent:
+        return ActiveInferenceAgent(self.model, self.search_config, dataclasses.replace(self.config, **changes))  # type: ignore[arg-type]
+
+    def reset(self, target: int, preferred: np.ndarray, seed: int = 0) -> None:
+        if not 0 <= int(target) < len(COLOURS):
+            raise ValueError(f"unknown target colour index {target}; expected 0..{len(COLOURS) - 1}")
+        size = self.search_config.image_size
+        if preferred.shape != (size, size, 3) or preferred.dtype != np.uint8:
+            raise ValueError(f"preferred observation must be uint8 ({size}, {size}, 3), got {preferred.dtype} {preferred.shape}")
+        self.belief = prior(self.model.config.latent_dim)
+        self.visited = []
+        self.preferred = images_to_tensor(torch.from_numpy(preferred))
+        self.generator = torch.Generator().manual_seed(int(seed))
+        self.last = None
+
+    @torch.inference_mode()
+    def observe(self, image: np.ndarray, pose_index: int) -> None:
+        """Fuse one real observation into the belief."""
+        mu, var = self.model.encoder(images_to_tensor(torch.from_numpy(image))[None], self.viewpoints[pose_index][None])
+        self.belief = fuse(self.belief, mu[0], var[0])
+        self.visited.append(int(pose_index))
+
+    @torch.inference_mode()
+    def evaluate(self) -> DecisionTerms:
+        """Score every candidate pose under the current belief (batched, no Python loop)."""
+        torch.set_num_threads(self.config.threads)
+        cfg = self.config
+        n, k = self.num_poses, cfg.num_samples
+        eps = torch.randn((k, self.belief.mu.shape[-1]), generator=self.generator)
+        latents = self.belief.mu + self.belief.var.sqrt() * eps  # (K, D)
+        z = latents.unsqueeze(0).expand(n, k, -1).reshape(n * k, -1)
+        v = self.viewpoints.unsqueeze(1).expand(n, k, -1).reshape(n * k, -1)
+        imagined = self.model.decoder(z, v)  # (N*K, 3, H, W)
+        obs_mu, obs_var = self.model.encoder(imagined, v)
+        epistemic = epistemic_value(self.belief, obs_mu, obs_var, cfg.min_var).view(n, k).mean(1)
+        if cfg.mode == "explore":
+            instrumental = torch.zeros(n)
+        elif cfg.mode == "paper":
+            instrumental = log_likelihood_uniform(imagined, self.preferred, cfg.pixel_var).view(n, k).mean(1)
+        else:
+            instrumental = log_likelihood_centred(imagined, self.preferred, self.window, cfg.pixel_var).view(n, k).mean(1)
+        g = expected_free_energy(epistemic, instrumental, cfg.epistemic_weight, cfg.instrumental_weight)
+        if cfg.no_revisit and len(set(self.visited)) < n:
+            g[self.visited] = float("inf")
+        action = int(torch.argmin(g))
+        mean_view = imagined.view(n, k, *imagined.shape[1:]).mean(1)
+        uint8 = (mean_view.movedim(1, -1) * 255).round().clamp(0, 255).to(torch.uint8).numpy()
+        return DecisionTerms(uint8, epistemic.numpy(), instrumental.numpy(), g.numpy(), action)
+
+    def act(self, obs: dict[str, np.ndarray]) -> int:
+        index = int(obs["pose_index"])
+        if not 0 <= index <= self.num_poses:
+            raise ValueError(f"observation pose_index {index} is outside 0..{self.num_poses}")
+        if index < self.num_poses:
+            self.observe(obs["image"], index)
+        self.last = self.evaluate()
+        return self.last.action

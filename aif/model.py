@@ -1,0 +1,135 @@
+"""The GQN-like generative model: FiLM-conditioned encoder and decoder (paper, Appendix A).
+
+* Encoder ``Q(s | o, v)``: one (image, viewpoint) pair to a diagonal Gaussian over a
+  32-D scene latent; four strided convolutions, each followed by a FiLM layer
+  conditioned on the 7-D viewpoint ``v`` (position + quaternion), LeakyReLU.
+* Decoder ``P(o | s, v)``: [latent sample, query viewpoint] to the mean of a
+  pixel-wise Gaussian image; four "convolutional cubes" (upsample, two
+  convolutions) each followed by a FiLM layer conditioned on that vector, from
+  2 x 2 to 32 x 32, and a sub-pixel convolution to the full 64 x 64.
+
+The decoder is kept narrow at high resolution because the agent decodes every
+candidate pose for every belief sample at each decision.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+VIEWPOINT_DIM = 7
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Architecture of the generative model."""
+
+    image_size: int = 64
+    """Side of the square RGB images, pixels (must be divisible by 16)."""
+    latent_dim: int = 32
+    """Dimension of the scene latent ``s`` (the paper: 32)."""
+    encoder_channels: tuple[int, int, int, int] = (16, 32, 64, 64)
+    """Channels of the four encoder convolutions."""
+    decoder_channels: tuple[int, int, int, int] = (64, 64, 32, 16)
+    """Channels of the four decoder cubes (coarse to fine)."""
+    min_var: float = 1e-4
+    """Floor of each observation's latent variance, for numerical safety."""
+
+    def __post_init__(self) -> None:
+        if self.image_size % 16:
+            raise ValueError(f"image_size must be divisible by 16, got {self.image_size}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> ModelConfig:
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
+
+
+class FiLM(nn.Module):
+    """Feature-wise linear modulation: ``x * (1 + gamma(c)) + beta(c)``."""
+
+    def __init__(self, cond_dim: int, channels: int) -> None:
+        super().__init__()
+        self.proj = nn.Linear(cond_dim, 2 * channels)
+        nn.init.zeros_(self.proj.weight)
+        nn.init.zeros_(self.proj.bias)
+
+    def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        gamma, beta = self.proj(cond).chunk(2, dim=-1)
+        return x * (1 + gamma[..., None, None]) + beta[..., None, None]
+
+
+class Encoder(nn.Module):
+    """(image in [0, 1], viewpoint) -> (mu, var) of the per-observation latent Gaussian."""
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        chans = (3, *config.encoder_channels)
+        self.convs = nn.ModuleList(
+            nn.Conv2d(chans[i], chans[i + 1], 4, stride=2, padding=1) for i in range(4)
+        )
+        self.films = nn.ModuleList(FiLM(VIEWPOINT_DIM, c) for c in config.encoder_channels)
+        side = config.image_size // 16
+        self.head = nn.Linear(config.encoder_channels[-1] * side * side, 2 * config.latent_dim)
+        self.min_var = config.min_var
+
+    def forward(self, image: torch.Tensor, viewpoint: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        x = image
+        for conv, film in zip(self.convs, self.films, strict=True):
+            x = F.leaky_relu(film(conv(x), viewpoint), 0.2)
+        mu, raw_var = self.head(x.flatten(1)).chunk(2, dim=-1)
+        return mu, F.softplus(raw_var) + self.min_var
+
+
+def upsample2x(x: torch.Tensor) -> torch.Tensor:
+    """Nearest-neighbour 2x upsampling; 2.7x faster on CPU than ``F.interpolate`` here."""
+    b, c, h, w = x.shape
+    return x[:, :, :, None, :, None].expand(b, c, h, 2, w, 2).reshape(b, c, 2 * h, 2 * w)
+
+
+class Decoder(nn.Module):
+    """(latent sample, query viewpoint) -> mean image in [0, 1]."""
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        cond = config.latent_dim + VIEWPOINT_DIM
+        self.side = config.image_size // 32
+        first = config.decoder_channels[0]
+        self.stem = nn.Linear(cond, first * self.side * self.side)
+        chans = (first, *config.decoder_channels)
+        self.conv_a = nn.ModuleList(nn.Conv2d(chans[i], chans[i + 1], 3, padding=1) for i in range(4))
+        self.conv_b = nn.ModuleList(nn.Conv2d(chans[i + 1], chans[i + 1], 3, padding=1) for i in range(4))
+        self.films = nn.ModuleList(FiLM(cond, c) for c in config.decoder_channels)
+        # Sub-pixel output (ESPCN): 12 channels at half resolution, shuffled to 3 at full.
+        # Convolutions at 64 x 64 with few channels cost 3x more on CPU than all the rest.
+        self.out = nn.Conv2d(config.decoder_channels[-1], 12, 3, padding=1)
+
+    def forward(self, latent: torch.Tensor, viewpoint: torch.Tensor) -> torch.Tensor:
+        cond = torch.cat([latent, viewpoint], dim=-1)
+        x = F.leaky_relu(self.stem(cond), 0.2).view(len(cond), -1, self.side, self.side)
+        for conv_a, conv_b, film in zip(self.conv_a, self.conv_b, self.films, strict=True):
+            x = F.leaky_relu(conv_a(upsample2x(x)), 0.2)
+            x = F.leaky_relu(film(conv_b(x), cond), 0.2)
+        return torch.sigmoid(F.pixel_shuffle(self.out(x), 2))
+
+
+class GenerativeModel(nn.Module):
+    """Encoder + decoder; the belief maths lives in ``aif.belief``."""
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        self.config = config
+        self.encoder = Encoder(config)
+        self.decoder = Decoder(config)
+
+
+def images_to_tensor(images: torch.Tensor) -> torch.Tensor:
+    """uint8 (..., H, W, 3) -> float (..., 3, H, W) in [0, 1]."""
+    return images.movedim(-1, -3).float() / 255.0

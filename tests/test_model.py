@@ -1,0 +1,172 @@
+"""Generative model: shapes, Gaussian fusion, GECO, training, checkpoints."""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+
+import numpy as np
+import pytest
+import torch
+
+from aif.belief import Belief, fuse, fuse_many, kl_divergence, kl_to_standard_normal, prior
+from aif.checkpoint import CheckpointError, load_model, save_model
+from aif.geco import GecoState, geco_update
+from aif.model import GenerativeModel, ModelConfig
+from aif.train import TrainConfig, batch_loss, sample_batch, train
+from envs.config import SearchConfig
+
+
+def test_shapes() -> None:
+    model = GenerativeModel(ModelConfig())
+    images = torch.rand(5, 3, 64, 64)
+    viewpoints = torch.randn(5, 7)
+    mu, var = model.encoder(images, viewpoints)
+    assert mu.shape == var.shape == (5, 32) and bool((var > 0).all())
+    out = model.decoder(torch.randn(5, 32), viewpoints)
+    assert out.shape == (5, 3, 64, 64) and float(out.min()) >= 0 and float(out.max()) <= 1
+
+
+def test_product_of_gaussians_matches_closed_form() -> None:
+    torch.manual_seed(0)
+    mu = torch.randn(1, 3, 4)
+    var = torch.rand(1, 3, 4) + 0.1
+    fused = fuse_many(mu, var)
+    prec = 1 + (1 / var).sum(1)
+    torch.testing.assert_close(fused.var, 1 / prec)
+    torch.testing.assert_close(fused.mu, (mu / var).sum(1) / prec)
+    # sequential Kalman updates from the prior give the same belief, in any order
+    for order in itertools.permutations(range(3)):
+        belief = prior(4, (1,))
+        for i in order:
+            belief = fuse(belief, mu[:, i], var[:, i])
+        torch.testing.assert_close(belief.mu, fused.mu)
+        torch.testing.assert_close(belief.var, fused.var)
+
+
+def test_extra_observation_never_increases_variance() -> None:
+    torch.manual_seed(1)
+    belief = prior(8)
+    for _ in range(20):
+        new = fuse(belief, torch.randn(8) * 3, torch.rand(8) * 5 + 1e-3)
+        assert bool((new.var <= belief.var).all())
+        belief = new
+
+
+def test_no_observation_is_the_prior() -> None:
+    belief = fuse_many(torch.zeros(2, 3, 4), torch.ones(2, 3, 4), mask=torch.zeros(2, 3))
+    torch.testing.assert_close(belief.mu, torch.zeros(2, 4))
+    torch.testing.assert_close(belief.var, torch.ones(2, 4))
+
+
+def test_kl_closed_form_matches_monte_carlo() -> None:
+    torch.manual_seed(2)
+    q = Belief(torch.randn(3), torch.rand(3) + 0.2)
+    p = Belief(torch.randn(3), torch.rand(3) + 0.5)
+    x = q.mu + q.var.sqrt() * torch.randn(400_000, 3)
+
+    def log_pdf(b: Belief) -> torch.Tensor:
+        return (-0.5 * ((x - b.mu) ** 2 / b.var + torch.log(2 * torch.pi * b.var))).sum(-1)
+
+    mc = float((log_pdf(q) - log_pdf(p)).mean())
+    assert abs(float(kl_divergence(q, p)) - mc) < 0.02
+    torch.testing.assert_close(kl_to_standard_normal(q), kl_divergence(q, prior(3)))
+
+
+def test_geco_multiplier_rises_when_violated_falls_when_met_and_stays_bounded() -> None:
+    state = GecoState(20.0)
+    for _ in range(50):
+        state = geco_update(state, constraint=30.0, tolerance=75.0, step_size=0.01, lagrange_min=0.01, lagrange_max=100)
+    assert state.lagrange > 20.0
+    high = state.lagrange
+    for _ in range(2000):
+        state = geco_update(state, constraint=-40.0, tolerance=75.0, step_size=0.01, lagrange_min=0.01, lagrange_max=100)
+    assert state.lagrange < high
+    assert state.lagrange == pytest.approx(0.01)
+    for _ in range(5000):
+        state = geco_update(state, constraint=500.0, tolerance=75.0, step_size=0.05, lagrange_min=0.01, lagrange_max=100)
+    assert state.lagrange == pytest.approx(100.0)
+
+
+def test_short_training_lowers_the_loss(small_bank) -> None:
+    bank, _ = small_bank
+    torch.manual_seed(0)
+    model = GenerativeModel(ModelConfig())
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    rng = np.random.default_rng(0)
+    poses = torch.from_numpy(bank.poses)
+    fixed = sample_batch(bank, np.random.default_rng(99), 4, 5, 5)
+
+    def held_loss() -> float:
+        with torch.no_grad():
+            kl, sse = batch_loss(model, bank, poses, *fixed, torch.Generator().manual_seed(0))
+        return float(sse.mean())
+
+    before = held_loss()
+    for _ in range(60):
+        kl, sse = batch_loss(model, bank, poses, *sample_batch(bank, rng, 4, 3, 10))
+        loss = kl.mean() + 20 * sse.mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert held_loss() < 0.5 * before
+
+
+def _tiny_cfg(bank_path, tmp_path, iterations: int) -> TrainConfig:
+    return TrainConfig(
+        iterations=iterations,
+        eval_every=5,
+        batch_scenes=2,
+        threads=1,
+        train_bank=bank_path,
+        dev_bank=bank_path,
+        runs_dir=tmp_path,
+        model=ModelConfig(encoder_channels=(8, 8, 8, 8), decoder_channels=(8, 8, 8, 8)),
+    )
+
+
+def test_training_resumes_to_the_same_state(small_bank, tmp_path, monkeypatch) -> None:
+    _, path = small_bank
+    import aif.train as train_module
+
+    monkeypatch.setattr(train_module, "SPLITS", {"train": range(0), "validation": range(0)})
+    cfg = _tiny_cfg(path, tmp_path, 10)
+    straight = tmp_path / "straight"
+    straight.mkdir()
+    train(cfg, straight, progress=False)
+    interrupted = tmp_path / "interrupted"
+    interrupted.mkdir()
+    train(dataclasses.replace(cfg, iterations=5), interrupted, progress=False)  # "killed" after 5
+    train(cfg, interrupted, progress=False)  # resumes from the iteration-5 checkpoint
+    a, _ = load_model(straight / "model")
+    b, _ = load_model(interrupted / "model")
+    for (name, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items(), strict=True):
+        torch.testing.assert_close(x, y, msg=name)
+
+
+def test_checkpoint_round_trip(tmp_path) -> None:
+    model = GenerativeModel(ModelConfig())
+    save_model(tmp_path / "m", model, SearchConfig())
+    loaded, meta = load_model(tmp_path / "m", expect=SearchConfig())
+    for (k, x), (_, y) in zip(model.state_dict().items(), loaded.state_dict().items(), strict=True):
+        torch.testing.assert_close(x, y, msg=k)
+    assert meta["search_fingerprint"] == SearchConfig().fingerprint()
+
+
+def test_damaged_and_mismatched_checkpoints_are_refused(tmp_path) -> None:
+    model = GenerativeModel(ModelConfig())
+    save_model(tmp_path / "m", model, SearchConfig())
+    with pytest.raises(CheckpointError, match="another task configuration.*fov_rad"):
+        load_model(tmp_path / "m", expect=dataclasses.replace(SearchConfig(), fov_rad=1.4))
+    weights = tmp_path / "m.safetensors"
+    data = bytearray(weights.read_bytes())
+    weights.write_bytes(bytes(data[: len(data) // 2]))
+    with pytest.raises(CheckpointError, match="damaged"):
+        load_model(tmp_path / "m")
+    other = GenerativeModel(ModelConfig(latent_dim=16))
+    save_model(tmp_path / "o", other, SearchConfig())
+    (tmp_path / "o.json").write_text((tmp_path / "m.json").read_text())
+    with pytest.raises(CheckpointError, match="do not match"):
+        load_model(tmp_path / "o")
+    with pytest.raises(CheckpointError, match="no model config"):
+        load_model(tmp_path / "missing")
