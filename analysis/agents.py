@@ -1,0 +1,57 @@
+"""Build any agent of the comparison by name, through the shared ``Policy`` interface."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from envs.config import SearchConfig
+from envs.policy import Policy
+
+AGENTS: tuple[str, ...] = ("aif", "aif-paper", "aif-explore", "ppo", "random", "grid", "heuristic", "oracle")
+"""Every agent name ``python -m analysis.compare --agents`` accepts."""
+
+PAPER_STEPS: dict[str, float] = {"aif-paper": 3.7, "aif": 3.7, "grid": 12.5}
+"""Steps-to-goal the paper reports (Section 4.2): active inference 3.7, grid search 12.5."""
+
+
+def check_agent_names(names: list[str]) -> list[str]:
+    unknown = [n for n in names if n not in AGENTS]
+    if unknown:
+        raise ValueError(f"unknown agent(s) {unknown}; choose from {list(AGENTS)}")
+    return names
+
+
+def build_policy(
+    name: str,
+    env: Any,
+    config: SearchConfig,
+    model_path: Path | None = None,
+    ppo_path: Path | None = None,
+    num_samples: int | None = None,
+) -> Policy:
+    """The named agent, using the shipped checkpoints unless paths are given."""
+    check_agent_names([name])
+    from baselines.search import ColourHeuristic, GridSearch, Oracle, RandomSearch, privileged_goal
+
+    if name == "grid":
+        return GridSearch(config)
+    if name == "random":
+        return RandomSearch(config)
+    if name == "oracle":
+        return Oracle(privileged_goal(env))
+    if name == "heuristic":
+        return ColourHeuristic(config)
+    if name == "ppo":
+        from baselines.ppo import DEFAULT_CHECKPOINT, load_ppo
+
+        return load_ppo(ppo_path or DEFAULT_CHECKPOINT)
+    from aif.agent import ActiveInferenceAgent, AgentConfig
+    from aif.checkpoint import DEFAULT_MODEL, load_model
+
+    model, _ = load_model(model_path or DEFAULT_MODEL, expect=config)
+    mode = {"aif": "centre", "aif-paper": "paper", "aif-explore": "explore"}[name]
+    agent_config = AgentConfig(mode=mode)  # type: ignore[arg-type]
+    if num_samples is not None:
+        agent_config = AgentConfig(mode=mode, num_samples=num_samples)  # type: ignore[arg-type]
+    return ActiveInferenceAgent(model, config, agent_config)

@@ -1,0 +1,203 @@
+"""The main job: every agent on the 30 held-out validation scenes, and the comparison tables.
+
+    python -m analysis.compare                                  # all agents, live ManiSkill task
+    python -m analysis.compare --agents aif grid --backend bank --scene-seeds 10000-10039
+
+Writes into ``--out``:
+  episodes.csv   one row per (agent, scene): steps, success, poses, travel_m, decision_s
+  summary.csv    per agent: mean/median steps, 95% bootstrap CI, success rate, travel, paper figure
+  table.md       the same as Markdown, with a paired Wilcoxon test of each agent against aif
+  steps_ecdf.png distribution of steps-to-goal per agent
+  timing.csv     wall time per agent
+Episodes are saved as they finish (atomic rewrite), so a killed run resumes without
+losing or repeating an episode.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import platform
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import tyro
+from tqdm import tqdm
+
+from analysis.agents import AGENTS, build_policy, check_agent_names
+from analysis.stats import markdown_table, paired_against, summarise
+from envs.config import SearchConfig
+from envs.io import atomic_write, atomic_write_text
+from envs.policy import run_episode
+from envs.splits import parse_seeds, refuse_split, target_for
+
+EPISODE_COLUMNS = ["agent", "scene_seed", "target", "steps", "success", "poses", "travel_m", "decision_s", "goal_index"]
+
+
+@dataclass
+class CompareArgs:
+    """Run agents on held-out scenes and tabulate steps-to-goal."""
+
+    out: Path = Path("results/validation")
+    """Output folder (episodes.csv, summary.csv, table.md, figures)."""
+    scene_seeds: str = "validation"
+    """Scenes: a split name (validation, dev), a range 'a-b' or a list 'a,b,c'; never train."""
+    agents: list[str] = field(default_factory=lambda: list(AGENTS))
+    """Agents to run, by name."""
+    backend: str = "live"
+    """live: ManiSkill rendering; bank: a pre-rendered view bank (--bank)."""
+    bank: Path | None = None
+    """View bank for --backend bank (default data/banks/<split>.npz, rendered if missing)."""
+    policy_seed: int = 0
+    """Seed of the agents' own randomness (episode i uses policy_seed + i)."""
+    model: Path | None = None
+    """Generative model checkpoint stem (default: the shipped aif/checkpoints/gqn_default)."""
+    ppo: Path | None = None
+    """PPO checkpoint zip (default: the shipped baselines/checkpoints/ppo_default.zip)."""
+    num_samples: int | None = None
+    """Override the active-inference agents' belief samples per candidate."""
+    figures: bool = True
+    """Also write the ECDF figure."""
+    search: SearchConfig = field(default_factory=SearchConfig)
+    """Task configuration."""
+
+
+def load_episodes(path: Path) -> pd.DataFrame:
+    if not path.exists():
+        return pd.DataFrame(columns=EPISODE_COLUMNS)
+    try:
+        df = pd.read_csv(path)
+    except Exception as exc:
+        raise ValueError(f"{path} is damaged ({exc}); move it away to start afresh") from exc
+    missing = set(EPISODE_COLUMNS) - set(df.columns)
+    if missing:
+        raise ValueError(f"{path} lacks columns {sorted(missing)}; move it away to start afresh")
+    return df
+
+
+def save_episodes(path: Path, df: pd.DataFrame) -> None:
+    atomic_write(path, lambda p: df.to_csv(p, index=False))
+
+
+def make_env(args: CompareArgs, seeds: list[int]) -> Any:
+    if args.backend == "live":
+        import gymnasium as gym
+
+        import envs  # noqa: F401
+
+        return gym.make("PandaActiveSearch-v1", search_config=args.search)
+    if args.backend != "bank":
+        raise ValueError(f"--backend must be live or bank, got {args.backend!r}")
+    from envs.view_bank import ViewBank, ViewBankSearchEnv, render_bank
+
+    path = args.bank or Path("data/banks") / f"{args.scene_seeds}.npz"
+    if path.exists():
+        bank = ViewBank.load(path, expect=args.search)
+        absent = sorted(set(seeds) - set(bank.seeds.tolist()))
+        if absent:
+            raise ValueError(f"view bank {path} lacks scene seeds {absent[:5]}; render one with those seeds")
+    else:
+        bank = render_bank(seeds, args.search, path)
+    return ViewBankSearchEnv(bank)
+
+
+def plot_ecdf(episodes: pd.DataFrame, path: Path, caption: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    for agent in [a for a in AGENTS if a in set(episodes["agent"])]:
+        steps = np.sort(episodes[episodes["agent"] == agent]["steps"].to_numpy())
+        ax.step(steps, np.arange(1, len(steps) + 1) / len(steps), where="post", label=f"{agent} (mean {steps.mean():.2f})")
+    ax.set_xscale("log")
+    ax.set_xlabel("steps to goal (log scale; failures at the step limit)")
+    ax.set_ylabel("fraction of scenes")
+    ax.set_title(caption, fontsize=8)
+    ax.legend(fontsize=7, loc="lower right")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    atomic_write(path, lambda p: fig.savefig(p, format="png", dpi=110))
+    plt.close(fig)
+
+
+def compare(args: CompareArgs) -> tuple[pd.DataFrame, str]:
+    """Run the comparison; returns the summary DataFrame and the Markdown table."""
+    check_agent_names(args.agents)
+    seeds = parse_seeds(args.scene_seeds)
+    refuse_split(seeds, "train", "evaluation")
+    args.out.mkdir(parents=True, exist_ok=True)
+    env = make_env(args, seeds)
+    episodes_path = args.out / "episodes.csv"
+    episodes = load_episodes(episodes_path)
+    done = set(zip(episodes["agent"], episodes["scene_seed"].astype(int), strict=True))
+    todo = [(a, s) for a in args.agents for s in seeds if (a, s) not in done]
+    timing: dict[str, float] = {}
+    policies: dict[str, Any] = {}
+    bar = tqdm(total=len(todo), desc="episodes", unit="ep", mininterval=2.0)
+    for agent in args.agents:
+        for i, seed in enumerate(seeds):
+            if (agent, seed) in done:
+                continue
+            if agent not in policies:
+                policies[agent] = build_policy(agent, env, args.search, args.model, args.ppo, args.num_samples)
+            t0 = time.perf_counter()
+            result = run_episode(env, policies[agent], seed, target=target_for(seed), policy_seed=args.policy_seed + i)
+            timing[agent] = timing.get(agent, 0.0) + time.perf_counter() - t0
+            row = dict(
+                agent=agent,
+                scene_seed=seed,
+                target=result.target,
+                steps=result.steps,
+                success=result.success,
+                poses=" ".join(map(str, result.poses)),
+                travel_m=round(result.travel_m, 6),
+                decision_s=round(result.decision_s, 6),
+                goal_index=result.goal_index,
+            )
+            episodes = pd.concat([episodes, pd.DataFrame([row])], ignore_index=True)
+            save_episodes(episodes_path, episodes)
+            bar.update(1)
+            bar.set_postfix(agent=agent)
+    bar.close()
+    episodes = episodes[episodes["agent"].isin(args.agents) & episodes["scene_seed"].astype(int).isin(seeds)]
+    summary = summarise(episodes)
+    paired = paired_against(episodes, "aif")
+    caption = (
+        f"Steps-to-goal on {len(seeds)} scenes ({args.scene_seeds}), each with its fixed target colour; "
+        f"{args.backend} backend; episodes truncate at {args.search.max_steps} steps and failures count "
+        f"as {args.search.max_steps}. 95% CI: percentile bootstrap of the mean (10,000 resamples, seed 0). "
+        "Paired test: Wilcoxon signed-rank on per-scene steps against aif. 'paper' is the figure the paper "
+        "reports (its aif = our aif-paper; it has no centred-likelihood variant). "
+        f"Measured {time.strftime('%Y-%m-%d')} on {platform.machine()} with {__import__('os').cpu_count()} CPU cores."
+    )
+    table = markdown_table(summary, paired, caption)
+    atomic_write(args.out / "summary.csv", lambda p: summary.to_csv(p, index=False))
+    atomic_write_text(args.out / "table.md", table)
+    if timing:
+        timing_df = pd.DataFrame([dict(agent=a, wall_s=round(t, 2)) for a, t in timing.items()])
+        atomic_write(args.out / "timing.csv", lambda p: timing_df.to_csv(p, index=False))
+    atomic_write_text(args.out / "args.json", json.dumps(dataclasses.asdict(args), default=str, indent=2) + "\n")
+    atomic_write_text(args.out / "command.txt", " ".join([sys.executable, "-m", "analysis.compare", *sys.argv[1:]]) + "\n")
+    if args.figures:
+        plot_ecdf(episodes, args.out / "steps_ecdf.png", f"{args.scene_seeds} scenes, {args.backend} backend")
+    env.close()
+    return summary, table
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = tyro.cli(CompareArgs, args=argv)
+    t0 = time.perf_counter()
+    _, table = compare(args)
+    print(table)
+    print(f"total wall time {time.perf_counter() - t0:.1f} s; results in {args.out}", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()
