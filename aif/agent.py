@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Literal, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 import torch
@@ -74,7 +74,9 @@ class DecisionTerms(NamedTuple):
 class ActiveInferenceAgent:
     """Policy that minimises expected free energy over the grid poses."""
 
-    def __init__(self, model: GenerativeModel, search_config: SearchConfig, config: AgentConfig | None = None) -> None:
+    def __init__(
+        self, model: GenerativeModel, search_config: SearchConfig, config: AgentConfig | None = None
+    ) -> None:
         self.model = model.eval()
         self.config = config or AgentConfig()
         self.search_config = search_config
@@ -82,7 +84,9 @@ class ActiveInferenceAgent:
             raise ValueError(
                 f"model works at {model.config.image_size} px but the task renders {search_config.image_size} px"
             )
-        self.name = {"explore": "aif-explore", "paper": "aif-paper", "centre": "aif"}[self.config.mode]
+        self.name = {"explore": "aif-explore", "paper": "aif-paper", "centre": "aif"}[
+            self.config.mode
+        ]
         self.viewpoints = torch.from_numpy(camera_poses(search_config))
         self.num_poses = search_config.num_poses
         scale = search_config.image_size / 64
@@ -93,15 +97,21 @@ class ActiveInferenceAgent:
         self.generator = torch.Generator().manual_seed(0)
         self.last: DecisionTerms | None = None
 
-    def with_config(self, **changes: object) -> ActiveInferenceAgent:
-        return ActiveInferenceAgent(self.model, self.search_config, dataclasses.replace(self.config, **changes))  # type: ignore[arg-type]
+    def with_config(self, **changes: Any) -> ActiveInferenceAgent:
+        """A copy of this agent with some configuration fields changed."""
+        config = dataclasses.replace(self.config, **changes)
+        return ActiveInferenceAgent(self.model, self.search_config, config)
 
     def reset(self, target: int, preferred: np.ndarray, seed: int = 0) -> None:
         if not 0 <= int(target) < len(COLOURS):
-            raise ValueError(f"unknown target colour index {target}; expected 0..{len(COLOURS) - 1}")
+            raise ValueError(
+                f"unknown target colour index {target}; expected 0..{len(COLOURS) - 1}"
+            )
         size = self.search_config.image_size
         if preferred.shape != (size, size, 3) or preferred.dtype != np.uint8:
-            raise ValueError(f"preferred observation must be uint8 ({size}, {size}, 3), got {preferred.dtype} {preferred.shape}")
+            raise ValueError(
+                f"preferred observation must be uint8 ({size}, {size}, 3), got {preferred.dtype} {preferred.shape}"
+            )
         self.belief = prior(self.model.config.latent_dim)
         self.visited = []
         self.preferred = images_to_tensor(torch.from_numpy(preferred))
@@ -111,7 +121,9 @@ class ActiveInferenceAgent:
     @torch.inference_mode()
     def observe(self, image: np.ndarray, pose_index: int) -> None:
         """Fuse one real observation into the belief."""
-        mu, var = self.model.encoder(images_to_tensor(torch.from_numpy(image))[None], self.viewpoints[pose_index][None])
+        mu, var = self.model.encoder(
+            images_to_tensor(torch.from_numpy(image))[None], self.viewpoints[pose_index][None]
+        )
         self.belief = fuse(self.belief, mu[0], var[0])
         self.visited.append(int(pose_index))
 
@@ -131,10 +143,18 @@ class ActiveInferenceAgent:
         if cfg.mode == "explore":
             instrumental = torch.zeros(n)
         elif cfg.mode == "paper":
-            instrumental = log_likelihood_uniform(imagined, self.preferred, cfg.pixel_var).view(n, k).mean(1)
+            instrumental = (
+                log_likelihood_uniform(imagined, self.preferred, cfg.pixel_var).view(n, k).mean(1)
+            )
         else:
-            instrumental = log_likelihood_centred(imagined, self.preferred, self.window, cfg.pixel_var).view(n, k).mean(1)
-        g = expected_free_energy(epistemic, instrumental, cfg.epistemic_weight, cfg.instrumental_weight)
+            instrumental = (
+                log_likelihood_centred(imagined, self.preferred, self.window, cfg.pixel_var)
+                .view(n, k)
+                .mean(1)
+            )
+        g = expected_free_energy(
+            epistemic, instrumental, cfg.epistemic_weight, cfg.instrumental_weight
+        )
         if cfg.no_revisit and len(set(self.visited)) < n:
             g[self.visited] = float("inf")
         action = int(torch.argmin(g))

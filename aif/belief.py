@@ -20,7 +20,9 @@ class Belief(NamedTuple):
     var: torch.Tensor
 
 
-def prior(latent_dim: int, batch_shape: tuple[int, ...] = (), device: str | torch.device = "cpu") -> Belief:
+def prior(
+    latent_dim: int, batch_shape: tuple[int, ...] = (), device: str | torch.device = "cpu"
+) -> Belief:
     """The prior ``P(s) = N(0, I)``: the belief before any observation."""
     shape = (*batch_shape, latent_dim)
     return Belief(torch.zeros(shape, device=device), torch.ones(shape, device=device))
@@ -40,7 +42,9 @@ def fuse(belief: Belief, obs_mu: torch.Tensor, obs_var: torch.Tensor) -> Belief:
     return Belief(mu, 1.0 / new_prec)
 
 
-def fuse_many(obs_mu: torch.Tensor, obs_var: torch.Tensor, mask: torch.Tensor | None = None) -> Belief:
+def fuse_many(
+    obs_mu: torch.Tensor, obs_var: torch.Tensor, mask: torch.Tensor | None = None
+) -> Belief:
     """Belief after fusing K observations into the prior in closed form.
 
     ``obs_mu``, ``obs_var``: (B, K, D); ``mask`` (B, K) selects the observations
@@ -68,7 +72,9 @@ def kl_to_standard_normal(q: Belief) -> torch.Tensor:
     return 0.5 * (q.var + q.mu**2 - 1.0 - torch.log(q.var)).sum(dim=-1)
 
 
-def sample(belief: Belief, num_samples: int, generator: torch.Generator | None = None) -> torch.Tensor:
+def sample(
+    belief: Belief, num_samples: int, generator: torch.Generator | None = None
+) -> torch.Tensor:
     """(num_samples, ..., D) reparameterised samples ``mu + sigma * eps``."""
     eps = torch.randn((num_samples, *belief.mu.shape), generator=generator, device=belief.mu.device)
     return belief.mu + belief.var.sqrt() * eps

@@ -37,7 +37,9 @@ def load_tensors(path: Path) -> dict[str, torch.Tensor]:
     try:
         return load_file(str(path))
     except Exception as exc:
-        raise CheckpointError(f"checkpoint {path} is damaged or not a safetensors file: {exc}") from exc
+        raise CheckpointError(
+            f"checkpoint {path} is damaged or not a safetensors file: {exc}"
+        ) from exc
 
 
 def save_model(
@@ -78,11 +80,14 @@ def load_model(
     except json.JSONDecodeError as exc:
         raise CheckpointError(f"model config {meta_path} is damaged: {exc}") from exc
     if meta.get("format") != CHECKPOINT_FORMAT:
-        raise CheckpointError(f"{meta_path} has checkpoint format {meta.get('format')}, expected {CHECKPOINT_FORMAT}")
+        raise CheckpointError(
+            f"{meta_path} has checkpoint format {meta.get('format')}, expected {CHECKPOINT_FORMAT}"
+        )
     trained_for = SearchConfig.from_dict(meta["search_config"])
     if expect is not None and trained_for != expect:
         raise CheckpointError(
-            f"model {stem} was trained for another task configuration: " + "; ".join(expect.differences(trained_for))
+            f"model {stem} was trained for another task configuration: "
+            + "; ".join(expect.differences(trained_for))
         )
     model = GenerativeModel(ModelConfig.from_dict(meta["model_config"]))
     tensors = load_tensors(stem.with_suffix(".safetensors"))

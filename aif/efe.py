@@ -21,7 +21,9 @@ def clamp_variance(belief: Belief, min_var: float) -> Belief:
     return Belief(belief.mu, belief.var.clamp(min=min_var))
 
 
-def epistemic_value(belief: Belief, obs_mu: torch.Tensor, obs_var: torch.Tensor, min_var: float) -> torch.Tensor:
+def epistemic_value(
+    belief: Belief, obs_mu: torch.Tensor, obs_var: torch.Tensor, min_var: float
+) -> torch.Tensor:
     """``D_KL[Q(s | o, pi) || Q(s | pi)]`` per imagined observation (nats, >= 0).
 
     ``belief``: the current belief, (D,) or broadcastable; ``obs_mu``, ``obs_var``:
@@ -34,7 +36,9 @@ def epistemic_value(belief: Belief, obs_mu: torch.Tensor, obs_var: torch.Tensor,
     return kl_divergence(after, Belief(mu_b, var_b))
 
 
-def log_likelihood_uniform(imagined: torch.Tensor, preferred: torch.Tensor, pixel_var: float = 1.0) -> torch.Tensor:
+def log_likelihood_uniform(
+    imagined: torch.Tensor, preferred: torch.Tensor, pixel_var: float = 1.0
+) -> torch.Tensor:
     """The paper's ``log P(o)``: every pixel an independent Gaussian of variance ``pixel_var``.
 
     ``-0.5 * sum((o - o_pref)^2) / pixel_var`` over (3, H, W), dropping the constant
@@ -64,7 +68,10 @@ def log_likelihood_centred(
 
 
 def expected_free_energy(
-    epistemic: torch.Tensor, instrumental: torch.Tensor, epistemic_weight: float = 1.0, instrumental_weight: float = 1.0
+    epistemic: torch.Tensor,
+    instrumental: torch.Tensor,
+    epistemic_weight: float = 1.0,
+    instrumental_weight: float = 1.0,
 ) -> torch.Tensor:
     """``G = -w_e * epistemic - w_i * instrumental``: lower is better."""
     return -epistemic_weight * epistemic - instrumental_weight * instrumental

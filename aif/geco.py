@@ -30,6 +30,10 @@ def geco_update(
     ma_decay: float = 0.99,
 ) -> GecoState:
     """One GECO step; ``constraint`` = this batch's ``SSE - tolerance``."""
-    ma = constraint if state.constraint_ma is None else ma_decay * state.constraint_ma + (1 - ma_decay) * constraint
+    ma = (
+        constraint
+        if state.constraint_ma is None
+        else ma_decay * state.constraint_ma + (1 - ma_decay) * constraint
+    )
     lagrange = state.lagrange * math.exp(step_size * ma / tolerance)
     return GecoState(min(max(lagrange, lagrange_min), lagrange_max), ma)

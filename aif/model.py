@@ -6,7 +6,9 @@
 * Decoder ``P(o | s, v)``: [latent sample, query viewpoint] to the mean of a
   pixel-wise Gaussian image; four "convolutional cubes" (upsample, two
   convolutions) each followed by a FiLM layer conditioned on that vector, from
-  2 x 2 to 32 x 32, and a sub-pixel convolution to the full 64 x 64.
+  2 x 2 to 32 x 32, and a sub-pixel convolution to the full 64 x 64. Each cube
+  also sees pixel-coordinate channels (CoordConv), without which the decoder
+  could not learn where to draw a cube.
 
 The decoder is kept narrow at high resolution because the agent decodes every
 candidate pose for every belief sample at each decision.
@@ -18,6 +20,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 import torch
 from torch import nn
 from torch.nn import functional as F
@@ -39,6 +42,11 @@ class ModelConfig:
     """Channels of the four decoder cubes (coarse to fine)."""
     min_var: float = 1e-4
     """Floor of each observation's latent variance, for numerical safety."""
+    viewpoint_center: tuple[float, ...] = (0.0,) * VIEWPOINT_DIM
+    """Subtracted from the 7-D viewpoint before the network sees it."""
+    viewpoint_scale: tuple[float, ...] = (1.0,) * VIEWPOINT_DIM
+    """Divides the centred viewpoint: the grid spans only +-0.2 m, which FiLM layers
+    fed raw metres learn from slowly; scaled to about +-1 they learn it quickly."""
 
     def __post_init__(self) -> None:
         if self.image_size % 16:
@@ -49,7 +57,36 @@ class ModelConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> ModelConfig:
-        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
+        fixed: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+        return cls(**fixed)
+
+
+def viewpoint_normalisation(poses: np.ndarray) -> dict[str, Any]:
+    """Centre and scale of the task's grid viewpoints (constant dimensions keep scale 1)."""
+    center = poses.mean(axis=0)
+    spread = np.abs(poses - center).max(axis=0)
+    scale = np.where(spread > 1e-6, spread, 1.0)
+    return dict(
+        viewpoint_center=tuple(float(x) for x in center),
+        viewpoint_scale=tuple(float(x) for x in scale),
+    )
+
+
+class ViewpointNorm(nn.Module):
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        self.register_buffer(
+            "center", torch.tensor(config.viewpoint_center, dtype=torch.float32), persistent=False
+        )
+        self.register_buffer(
+            "scale", torch.tensor(config.viewpoint_scale, dtype=torch.float32), persistent=False
+        )
+
+    center: torch.Tensor
+    scale: torch.Tensor
+
+    def forward(self, viewpoint: torch.Tensor) -> torch.Tensor:
+        return (viewpoint - self.center) / self.scale
 
 
 class FiLM(nn.Module):
@@ -79,8 +116,12 @@ class Encoder(nn.Module):
         side = config.image_size // 16
         self.head = nn.Linear(config.encoder_channels[-1] * side * side, 2 * config.latent_dim)
         self.min_var = config.min_var
+        self.norm = ViewpointNorm(config)
 
-    def forward(self, image: torch.Tensor, viewpoint: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(
+        self, image: torch.Tensor, viewpoint: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        viewpoint = self.norm(viewpoint)
         x = image
         for conv, film in zip(self.convs, self.films, strict=True):
             x = F.leaky_relu(film(conv(x), viewpoint), 0.2)
@@ -94,6 +135,14 @@ def upsample2x(x: torch.Tensor) -> torch.Tensor:
     return x[:, :, :, None, :, None].expand(b, c, h, 2, w, 2).reshape(b, c, 2 * h, 2 * w)
 
 
+def coordinate_channels(x: torch.Tensor) -> torch.Tensor:
+    """(B, 2, H, W) pixel coordinates in [-1, 1] matching ``x``."""
+    b, _, h, w = x.shape
+    ys = torch.linspace(-1, 1, h, device=x.device).view(1, 1, h, 1).expand(b, 1, h, w)
+    xs = torch.linspace(-1, 1, w, device=x.device).view(1, 1, 1, w).expand(b, 1, h, w)
+    return torch.cat([ys, xs], dim=1)
+
+
 class Decoder(nn.Module):
     """(latent sample, query viewpoint) -> mean image in [0, 1]."""
 
@@ -104,18 +153,26 @@ class Decoder(nn.Module):
         first = config.decoder_channels[0]
         self.stem = nn.Linear(cond, first * self.side * self.side)
         chans = (first, *config.decoder_channels)
-        self.conv_a = nn.ModuleList(nn.Conv2d(chans[i], chans[i + 1], 3, padding=1) for i in range(4))
-        self.conv_b = nn.ModuleList(nn.Conv2d(chans[i + 1], chans[i + 1], 3, padding=1) for i in range(4))
+        # +2 input channels: pixel coordinates (CoordConv). Upsampled from 2 x 2, features are
+        # constant inside each block, and plain convolutions cannot place a small cube anywhere.
+        self.conv_a = nn.ModuleList(
+            nn.Conv2d(chans[i] + 2, chans[i + 1], 3, padding=1) for i in range(4)
+        )
+        self.conv_b = nn.ModuleList(
+            nn.Conv2d(chans[i + 1], chans[i + 1], 3, padding=1) for i in range(4)
+        )
         self.films = nn.ModuleList(FiLM(cond, c) for c in config.decoder_channels)
         # Sub-pixel output (ESPCN): 12 channels at half resolution, shuffled to 3 at full.
         # Convolutions at 64 x 64 with few channels cost 3x more on CPU than all the rest.
         self.out = nn.Conv2d(config.decoder_channels[-1], 12, 3, padding=1)
+        self.norm = ViewpointNorm(config)
 
     def forward(self, latent: torch.Tensor, viewpoint: torch.Tensor) -> torch.Tensor:
-        cond = torch.cat([latent, viewpoint], dim=-1)
+        cond = torch.cat([latent, self.norm(viewpoint)], dim=-1)
         x = F.leaky_relu(self.stem(cond), 0.2).view(len(cond), -1, self.side, self.side)
         for conv_a, conv_b, film in zip(self.conv_a, self.conv_b, self.films, strict=True):
-            x = F.leaky_relu(conv_a(upsample2x(x)), 0.2)
+            x = upsample2x(x)
+            x = F.leaky_relu(conv_a(torch.cat([x, coordinate_channels(x)], dim=1)), 0.2)
             x = F.leaky_relu(film(conv_b(x), cond), 0.2)
         return torch.sigmoid(F.pixel_shuffle(self.out(x), 2))
 

@@ -42,14 +42,14 @@ from tqdm import tqdm
 from aif.belief import Belief, fuse_many, kl_to_standard_normal
 from aif.checkpoint import load_tensors, save_model, save_tensors
 from aif.geco import GecoState, geco_update
-from aif.model import GenerativeModel, ModelConfig, images_to_tensor
+from aif.model import GenerativeModel, ModelConfig, images_to_tensor, viewpoint_normalisation
 from envs.active_search import ENV_ID
 from envs.io import atomic_write_json, atomic_write_text
 from envs.splits import SPLITS
 from envs.view_bank import ViewBank
 
 PAPER_TOLERANCE_SSE_64 = 75.0
-DEFAULT_TOLERANCE_SSE_64 = 35.0
+DEFAULT_TOLERANCE_SSE_64 = 75.0
 
 
 @dataclass
@@ -66,10 +66,10 @@ class TrainConfig:
     """Fewest context observations per scene (paper: 3)."""
     max_context: int = 10
     """Most context observations per scene (paper: 10)."""
-    learning_rate: float = 1e-4
-    """Adam learning rate (paper: 1e-4)."""
+    learning_rate: float = 1e-3
+    """Adam learning rate (paper: 1e-4, which learns too slowly for a 30-minute CPU budget)."""
     tolerance_per_value: float = DEFAULT_TOLERANCE_SSE_64 / (64 * 64 * 3)
-    """GECO tolerance per pixel value; x H x W x 3 = 35 at 64 x 64 (paper: 75, see module doc)."""
+    """GECO tolerance per pixel value; x H x W x 3 = 75 at 64 x 64 (paper: 75, see module doc)."""
     lagrange_init: float = 20.0
     """Initial Lagrange multiplier (paper: 20)."""
     lagrange_max: float = 100.0
@@ -92,8 +92,12 @@ class TrainConfig:
     """Where run folders are created."""
     model: ModelConfig = field(default_factory=ModelConfig)
     """Architecture."""
+    normalise_viewpoints: bool = True
+    """Centre and scale viewpoints to about +-1 from the train grid (off: raw metres, as the paper)."""
     resume: Path | None = None
     """Run folder to resume from (its config is used; other flags are ignored)."""
+    stop_at: int | None = None
+    """With --resume: end at this iteration instead of the saved budget (e.g. to stop early)."""
     export: Path | None = None
     """Also write the final model to this stem (e.g. aif/checkpoints/gqn_default)."""
 
@@ -104,7 +108,10 @@ def tolerance_sse(cfg: TrainConfig) -> float:
 
 
 def encode_context(
-    model: GenerativeModel, images: torch.Tensor, viewpoints: torch.Tensor, mask: torch.Tensor | None = None
+    model: GenerativeModel,
+    images: torch.Tensor,
+    viewpoints: torch.Tensor,
+    mask: torch.Tensor | None = None,
 ) -> Belief:
     """Scene beliefs from (B, K, H, W, 3) uint8 images and (B, K, 7) viewpoints."""
     b, k = images.shape[:2]
@@ -225,10 +232,16 @@ def train(cfg: TrainConfig, run_dir: Path, progress: bool = True) -> dict[str, A
         raise ValueError("train and dev view banks were rendered with different configurations")
     bad = [s for s in dev_bank.seeds.tolist() if s in SPLITS["validation"] or s in SPLITS["train"]]
     if bad:
-        raise ValueError(f"dev bank holds train/validation scene seeds {bad[:5]}: refusing to validate on them")
+        raise ValueError(
+            f"dev bank holds train/validation scene seeds {bad[:5]}: refusing to validate on them"
+        )
     if train_bank.config.image_size != cfg.model.image_size:
         raise ValueError(
             f"model image_size {cfg.model.image_size} != view bank image_size {train_bank.config.image_size}"
+        )
+    if cfg.normalise_viewpoints:
+        cfg = dataclasses.replace(
+            cfg, model=dataclasses.replace(cfg.model, **viewpoint_normalisation(train_bank.poses))
         )
     torch.manual_seed(cfg.seed)
     model = GenerativeModel(cfg.model)
@@ -246,13 +259,30 @@ def train(cfg: TrainConfig, run_dir: Path, progress: bool = True) -> dict[str, A
         noise.set_state(tensors["rng.noise"])
         rng.bit_generator.state = state["numpy_rng"]
         geco = GecoState(state["lagrange"], state["constraint_ma"])
-        start_iter, elapsed, time_to_tol = state["iteration"], state["elapsed_s"], state["time_to_tolerance_s"]
+        start_iter, elapsed, time_to_tol = (
+            state["iteration"],
+            state["elapsed_s"],
+            state["time_to_tolerance_s"],
+        )
         print(f"resuming {run_dir} from iteration {start_iter}", file=sys.stderr)
     from torch.utils.tensorboard import SummaryWriter
 
     writer = SummaryWriter(str(run_dir / "tensorboard"), purge_step=start_iter)
     log_path = run_dir / "train_log.csv"
-    fields = ["iteration", "elapsed_s", "loss", "kl", "sse", "lagrange", "constraint_ma", "dev_sse", "dev_sse_k3", "dev_sse_k10", "dev_latent_var_k3", "dev_latent_var_k10"]
+    fields = [
+        "iteration",
+        "elapsed_s",
+        "loss",
+        "kl",
+        "sse",
+        "lagrange",
+        "constraint_ma",
+        "dev_sse",
+        "dev_sse_k3",
+        "dev_sse_k10",
+        "dev_latent_var_k3",
+        "dev_latent_var_k10",
+    ]
     if start_iter == 0 or not log_path.exists():
         with open(log_path, "w", newline="") as fh:
             csv.writer(fh).writerow(fields)
@@ -266,21 +296,41 @@ def train(cfg: TrainConfig, run_dir: Path, progress: bool = True) -> dict[str, A
     poses = torch.from_numpy(train_bank.poses)
     tol = tolerance_sse(cfg)
     dev: dict[str, float] = {}
-    bar = tqdm(range(start_iter, cfg.iterations), initial=start_iter, total=cfg.iterations, disable=not progress, desc="gqn")
+    bar = tqdm(
+        range(start_iter, cfg.iterations),
+        initial=start_iter,
+        total=cfg.iterations,
+        disable=not progress,
+        desc="gqn",
+    )
     t0 = time.perf_counter() - elapsed
     model.train()
     for it in bar:
-        scenes, context, query = sample_batch(train_bank, rng, cfg.batch_scenes, cfg.min_context, cfg.max_context)
+        scenes, context, query = sample_batch(
+            train_bank, rng, cfg.batch_scenes, cfg.min_context, cfg.max_context
+        )
         kl, sse = batch_loss(model, train_bank, poses, scenes, context, query, noise)
         constraint = sse.mean() - tol
         loss = kl.mean() + geco.lagrange * constraint
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
-        geco = geco_update(geco, constraint.item(), tol, cfg.geco_step, cfg.lagrange_min, cfg.lagrange_max, cfg.geco_ma_decay)
+        geco = geco_update(
+            geco,
+            constraint.item(),
+            tol,
+            cfg.geco_step,
+            cfg.lagrange_min,
+            cfg.lagrange_max,
+            cfg.geco_ma_decay,
+        )
         step = it + 1
         if step % 50 == 0:
-            bar.set_postfix(sse=f"{float(sse.mean()):.1f}", kl=f"{float(kl.mean()):.1f}", lam=f"{geco.lagrange:.2f}")
+            bar.set_postfix(
+                sse=f"{float(sse.mean()):.1f}",
+                kl=f"{float(kl.mean()):.1f}",
+                lam=f"{geco.lagrange:.2f}",
+            )
             writer.add_scalar("train/sse", float(sse.mean()), step)
             writer.add_scalar("train/kl", float(kl.mean()), step)
             writer.add_scalar("train/lagrange", geco.lagrange, step)
@@ -291,7 +341,16 @@ def train(cfg: TrainConfig, run_dir: Path, progress: bool = True) -> dict[str, A
                 time_to_tol = elapsed
             for k, v in dev.items():
                 writer.add_scalar(f"dev/{k}", v, step)
-            row = dict(iteration=step, elapsed_s=round(elapsed, 2), loss=float(loss), kl=float(kl.mean()), sse=float(sse.mean()), lagrange=geco.lagrange, constraint_ma=geco.constraint_ma, **dev)
+            row = dict(
+                iteration=step,
+                elapsed_s=round(elapsed, 2),
+                loss=float(loss),
+                kl=float(kl.mean()),
+                sse=float(sse.mean()),
+                lagrange=geco.lagrange,
+                constraint_ma=geco.constraint_ma,
+                **dev,
+            )
             with open(log_path, "a", newline="") as fh:
                 csv.DictWriter(fh, fields).writerow(row)
             tensors = {f"model.{k}": v for k, v in model.state_dict().items()}
@@ -300,37 +359,64 @@ def train(cfg: TrainConfig, run_dir: Path, progress: bool = True) -> dict[str, A
             save_tensors(ckpt.with_suffix(".safetensors"), tensors)
             atomic_write_json(
                 ckpt.with_suffix(".json"),
-                dict(iteration=step, elapsed_s=elapsed, lagrange=geco.lagrange, constraint_ma=geco.constraint_ma, numpy_rng=rng.bit_generator.state, time_to_tolerance_s=time_to_tol),
+                dict(
+                    iteration=step,
+                    elapsed_s=elapsed,
+                    lagrange=geco.lagrange,
+                    constraint_ma=geco.constraint_ma,
+                    numpy_rng=rng.bit_generator.state,
+                    time_to_tolerance_s=time_to_tol,
+                ),
             )
     writer.close()
     elapsed = time.perf_counter() - t0
     metrics = dict(
         iterations=cfg.iterations,
         train_time_s=round(elapsed, 1),
-        iterations_per_s=round((cfg.iterations - start_iter) / max(elapsed - (0 if start_iter == 0 else 0), 1e-9), 2),
+        iterations_per_s=round(
+            (cfg.iterations - start_iter) / max(elapsed - (0 if start_iter == 0 else 0), 1e-9), 2
+        ),
         tolerance_sse=tol,
         time_to_tolerance_s=time_to_tol,
         final_lagrange=geco.lagrange,
         **dev,
     )
-    save_model(run_dir / "model", model, train_bank.config, dict(train_config=_config_to_json(cfg), metrics=metrics))
+    save_model(
+        run_dir / "model",
+        model,
+        train_bank.config,
+        dict(train_config=_config_to_json(cfg), metrics=metrics),
+    )
     atomic_write_json(run_dir / "metrics.json", metrics)
     if cfg.export is not None:
-        save_model(cfg.export, model, train_bank.config, dict(train_config=_config_to_json(cfg), metrics=metrics))
+        save_model(
+            cfg.export,
+            model,
+            train_bank.config,
+            dict(train_config=_config_to_json(cfg), metrics=metrics),
+        )
     return metrics
 
 
 def main(argv: list[str] | None = None) -> None:
-    cfg = tyro.cli(TrainConfig, args=argv)
-    if cfg.resume is not None:
-        run_dir = cfg.resume
+    cli = tyro.cli(TrainConfig, args=argv)
+    if cli.resume is not None:
+        run_dir = cli.resume
+        if not (run_dir / "config.json").exists():
+            raise FileNotFoundError(f"{run_dir} is not a run folder (no config.json)")
         saved = _config_from_json(json.loads((run_dir / "config.json").read_text()))
-        cfg = dataclasses.replace(saved, resume=run_dir)
+        cfg = dataclasses.replace(
+            saved, resume=run_dir, export=cli.export, iterations=cli.stop_at or saved.iterations
+        )
     else:
+        cfg = cli
         run_dir = cfg.runs_dir / f"{ENV_ID}__gqn__{cfg.seed}__{int(time.time())}"
         run_dir.mkdir(parents=True, exist_ok=False)
         atomic_write_json(run_dir / "config.json", _config_to_json(cfg))
-        atomic_write_text(run_dir / "command.txt", shlex.join([sys.executable, "-m", "aif.train", *(argv or sys.argv[1:])]) + "\n")
+        command = shlex.join(
+            [sys.executable, "-m", "aif.train", *(argv if argv is not None else sys.argv[1:])]
+        )
+        atomic_write_text(run_dir / "command.txt", command + "\n")
     metrics = train(cfg, run_dir)
     print(json.dumps(metrics, indent=2))
     print(f"run folder: {run_dir}", file=sys.stderr)

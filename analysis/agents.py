@@ -8,7 +8,16 @@ from typing import Any
 from envs.config import SearchConfig
 from envs.policy import Policy
 
-AGENTS: tuple[str, ...] = ("aif", "aif-paper", "aif-explore", "ppo", "random", "grid", "heuristic", "oracle")
+AGENTS: tuple[str, ...] = (
+    "aif",
+    "aif-paper",
+    "aif-explore",
+    "ppo",
+    "random",
+    "grid",
+    "heuristic",
+    "oracle",
+)
 """Every agent name ``python -m analysis.compare --agents`` accepts."""
 
 PAPER_STEPS: dict[str, float] = {"aif-paper": 3.7, "aif": 3.7, "grid": 12.5}

@@ -36,7 +36,17 @@ from envs.io import atomic_write, atomic_write_text
 from envs.policy import run_episode
 from envs.splits import parse_seeds, refuse_split, target_for
 
-EPISODE_COLUMNS = ["agent", "scene_seed", "target", "steps", "success", "poses", "travel_m", "decision_s", "goal_index"]
+EPISODE_COLUMNS = [
+    "agent",
+    "scene_seed",
+    "target",
+    "steps",
+    "success",
+    "poses",
+    "travel_m",
+    "decision_s",
+    "goal_index",
+]
 
 
 @dataclass
@@ -100,7 +110,9 @@ def make_env(args: CompareArgs, seeds: list[int]) -> Any:
         bank = ViewBank.load(path, expect=args.search)
         absent = sorted(set(seeds) - set(bank.seeds.tolist()))
         if absent:
-            raise ValueError(f"view bank {path} lacks scene seeds {absent[:5]}; render one with those seeds")
+            raise ValueError(
+                f"view bank {path} lacks scene seeds {absent[:5]}; render one with those seeds"
+            )
     else:
         bank = render_bank(seeds, args.search, path)
     return ViewBankSearchEnv(bank)
@@ -115,7 +127,12 @@ def plot_ecdf(episodes: pd.DataFrame, path: Path, caption: str) -> None:
     fig, ax = plt.subplots(figsize=(6.5, 4))
     for agent in [a for a in AGENTS if a in set(episodes["agent"])]:
         steps = np.sort(episodes[episodes["agent"] == agent]["steps"].to_numpy())
-        ax.step(steps, np.arange(1, len(steps) + 1) / len(steps), where="post", label=f"{agent} (mean {steps.mean():.2f})")
+        ax.step(
+            steps,
+            np.arange(1, len(steps) + 1) / len(steps),
+            where="post",
+            label=f"{agent} (mean {steps.mean():.2f})",
+        )
     ax.set_xscale("log")
     ax.set_xlabel("steps to goal (log scale; failures at the step limit)")
     ax.set_ylabel("fraction of scenes")
@@ -146,9 +163,17 @@ def compare(args: CompareArgs) -> tuple[pd.DataFrame, str]:
             if (agent, seed) in done:
                 continue
             if agent not in policies:
-                policies[agent] = build_policy(agent, env, args.search, args.model, args.ppo, args.num_samples)
+                policies[agent] = build_policy(
+                    agent, env, args.search, args.model, args.ppo, args.num_samples
+                )
             t0 = time.perf_counter()
-            result = run_episode(env, policies[agent], seed, target=target_for(seed), policy_seed=args.policy_seed + i)
+            result = run_episode(
+                env,
+                policies[agent],
+                seed,
+                target=target_for(seed),
+                policy_seed=args.policy_seed + i,
+            )
             timing[agent] = timing.get(agent, 0.0) + time.perf_counter() - t0
             row = dict(
                 agent=agent,
@@ -166,7 +191,9 @@ def compare(args: CompareArgs) -> tuple[pd.DataFrame, str]:
             bar.update(1)
             bar.set_postfix(agent=agent)
     bar.close()
-    episodes = episodes[episodes["agent"].isin(args.agents) & episodes["scene_seed"].astype(int).isin(seeds)]
+    episodes = episodes[
+        episodes["agent"].isin(args.agents) & episodes["scene_seed"].astype(int).isin(seeds)
+    ]
     summary = summarise(episodes)
     paired = paired_against(episodes, "aif")
     caption = (
@@ -183,10 +210,19 @@ def compare(args: CompareArgs) -> tuple[pd.DataFrame, str]:
     if timing:
         timing_df = pd.DataFrame([dict(agent=a, wall_s=round(t, 2)) for a, t in timing.items()])
         atomic_write(args.out / "timing.csv", lambda p: timing_df.to_csv(p, index=False))
-    atomic_write_text(args.out / "args.json", json.dumps(dataclasses.asdict(args), default=str, indent=2) + "\n")
-    atomic_write_text(args.out / "command.txt", " ".join([sys.executable, "-m", "analysis.compare", *sys.argv[1:]]) + "\n")
+    atomic_write_text(
+        args.out / "args.json", json.dumps(dataclasses.asdict(args), default=str, indent=2) + "\n"
+    )
+    atomic_write_text(
+        args.out / "command.txt",
+        " ".join([sys.executable, "-m", "analysis.compare", *sys.argv[1:]]) + "\n",
+    )
     if args.figures:
-        plot_ecdf(episodes, args.out / "steps_ecdf.png", f"{args.scene_seeds} scenes, {args.backend} backend")
+        plot_ecdf(
+            episodes,
+            args.out / "steps_ecdf.png",
+            f"{args.scene_seeds} scenes, {args.backend} backend",
+        )
     env.close()
     return summary, table
 
@@ -196,7 +232,9 @@ def main(argv: list[str] | None = None) -> None:
     t0 = time.perf_counter()
     _, table = compare(args)
     print(table)
-    print(f"total wall time {time.perf_counter() - t0:.1f} s; results in {args.out}", file=sys.stderr)
+    print(
+        f"total wall time {time.perf_counter() - t0:.1f} s; results in {args.out}", file=sys.stderr
+    )
 
 
 if __name__ == "__main__":

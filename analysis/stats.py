@@ -8,10 +8,22 @@ from scipy import stats
 
 from analysis.agents import AGENTS, PAPER_STEPS
 
-SUMMARY_COLUMNS = ["agent", "n", "mean_steps", "median_steps", "ci_low", "ci_high", "success_rate", "mean_travel_m", "paper_steps"]
+SUMMARY_COLUMNS = [
+    "agent",
+    "n",
+    "mean_steps",
+    "median_steps",
+    "ci_low",
+    "ci_high",
+    "success_rate",
+    "mean_travel_m",
+    "paper_steps",
+]
 
 
-def bootstrap_ci(values: np.ndarray, seed: int = 0, resamples: int = 10_000, level: float = 0.95) -> tuple[float, float]:
+def bootstrap_ci(
+    values: np.ndarray, seed: int = 0, resamples: int = 10_000, level: float = 0.95
+) -> tuple[float, float]:
     """Percentile bootstrap interval of the mean (seeded, so tables are reproducible)."""
     values = np.asarray(values, dtype=float)
     if len(values) == 0:
@@ -61,7 +73,14 @@ def paired_against(episodes: pd.DataFrame, reference: str = "aif") -> pd.DataFra
             p = float(stats.wilcoxon(diff, zero_method="wilcox").pvalue)
         elif len(diff):
             p = 1.0
-        rows.append(dict(agent=agent, n_pairs=len(shared), mean_diff=float(diff.mean()) if len(diff) else float("nan"), wilcoxon_p=p))
+        rows.append(
+            dict(
+                agent=agent,
+                n_pairs=len(shared),
+                mean_diff=float(diff.mean()) if len(diff) else float("nan"),
+                wilcoxon_p=p,
+            )
+        )
     return pd.DataFrame(rows)
 
 

@@ -49,8 +49,10 @@ class SearchConfig:
     """Width and height of the rendered RGB image, in pixels."""
     workspace_center_xy: tuple[float, float] = (-0.1, 0.0)
     """Centre of the grid in world xy, metres (robot base at x = -0.615 m)."""
-    cube_half_size_m: float = 0.02
-    """Half the edge length of each cube, metres (0.04 m cubes)."""
+    cube_half_size_m: float = 0.025
+    """Half the edge length of each cube, metres (0.05 m cubes, about 11 px wide at the
+    default view). With 0.04 m cubes (7 px) the generative model sat at the error of
+    an image-blind predictor for 4,500 iterations; at 0.05 m it learns the cubes."""
     placement: Literal["cell", "uniform"] = "cell"
     """'cell': each cube on its own random grid cell, near its centre; 'uniform': anywhere."""
     cell_jitter_m: float = 0.01

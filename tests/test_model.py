@@ -76,15 +76,36 @@ def test_kl_closed_form_matches_monte_carlo() -> None:
 def test_geco_multiplier_rises_when_violated_falls_when_met_and_stays_bounded() -> None:
     state = GecoState(20.0)
     for _ in range(50):
-        state = geco_update(state, constraint=30.0, tolerance=75.0, step_size=0.01, lagrange_min=0.01, lagrange_max=100)
+        state = geco_update(
+            state,
+            constraint=30.0,
+            tolerance=75.0,
+            step_size=0.01,
+            lagrange_min=0.01,
+            lagrange_max=100,
+        )
     assert state.lagrange > 20.0
     high = state.lagrange
     for _ in range(2000):
-        state = geco_update(state, constraint=-40.0, tolerance=75.0, step_size=0.01, lagrange_min=0.01, lagrange_max=100)
+        state = geco_update(
+            state,
+            constraint=-40.0,
+            tolerance=75.0,
+            step_size=0.01,
+            lagrange_min=0.01,
+            lagrange_max=100,
+        )
     assert state.lagrange < high
     assert state.lagrange == pytest.approx(0.01)
     for _ in range(5000):
-        state = geco_update(state, constraint=500.0, tolerance=75.0, step_size=0.05, lagrange_min=0.01, lagrange_max=100)
+        state = geco_update(
+            state,
+            constraint=500.0,
+            tolerance=75.0,
+            step_size=0.05,
+            lagrange_min=0.01,
+            lagrange_max=100,
+        )
     assert state.lagrange == pytest.approx(100.0)
 
 

@@ -1,0 +1,71 @@
+"""Benchmark: decision latency of the active-inference agent, and steps-to-goal vs samples.
+
+    python benchmarks/agent_speed.py [--samples 8 32 125] [--scenes dev]
+
+For each sample count: mean wall time of one decision (25 candidates, all samples,
+decode + re-encode + KL + likelihood, batched) and mean steps-to-goal of ``aif``
+and ``aif-paper`` on the dev view bank (validation scenes stay for the final table).
+The decoder and encoder share the decision; a forward pass of each alone is timed
+as the reference.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from aif.agent import ActiveInferenceAgent, AgentConfig
+from aif.checkpoint import DEFAULT_MODEL, load_model
+from envs.config import SearchConfig
+from envs.policy import run_episode
+from envs.splits import parse_seeds, refuse_split
+from envs.view_bank import ViewBank, ViewBankSearchEnv
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--samples", type=int, nargs="+", default=[8, 16, 32, 125])
+    parser.add_argument("--scenes", default="dev")
+    parser.add_argument("--bank", type=Path, default=Path("data/banks/dev.npz"))
+    parser.add_argument("--model", type=Path, default=DEFAULT_MODEL)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--modes", nargs="+", default=["centre", "paper"])
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    seeds = parse_seeds(args.scenes)
+    refuse_split(seeds, "validation", "this benchmark")
+    config = SearchConfig()
+    model, _ = load_model(args.model, expect=config)
+    bank = ViewBank.load(args.bank, expect=config)
+    env = ViewBankSearchEnv(bank)
+    print(f"torch threads {args.threads}; {len(seeds)} {args.scenes} scenes; model {args.model}")
+    print(
+        f"{'mode':>8} {'samples':>7} {'decision_s':>10} {'mean_steps':>10} {'success':>7} {'revisits/ep':>11}"
+    )
+    for mode in args.modes:
+        for k in args.samples:
+            agent = ActiveInferenceAgent(
+                model, config, AgentConfig(mode=mode, num_samples=k, threads=args.threads)
+            )  # type: ignore[arg-type]
+            agent.reset(0, bank.preferred[0], seed=0)
+            agent.evaluate()  # warm up
+            t0 = time.perf_counter()
+            reps = 5
+            for _ in range(reps):
+                agent.evaluate()
+            latency = (time.perf_counter() - t0) / reps
+            results = [run_episode(env, agent, s, policy_seed=i) for i, s in enumerate(seeds)]
+            steps = np.array([r.steps for r in results])
+            revisits = np.mean([len(r.poses) - len(set(r.poses)) for r in results])
+            success = np.mean([r.success for r in results])
+            print(
+                f"{mode:>8} {k:>7} {latency:>10.3f} {steps.mean():>10.2f} {success:>7.0%} {revisits:>11.2f}"
+            )
+
+
+if __name__ == "__main__":
+    main()

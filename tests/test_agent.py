@@ -1,0 +1,110 @@
+"""Active-inference agent: EFE maths, the paper's behaviours with the shipped model, determinism."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from aif.agent import ActiveInferenceAgent, AgentConfig
+from aif.belief import Belief, prior
+from aif.checkpoint import DEFAULT_MODEL, load_model
+from aif.efe import centre_window, epistemic_value, expected_free_energy, log_likelihood_uniform
+from envs.config import SearchConfig
+from envs.policy import run_episode
+
+
+@pytest.fixture(scope="module")
+def model():
+    model, _ = load_model(DEFAULT_MODEL, expect=SearchConfig())
+    return model
+
+
+def test_free_energy_signs() -> None:
+    epistemic = torch.tensor([0.0, 2.0, 1.0])
+    instrumental = torch.tensor([-5.0, -5.0, -1.0])
+    g = expected_free_energy(epistemic, instrumental)
+    torch.testing.assert_close(g, torch.tensor([5.0, 3.0, 0.0]))
+    assert int(torch.argmin(g)) == 2  # more information and a likelier preferred outcome win
+
+
+def test_epistemic_value_is_information_gain() -> None:
+    belief = prior(4)
+    informative = epistemic_value(belief, torch.zeros(4), torch.full((4,), 0.01), min_var=1e-6)
+    vague = epistemic_value(belief, torch.zeros(4), torch.full((4,), 1e6), min_var=1e-6)
+    assert float(informative) > 1.0 and float(vague) == pytest.approx(0.0, abs=1e-4)
+    # once the belief is below the clamp, nothing more can be learnt (paper: clamp 0.25)
+    settled = Belief(torch.zeros(4), torch.full((4,), 0.1))
+    assert float(
+        epistemic_value(settled, torch.zeros(4), torch.full((4,), 0.01), min_var=0.25)
+    ) == pytest.approx(0.0)
+
+
+def test_uniform_likelihood_is_scaled_sse() -> None:
+    a = torch.zeros(3, 8, 8)
+    b = torch.full((3, 8, 8), 0.5)
+    assert float(log_likelihood_uniform(a, b)) == pytest.approx(-0.5 * 0.25 * 3 * 64)
+    w = centre_window(64, 6.0)
+    assert float(w.max()) == pytest.approx(w[31, 31].item(), rel=1e-6) and float(w[0, 0]) < 1e-10
+
+
+def _observe(agent: ActiveInferenceAgent, env: gym.Env, seed: int, pose: int) -> dict:
+    obs, info = env.reset(seed=seed)
+    agent.reset(int(obs["target"]), obs["preferred"], seed=0)
+    obs, *_ = env.step(pose)
+    agent.observe(obs["image"], pose)
+    return info
+
+
+def test_observed_pose_loses_epistemic_value(model, live_env: gym.Env) -> None:
+    """Paper 4.1: after looking somewhere, looking there again is worth less than looking far away."""
+    agent = ActiveInferenceAgent(model, SearchConfig(), AgentConfig(mode="explore", num_samples=32))
+    for seed in (10_000, 10_001, 10_002):
+        _observe(agent, live_env, seed, pose=0)
+        terms = agent.evaluate()
+        assert terms.epistemic[0] < terms.epistemic[24]
+        assert terms.action != 0
+
+
+def test_belief_after_one_view_stays_uncertain_about_unseen_poses(model, live_env: gym.Env) -> None:
+    agent = ActiveInferenceAgent(model, SearchConfig(), AgentConfig(num_samples=32))
+    _observe(agent, live_env, 10_004, pose=0)
+    z = agent.belief.mu + agent.belief.var.sqrt() * torch.randn(32, agent.belief.mu.shape[-1])
+    with torch.inference_mode():
+        seen = model.decoder(z, agent.viewpoints[0].expand(32, 7))
+        far = model.decoder(z, agent.viewpoints[24].expand(32, 7))
+    assert float(far.var(0).sum()) > 2 * float(seen.var(0).sum())
+
+
+def test_instrumental_term_prefers_goal_once_target_seen(model, live_env: gym.Env) -> None:
+    agent = ActiveInferenceAgent(model, SearchConfig(), AgentConfig(mode="centre", num_samples=16))
+    hits = 0
+    seeds = (10_000, 10_001, 10_002, 10_003, 10_005, 10_006)
+    for seed in seeds:
+        obs, info = live_env.reset(seed=seed)
+        goal = info["goal_index"]
+        agent.reset(int(obs["target"]), obs["preferred"], seed=0)
+        obs, *_ = live_env.step(goal)
+        agent.observe(obs["image"], goal)
+        hits += int(np.argmax(agent.evaluate().instrumental) == goal)
+    assert hits >= len(seeds) - 1
+
+
+def test_same_seed_same_choices(model, live_env: gym.Env) -> None:
+    agent = ActiveInferenceAgent(model, SearchConfig())
+    first = run_episode(live_env, agent, 10_007, policy_seed=3)
+    second = run_episode(live_env, agent, 10_007, policy_seed=3)
+    assert first.poses == second.poses
+
+
+def test_bad_target_or_observation_is_refused(model) -> None:
+    agent = ActiveInferenceAgent(model, SearchConfig())
+    preferred = np.zeros((64, 64, 3), np.uint8)
+    with pytest.raises(ValueError, match="unknown target"):
+        agent.reset(5, preferred)
+    with pytest.raises(ValueError, match="preferred observation"):
+        agent.reset(0, np.zeros((32, 32, 3), np.uint8))
+    agent.reset(0, preferred)
+    with pytest.raises(ValueError, match="pose_index"):
+        agent.act({"image": preferred, "pose_index": np.int64(40)})

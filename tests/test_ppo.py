@@ -1,0 +1,188 @@
+"""The PPO baseline: memory observation, end-to-end training, save/load, shipped checkpoint."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from baselines.ppo import (
+    DEFAULT_CHECKPOINT,
+    MemoryCanvas,
+    PPOCheckpointError,
+    PPOPolicy,
+    RandomSceneTarget,
+    SearchMemory,
+    TrainConfig,
+    downsample,
+    load_ppo,
+    train,
+)
+from envs.policy import run_episode
+from envs.view_bank import ViewBankSearchEnv
+
+torch.set_num_threads(1)
+
+
+def _assert_same_obs(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> None:
+    assert a.keys() == b.keys()
+    for key in a:
+        assert a[key].dtype == b[key].dtype, key
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+
+
+def test_downsample_is_a_rounded_block_mean() -> None:
+    image = np.random.default_rng(0).integers(0, 256, (64, 64, 3), dtype=np.uint8)
+    small = downsample(image, 8)
+    expected = image.reshape(8, 8, 8, 8, 3).astype(float).mean(axis=(1, 3))
+    assert small.shape == (8, 8, 3) and small.dtype == np.uint8
+    assert np.abs(small - expected).max() <= 0.5 + 1e-9
+    with pytest.raises(ValueError, match="multiple"):
+        downsample(image, 7)
+
+
+def test_memory_observation_is_the_same_on_live_task_and_view_bank(small_bank, live_env) -> None:
+    bank, _ = small_bank
+    live = SearchMemory(live_env)
+    replay = SearchMemory(ViewBankSearchEnv(bank))
+    assert live.observation_space == replay.observation_space
+    seed = int(bank.seeds[2])
+    live_obs, live_info = live.reset(seed=seed)
+    bank_obs, _ = replay.reset(seed=seed)
+    _assert_same_obs(live_obs, bank_obs)
+    assert live_obs["canvas"].sum() == 0 and live_obs["visited"].sum() == 0
+    assert live.observation_space.contains(live_obs)
+    # revisits and the goal included: memory must follow the history, not just the last view
+    history = [3, 11, 3, 24, 0, int(live_info["goal_index"])]
+    for action in history:
+        live_obs, _, live_done, _, _ = live.step(action)
+        bank_obs, _, bank_done, _, _ = replay.step(action)
+        _assert_same_obs(live_obs, bank_obs)
+        assert live_done == bank_done
+    assert set(np.flatnonzero(live_obs["visited"])) == set(history)
+    assert live_done  # reached the goal pose in both
+
+
+def test_memory_pastes_each_view_at_its_grid_cell(small_bank) -> None:
+    bank, _ = small_bank
+    memory = MemoryCanvas(bank.config, cell_px=8)
+    env = ViewBankSearchEnv(bank)
+    obs, _ = env.reset(seed=int(bank.seeds[0]))
+    memory.reset(int(obs["target"]))
+    obs, *_ = env.step(7)  # row 1, column 2 of the 5 x 5 grid
+    memory.update(obs)
+    canvas = memory.observation()["canvas"]
+    np.testing.assert_array_equal(
+        canvas[:, 8:16, 16:24], downsample(bank.images[0, 7], 8).transpose(2, 0, 1)
+    )
+    assert canvas[:, :8].sum() == 0 and canvas[:, 16:].sum() == 0
+
+
+@pytest.fixture(scope="module")
+def tiny_run(small_bank, tmp_path_factory):
+    """A few hundred PPO steps, end to end (train on two dev-bank scenes, evaluate on two others)."""
+    _, path = small_bank
+    config = TrainConfig(
+        seed=3,
+        total_timesteps=256,
+        n_envs=2,
+        n_steps=64,
+        batch_size=64,
+        n_epochs=1,
+        eval_freq=128,
+        train_scenes="10000-10001",
+        eval_scenes="10002-10003",
+        train_bank=path,
+        dev_bank=path,
+        output_dir=tmp_path_factory.mktemp("runs"),
+        progress_bar=False,
+    )
+    return train(config)
+
+
+def test_short_training_run_writes_a_complete_run_folder(tiny_run) -> None:
+    run = tiny_run.run_dir
+    assert run.name.startswith("PandaActiveSearch-v1__ppo__3__")
+    for name in ("config.json", "command.txt", "eval.csv", "train_log.csv", "learning_curve.png"):
+        assert (run / name).is_file(), name
+    assert (run / "model.zip").is_file() and (run / "model.json").is_file()
+    assert any((run / "tb").rglob("events.out.tfevents*"))
+    eval_lines = (run / "eval.csv").read_text().splitlines()
+    assert eval_lines[0].startswith("timesteps,") and len(eval_lines) >= 3  # start, middle, end
+    summary = tiny_run.summary
+    assert summary["timesteps"] >= 256 and summary["env_steps_per_s"] > 0
+    assert summary["dev_eval"]["scenes"] == [10_002, 10_003]
+
+
+def test_saved_model_loads_and_acts_the_same(tiny_run, small_bank) -> None:
+    bank, _ = small_bank
+    original = PPOPolicy(tiny_run.model, bank.config, cell_px=8)
+    loaded = load_ppo(tiny_run.model_path)
+    assert loaded.name == "ppo"
+    for key, value in original.model.policy.state_dict().items():
+        torch.testing.assert_close(loaded.model.policy.state_dict()[key], value)
+    env = ViewBankSearchEnv(bank)
+    for seed in bank.seeds:
+        a = run_episode(env, original, int(seed))
+        b = run_episode(env, loaded, int(seed))
+        assert a.poses == b.poses
+
+
+def test_training_refuses_train_or_validation_scenes_for_evaluation(small_bank, tmp_path) -> None:
+    _, path = small_bank
+    for scenes, split in (("5,10002", "train"), ("10002,20001", "validation")):
+        config = TrainConfig(
+            eval_scenes=scenes, train_bank=path, dev_bank=path, output_dir=tmp_path
+        )
+        with pytest.raises(ValueError, match=split):
+            train(config)
+    assert not list(tmp_path.iterdir())  # refused before writing anything
+
+
+def test_missing_or_damaged_checkpoint_is_refused(tiny_run, tmp_path) -> None:
+    with pytest.raises(FileNotFoundError, match="no PPO checkpoint"):
+        load_ppo(tmp_path / "nothing.zip")
+    damaged = tmp_path / "damaged.zip"
+    data = bytearray(tiny_run.model_path.read_bytes())
+    data[len(data) // 3 : len(data) // 3 + 256] = b"\x00" * 256
+    damaged.write_bytes(bytes(data))
+    damaged.with_suffix(".json").write_text(tiny_run.model_path.with_suffix(".json").read_text())
+    with pytest.raises(PPOCheckpointError, match="damaged"):
+        load_ppo(damaged)
+
+
+def test_shipped_checkpoint_loads_and_acts_with_valid_poses(small_bank, live_env) -> None:
+    policy = load_ppo(DEFAULT_CHECKPOINT)
+    bank, _ = small_bank
+    env = ViewBankSearchEnv(bank)
+    for seed in bank.seeds:
+        result = run_episode(env, policy, int(seed))
+        assert all(isinstance(p, int) and 0 <= p < bank.config.num_poses for p in result.poses)
+        assert 1 <= result.steps <= bank.config.max_steps
+    # and on the live task, through the same Policy interface
+    result = run_episode(live_env, policy, int(bank.seeds[0]))
+    assert all(0 <= p < bank.config.num_poses for p in result.poses)
+
+
+def test_policy_is_a_policy_and_refuses_a_mismatched_episode(small_bank) -> None:
+    from envs.policy import Policy
+
+    policy = load_ppo(DEFAULT_CHECKPOINT)
+    assert isinstance(policy, Policy)
+    bank, _ = small_bank
+    env = ViewBankSearchEnv(bank)
+    obs, _ = env.reset(seed=int(bank.seeds[0]), options={"target": 0})
+    policy.reset(1, obs["preferred"], seed=0)
+    with pytest.raises(ValueError, match="reset"):
+        policy.act(obs)
+
+
+@pytest.mark.filterwarnings("ignore:.*different from the unwrapped")
+def test_training_env_is_a_valid_gym_env(small_bank) -> None:
+    from gymnasium.utils.env_checker import check_env
+
+    # the checker resets with arbitrary seeds: RandomSceneTarget makes them generator seeds
+    env = SearchMemory(RandomSceneTarget(ViewBankSearchEnv(small_bank[0]), [0, 1, 2, 3]))
+    check_env(env, skip_render_check=True)
+    assert isinstance(env.observation_space, gym.spaces.Dict)
