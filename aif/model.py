@@ -40,6 +40,8 @@ class ModelConfig:
     """Channels of the four encoder convolutions."""
     decoder_channels: tuple[int, int, int, int] = (64, 64, 32, 16)
     """Channels of the four decoder cubes (coarse to fine)."""
+    init_var: float = 0.05
+    """Each observation's latent variance at initialisation."""
     min_var: float = 1e-4
     """Floor of each observation's latent variance, for numerical safety."""
     viewpoint_center: tuple[float, ...] = (0.0,) * VIEWPOINT_DIM
@@ -117,12 +119,15 @@ class Encoder(nn.Module):
         self.head = nn.Linear(config.encoder_channels[-1] * side * side, 2 * config.latent_dim)
         self.min_var = config.min_var
         self.norm = ViewpointNorm(config)
+        # Start with confident observations (variance ~0.05): with softplus(0) = 0.69 the
+        # sampling noise drowns the untrained means and learning sits on a plateau.
+        nn.init.constant_(self.head.bias[config.latent_dim :], float(np.log(np.expm1(config.init_var))))
 
     def forward(
         self, image: torch.Tensor, viewpoint: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         viewpoint = self.norm(viewpoint)
-        x = image
+        x = (image - 0.5) * 2.0  # centred inputs: the grey table would otherwise bias every unit
         for conv, film in zip(self.convs, self.films, strict=True):
             x = F.leaky_relu(film(conv(x), viewpoint), 0.2)
         mu, raw_var = self.head(x.flatten(1)).chunk(2, dim=-1)

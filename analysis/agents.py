@@ -54,7 +54,7 @@ def build_policy(
     if name == "ppo":
         from baselines.ppo import DEFAULT_CHECKPOINT, load_ppo
 
-        return load_ppo(ppo_path or DEFAULT_CHECKPOINT)
+        return load_ppo(ppo_path or DEFAULT_CHECKPOINT, expect=config)
     from aif.agent import ActiveInferenceAgent, AgentConfig
     from aif.checkpoint import DEFAULT_MODEL, load_model
 

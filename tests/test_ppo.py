@@ -19,6 +19,7 @@ from baselines.ppo import (
     load_ppo,
     train,
 )
+from envs.config import SearchConfig
 from envs.policy import run_episode
 from envs.view_bank import ViewBankSearchEnv
 
@@ -140,6 +141,14 @@ def test_training_refuses_train_or_validation_scenes_for_evaluation(small_bank, 
     assert not list(tmp_path.iterdir())  # refused before writing anything
 
 
+def test_checkpoint_for_another_configuration_is_refused(tiny_run) -> None:
+    import dataclasses
+
+    other = dataclasses.replace(SearchConfig(), fov_rad=1.4)
+    with pytest.raises(PPOCheckpointError, match="fov_rad"):
+        load_ppo(tiny_run.model_path, expect=other)
+
+
 def test_missing_or_damaged_checkpoint_is_refused(tiny_run, tmp_path) -> None:
     with pytest.raises(FileNotFoundError, match="no PPO checkpoint"):
         load_ppo(tmp_path / "nothing.zip")
@@ -153,8 +162,9 @@ def test_missing_or_damaged_checkpoint_is_refused(tiny_run, tmp_path) -> None:
 
 
 def test_shipped_checkpoint_loads_and_acts_with_valid_poses(small_bank, live_env) -> None:
-    policy = load_ppo(DEFAULT_CHECKPOINT)
     bank, _ = small_bank
+    # fails when the task configuration changed since the checkpoint was trained
+    policy = load_ppo(DEFAULT_CHECKPOINT, expect=bank.config)
     env = ViewBankSearchEnv(bank)
     for seed in bank.seeds:
         result = run_episode(env, policy, int(seed))
