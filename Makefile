@@ -2,7 +2,7 @@
 PY := .venv/bin/python
 SETUP := bash scripts/setup.sh
 
-.PHONY: setup test test-all compare demo lint format typecheck bench banks train-model train-ppo
+.PHONY: setup test test-all compare demo lint format typecheck bench banks train-model train-ppo figures
 
 setup:
 	$(SETUP)
@@ -38,3 +38,15 @@ typecheck:
 
 bench:
 	$(SETUP) && $(PY) benchmarks/render_speed.py
+
+## Retrain the shipped generative model (writes a run folder; copy with --export).
+train-model:
+	$(SETUP) && $(PY) -m aif.train --export aif/checkpoints/gqn_default
+
+## Retrain the shipped PPO model (writes a run folder under runs/).
+train-ppo:
+	$(SETUP) && $(PY) -m baselines.ppo train
+
+figures:
+	$(SETUP) && $(PY) -m aif.figures --mode explore --out results/fig3
+	$(PY) -m aif.figures --mode centre --out results/fig4

@@ -44,6 +44,9 @@ class ModelConfig:
     """Each observation's latent variance at initialisation."""
     min_var: float = 1e-4
     """Floor of each observation's latent variance, for numerical safety."""
+    view_half_width: float = 0.0
+    """Half the table width one view covers, in normalised viewpoint units (0: plain
+    image coordinates). With it, coordinate channels hold each pixel's world position."""
     viewpoint_center: tuple[float, ...] = (0.0,) * VIEWPOINT_DIM
     """Subtracted from the 7-D viewpoint before the network sees it."""
     viewpoint_scale: tuple[float, ...] = (1.0,) * VIEWPOINT_DIM
@@ -63,14 +66,17 @@ class ModelConfig:
         return cls(**fixed)
 
 
-def viewpoint_normalisation(poses: np.ndarray) -> dict[str, Any]:
-    """Centre and scale of the task's grid viewpoints (constant dimensions keep scale 1)."""
+def viewpoint_normalisation(poses: np.ndarray, view_half_width_m: float = 0.0) -> dict[str, Any]:
+    """Centre and scale of the task's grid viewpoints (constant dimensions keep scale 1),
+    and the view's half width on the table in those units (x and y share one scale)."""
     center = poses.mean(axis=0)
     spread = np.abs(poses - center).max(axis=0)
+    spread[:2] = spread[:2].max()
     scale = np.where(spread > 1e-6, spread, 1.0)
     return dict(
         viewpoint_center=tuple(float(x) for x in center),
         viewpoint_scale=tuple(float(x) for x in scale),
+        view_half_width=float(view_half_width_m / scale[0]),
     )
 
 
@@ -105,32 +111,62 @@ class FiLM(nn.Module):
         return x * (1 + gamma[..., None, None]) + beta[..., None, None]
 
 
+def spatial_soft_argmax(x: torch.Tensor) -> torch.Tensor:
+    """(B, C, H, W) -> (B, C, 3): expected (y, x) in [-1, 1] of each channel, and its peak.
+
+    Position-linear features (deep spatial autoencoders, Finn et al. 2016): a cube's
+    place in the image becomes a number the latent can shift by the viewpoint.
+    """
+    b, c, h, w = x.shape
+    flat = x.flatten(2)
+    weights = torch.softmax(flat, dim=-1).view(b, c, h, w)
+    ys = torch.linspace(-1, 1, h, device=x.device)
+    xs = torch.linspace(-1, 1, w, device=x.device)
+    ey = (weights.sum(-1) * ys).sum(-1)
+    ex = (weights.sum(-2) * xs).sum(-1)
+    peak = flat.amax(-1)
+    return torch.stack([ey, ex, peak], dim=-1)
+
+
 class Encoder(nn.Module):
     """(image in [0, 1], viewpoint) -> (mu, var) of the per-observation latent Gaussian."""
 
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
-        chans = (3, *config.encoder_channels)
+        chans = (3 + 2, *config.encoder_channels)  # RGB + each pixel's world xy
         self.convs = nn.ModuleList(
             nn.Conv2d(chans[i], chans[i + 1], 4, stride=2, padding=1) for i in range(4)
         )
+        self.half_width = config.view_half_width
         self.films = nn.ModuleList(FiLM(VIEWPOINT_DIM, c) for c in config.encoder_channels)
         side = config.image_size // 16
-        self.head = nn.Linear(config.encoder_channels[-1] * side * side, 2 * config.latent_dim)
+        keypoints = 3 * config.encoder_channels[2]
+        self.head = nn.Linear(
+            config.encoder_channels[-1] * side * side + keypoints + VIEWPOINT_DIM,
+            2 * config.latent_dim,
+        )
         self.min_var = config.min_var
         self.norm = ViewpointNorm(config)
         # Start with confident observations (variance ~0.05): with softplus(0) = 0.69 the
         # sampling noise drowns the untrained means and learning sits on a plateau.
-        nn.init.constant_(self.head.bias[config.latent_dim :], float(np.log(np.expm1(config.init_var))))
+        nn.init.constant_(
+            self.head.bias[config.latent_dim :], float(np.log(np.expm1(config.init_var)))
+        )
 
     def forward(
         self, image: torch.Tensor, viewpoint: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         viewpoint = self.norm(viewpoint)
         x = (image - 0.5) * 2.0  # centred inputs: the grey table would otherwise bias every unit
-        for conv, film in zip(self.convs, self.films, strict=True):
+        x = torch.cat([x, coordinate_channels(x, viewpoint, self.half_width)], dim=1)
+        keypoints = None
+        for i, (conv, film) in enumerate(zip(self.convs, self.films, strict=True)):
             x = F.leaky_relu(film(conv(x), viewpoint), 0.2)
-        mu, raw_var = self.head(x.flatten(1)).chunk(2, dim=-1)
+            if i == 2:
+                keypoints = spatial_soft_argmax(x).flatten(1)
+        assert keypoints is not None
+        features = torch.cat([x.flatten(1), keypoints, viewpoint], dim=1)
+        mu, raw_var = self.head(features).chunk(2, dim=-1)
         return mu, F.softplus(raw_var) + self.min_var
 
 
@@ -140,12 +176,23 @@ def upsample2x(x: torch.Tensor) -> torch.Tensor:
     return x[:, :, :, None, :, None].expand(b, c, h, 2, w, 2).reshape(b, c, 2 * h, 2 * w)
 
 
-def coordinate_channels(x: torch.Tensor) -> torch.Tensor:
-    """(B, 2, H, W) pixel coordinates in [-1, 1] matching ``x``."""
+def coordinate_channels(
+    x: torch.Tensor, viewpoint: torch.Tensor, half_width: float
+) -> torch.Tensor:
+    """(B, 2, H, W) world xy of every pixel (normalised units) for a downward camera.
+
+    Image up is world +x and image left world +y (``envs.scene``), so pixel (row, col)
+    at image coordinates (u, v) in [-1, 1] lies at ``viewpoint_xy - half_width * (u, v)``.
+    With ``half_width`` 0 these are plain image coordinates (CoordConv).
+    """
     b, _, h, w = x.shape
-    ys = torch.linspace(-1, 1, h, device=x.device).view(1, 1, h, 1).expand(b, 1, h, w)
-    xs = torch.linspace(-1, 1, w, device=x.device).view(1, 1, 1, w).expand(b, 1, h, w)
-    return torch.cat([ys, xs], dim=1)
+    us = torch.linspace(-1, 1, h, device=x.device).view(1, 1, h, 1).expand(b, 1, h, w)
+    vs = torch.linspace(-1, 1, w, device=x.device).view(1, 1, 1, w).expand(b, 1, h, w)
+    if half_width == 0.0:
+        return torch.cat([us, vs], dim=1)
+    vx = viewpoint[:, 0].view(b, 1, 1, 1)
+    vy = viewpoint[:, 1].view(b, 1, 1, 1)
+    return torch.cat([vx - half_width * us, vy - half_width * vs], dim=1)
 
 
 class Decoder(nn.Module):
@@ -171,13 +218,16 @@ class Decoder(nn.Module):
         # Convolutions at 64 x 64 with few channels cost 3x more on CPU than all the rest.
         self.out = nn.Conv2d(config.decoder_channels[-1], 12, 3, padding=1)
         self.norm = ViewpointNorm(config)
+        self.half_width = config.view_half_width
 
     def forward(self, latent: torch.Tensor, viewpoint: torch.Tensor) -> torch.Tensor:
-        cond = torch.cat([latent, self.norm(viewpoint)], dim=-1)
+        query = self.norm(viewpoint)
+        cond = torch.cat([latent, query], dim=-1)
         x = F.leaky_relu(self.stem(cond), 0.2).view(len(cond), -1, self.side, self.side)
         for conv_a, conv_b, film in zip(self.conv_a, self.conv_b, self.films, strict=True):
             x = upsample2x(x)
-            x = F.leaky_relu(conv_a(torch.cat([x, coordinate_channels(x)], dim=1)), 0.2)
+            coords = coordinate_channels(x, query, self.half_width)
+            x = F.leaky_relu(conv_a(torch.cat([x, coords], dim=1)), 0.2)
             x = F.leaky_relu(film(conv_b(x), cond), 0.2)
         return torch.sigmoid(F.pixel_shuffle(self.out(x), 2))
 

@@ -14,12 +14,18 @@ Tolerance reading: the paper's tolerance of 75 is taken as the summed squared
 error of one image with pixels in [0, 1] at 64 x 64 x 3, i.e. 75 / 12288 = 0.0061
 per value; ``tolerance_per_value`` keeps that fixed when the resolution changes.
 
-Measured on the train bank, that reading fails: an image-blind predictor, the
-mean of all train views (a blurred empty table), already scores SSE 75.3, so a
-tolerance of 75 is met by a model that draws no cubes, and GECO then drives the
-multiplier down until the belief ignores the observations. The default is
-therefore 35 (0.0028 per value, under half the blind predictor's error); the
-paper's 75 stays available as ``--tolerance-per-value 0.0061`` (75 / 12288).
+Measured on the train bank, that reading only makes sense with cubes large
+enough to matter: with 4 cm cubes an image-blind predictor (the mean of all train
+views, a blurred empty table) already scored SSE 75.3, so the tolerance was met by
+drawing no cubes. With the suite's 5 cm cubes the blind predictor scores 112, and
+75 (0.0061 per value) is kept as the default.
+
+Warm-up: trained on the paper's objective alone from the start, the model sat at
+the blind predictor's error for all of 2,500+ iterations (its encoder output the
+same latent for every scene). A short autoencoding warm-up (reconstruct the one
+view seen, from the belief mean) lets it learn to draw cubes first; its share of
+batches falls linearly to zero over ``warmup_iterations``, after which training
+is the paper's objective only.
 """
 
 from __future__ import annotations
@@ -80,6 +86,9 @@ class TrainConfig:
     """Step size of the multiplicative multiplier update, per unit of relative violation."""
     geco_ma_decay: float = 0.99
     """Decay of the constraint's moving average."""
+    warmup_iterations: int = 3_000
+    """Autoencoding warm-up: its batches are single-view reconstructions with probability
+    falling from 1 to 0, decoded from the belief mean, with the multiplier held (see module doc)."""
     threads: int = 2
     """torch CPU threads."""
     eval_every: int = 500
@@ -137,12 +146,13 @@ def batch_loss(
     context: np.ndarray,
     query: np.ndarray,
     generator: torch.Generator | None = None,
+    sample: bool = True,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Per-scene (KL to the prior, summed squared error of the query view)."""
     images = torch.from_numpy(bank.images[scenes[:, None], context])
     belief = encode_context(model, images, poses[torch.from_numpy(context)])
     eps = torch.randn(belief.mu.shape, generator=generator)
-    latent = belief.mu + belief.var.sqrt() * eps
+    latent = belief.mu + belief.var.sqrt() * eps if sample else belief.mu
     predicted = model.decoder(latent, poses[torch.from_numpy(query)])
     target = images_to_tensor(torch.from_numpy(bank.images[scenes, query]))
     sse = ((predicted - target) ** 2).flatten(1).sum(dim=1)
@@ -240,9 +250,10 @@ def train(cfg: TrainConfig, run_dir: Path, progress: bool = True) -> dict[str, A
             f"model image_size {cfg.model.image_size} != view bank image_size {train_bank.config.image_size}"
         )
     if cfg.normalise_viewpoints:
-        cfg = dataclasses.replace(
-            cfg, model=dataclasses.replace(cfg.model, **viewpoint_normalisation(train_bank.poses))
-        )
+        task = train_bank.config
+        half_width_m = task.height_m * float(np.tan(task.fov_rad / 2))
+        norm = viewpoint_normalisation(train_bank.poses, half_width_m)
+        cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, **norm))
     torch.manual_seed(cfg.seed)
     model = GenerativeModel(cfg.model)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.learning_rate)
@@ -309,21 +320,27 @@ def train(cfg: TrainConfig, run_dir: Path, progress: bool = True) -> dict[str, A
         scenes, context, query = sample_batch(
             train_bank, rng, cfg.batch_scenes, cfg.min_context, cfg.max_context
         )
-        kl, sse = batch_loss(model, train_bank, poses, scenes, context, query, noise)
+        warm = it < cfg.warmup_iterations
+        if warm and rng.random() < 1.0 - it / cfg.warmup_iterations:
+            context, query = context[:, :1], context[:, 0]  # reconstruct the one view seen
+        kl, sse = batch_loss(
+            model, train_bank, poses, scenes, context, query, noise, sample=not warm
+        )
         constraint = sse.mean() - tol
         loss = kl.mean() + geco.lagrange * constraint
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
-        geco = geco_update(
-            geco,
-            constraint.item(),
-            tol,
-            cfg.geco_step,
-            cfg.lagrange_min,
-            cfg.lagrange_max,
-            cfg.geco_ma_decay,
-        )
+        if not warm:  # the multiplier only tracks the paper's objective
+            geco = geco_update(
+                geco,
+                constraint.item(),
+                tol,
+                cfg.geco_step,
+                cfg.lagrange_min,
+                cfg.lagrange_max,
+                cfg.geco_ma_decay,
+            )
         step = it + 1
         if step % 50 == 0:
             bar.set_postfix(
@@ -369,6 +386,8 @@ def train(cfg: TrainConfig, run_dir: Path, progress: bool = True) -> dict[str, A
                 ),
             )
     writer.close()
+    if not dev:  # resumed at (or past) the end: still report the held-out error
+        dev = evaluate_dev(model, dev_bank)
     elapsed = time.perf_counter() - t0
     metrics = dict(
         iterations=cfg.iterations,

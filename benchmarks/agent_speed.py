@@ -34,9 +34,10 @@ def main() -> None:
     parser.add_argument("--model", type=Path, default=DEFAULT_MODEL)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--modes", nargs="+", default=["centre", "paper"])
+    parser.add_argument("--max-scenes", type=int, default=20, help="first N scenes of --scenes")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    seeds = parse_seeds(args.scenes)
+    seeds = parse_seeds(args.scenes)[: args.max_scenes]
     refuse_split(seeds, "validation", "this benchmark")
     config = SearchConfig()
     model, _ = load_model(args.model, expect=config)
