@@ -392,9 +392,7 @@ def train(cfg: TrainConfig, run_dir: Path, progress: bool = True) -> dict[str, A
     metrics = dict(
         iterations=cfg.iterations,
         train_time_s=round(elapsed, 1),
-        iterations_per_s=round(
-            (cfg.iterations - start_iter) / max(elapsed - (0 if start_iter == 0 else 0), 1e-9), 2
-        ),
+        iterations_per_s=round(cfg.iterations / max(elapsed, 1e-9), 2),
         tolerance_sse=tol,
         time_to_tolerance_s=time_to_tol,
         final_lagrange=geco.lagrange,
