@@ -63,20 +63,31 @@ def main(argv: list[str] | None = None) -> None:
                 belief = encode_context(model, images, poses[context][None])
                 pred = model.decoder(belief.mu.expand(cfg.num_poses, -1), poses)
             pred_u8 = (pred.movedim(1, -1).numpy() * 255).round().astype(np.uint8)
-            sse = ((pred.movedim(1, -1).numpy() - bank.images[row] / 255.0) ** 2).sum(axis=(1, 2, 3))
+            sse = ((pred.movedim(1, -1).numpy() - bank.images[row] / 255.0) ** 2).sum(
+                axis=(1, 2, 3)
+            )
             unseen = np.setdiff1d(np.arange(cfg.num_poses), context)
             ax = axes[row, col]
             ax.imshow(mosaic(pred_u8, cfg.grid_rows, cfg.grid_cols))
             side = cfg.image_size + 2
             for c in context:
                 r, q = divmod(int(c), cfg.grid_cols)
-                ax.add_patch(Rectangle((q * side + 1, r * side + 1), side, side, fill=False, edgecolor="lime", lw=2))
-            ax.set_title(f"predicted from {k} views (green); unseen-pose SSE {sse[unseen].mean():.0f}", fontsize=9)
+                ax.add_patch(
+                    Rectangle(
+                        (q * side + 1, r * side + 1), side, side, fill=False, edgecolor="lime", lw=2
+                    )
+                )
+            ax.set_title(
+                f"predicted from {k} views (green); unseen-pose SSE {sse[unseen].mean():.0f}",
+                fontsize=9,
+            )
         for ax in axes[row]:
             ax.axis("off")
     tol = meta.get("metrics", {}).get("tolerance_sse")
     dev = meta.get("metrics", {}).get("dev_sse")
-    fig.suptitle(f"{args.model.name}: held-out dev SSE {dev:.1f} vs tolerance {tol:g} (sum over 64x64x3, pixels in [0,1])")
+    fig.suptitle(
+        f"{args.model.name}: held-out dev SSE {dev:.1f} vs tolerance {tol:g} (sum over 64x64x3, pixels in [0,1])"
+    )
     fig.tight_layout()
     atomic_write(args.out, lambda p: fig.savefig(p, format="png", dpi=80))
     print(f"wrote {args.out}")
