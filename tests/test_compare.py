@@ -1,0 +1,61 @@
+"""The comparison command: outputs, resume without duplicates, clear refusals."""
+
+from __future__ import annotations
+
+import pandas as pd
+import pytest
+
+from analysis.compare import EPISODE_COLUMNS, CompareArgs, compare
+from analysis.stats import SUMMARY_COLUMNS, bootstrap_ci
+
+
+def _args(tmp_path, bank_path, agents) -> CompareArgs:
+    return CompareArgs(
+        out=tmp_path / "cmp",
+        scene_seeds="10000-10003",
+        agents=agents,
+        backend="bank",
+        bank=bank_path,
+        figures=True,
+    )
+
+
+def test_compare_writes_tables_and_resumes_without_duplicates(small_bank, tmp_path) -> None:
+    _, path = small_bank
+    summary, table = compare(_args(tmp_path, path, ["grid", "oracle"]))
+    out = tmp_path / "cmp"
+    episodes = pd.read_csv(out / "episodes.csv")
+    assert list(episodes.columns) == EPISODE_COLUMNS
+    assert len(episodes) == 8 and list(summary.columns) == SUMMARY_COLUMNS
+    assert (out / "table.md").read_text() == table and (out / "steps_ecdf.png").exists()
+    assert summary.set_index("agent").loc["oracle", "mean_steps"] == 1.0
+    # an interrupted run: drop two rows, run again with one more agent
+    episodes.iloc[:-2].to_csv(out / "episodes.csv", index=False)
+    compare(_args(tmp_path, path, ["grid", "oracle", "heuristic"]))
+    again = pd.read_csv(out / "episodes.csv")
+    assert len(again) == 12
+    assert not again.duplicated(["agent", "scene_seed"]).any()
+    timeless = [c for c in EPISODE_COLUMNS if c != "decision_s"]  # wall time differs on a rerun
+    pd.testing.assert_frame_equal(
+        again[again.agent != "heuristic"]
+        .sort_values(["agent", "scene_seed"])
+        .reset_index(drop=True)[timeless],
+        episodes.sort_values(["agent", "scene_seed"]).reset_index(drop=True)[timeless],
+    )
+
+
+def test_compare_refuses_unknown_agent_and_train_seeds(small_bank, tmp_path) -> None:
+    _, path = small_bank
+    with pytest.raises(ValueError, match="unknown agent"):
+        compare(_args(tmp_path, path, ["alphago"]))
+    args = _args(tmp_path, path, ["grid"])
+    args.scene_seeds = "5-7"
+    with pytest.raises(ValueError, match="train"):
+        compare(args)
+
+
+def test_bootstrap_interval_brackets_the_mean() -> None:
+    values = [1, 2, 3, 4, 10]
+    low, high = bootstrap_ci(values, seed=0)
+    assert low < 4.0 < high
+    assert bootstrap_ci(values, seed=0) == (low, high)
