@@ -1,4 +1,4 @@
-"""Demo: grid search and the colour heuristic on one live scene, saved as a contact sheet.
+"""Demo: all grid views of one live scene, saved as a contact sheet with the goal framed.
 
     python -m envs.demo --scene-seed 10000 --out results/demo.png
 """
