@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -62,5 +63,5 @@ def build_policy(
     mode = {"aif": "centre", "aif-paper": "paper", "aif-explore": "explore"}[name]
     agent_config = AgentConfig(mode=mode)  # type: ignore[arg-type]
     if num_samples is not None:
-        agent_config = AgentConfig(mode=mode, num_samples=num_samples)  # type: ignore[arg-type]
+        agent_config = dataclasses.replace(agent_config, num_samples=num_samples)
     return ActiveInferenceAgent(model, config, agent_config)

@@ -242,15 +242,13 @@ class ViewBankSearchEnv(gym.Env):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         options = options or {}
-        if seed is not None and "scene_index" not in options:
-            super().reset(seed=seed)
+        super().reset(seed=seed)
+        if "scene_index" in options:
+            self._scene = int(options["scene_index"])
+        elif seed is not None:
             self._scene = self.bank.index_of(int(seed))
         else:
-            super().reset(seed=seed)
-            if "scene_index" in options:
-                self._scene = int(options["scene_index"])
-            else:
-                self._scene = int(self.np_random.integers(len(self.bank.seeds)))
+            self._scene = int(self.np_random.integers(len(self.bank.seeds)))
         target = options.get("target")
         self._target = (
             int(self.bank.targets[self._scene]) if target is None else colour_index(target)
