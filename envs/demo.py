@@ -1,6 +1,6 @@
 """Demo: all grid views of one live scene, saved as a contact sheet with the goal framed.
 
-    python -m envs.demo --scene-seed 10000 --out results/demo.png
+python -m envs.demo --scene-seed 10000 --out results/demo.png
 """
 
 from __future__ import annotations
