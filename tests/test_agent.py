@@ -76,7 +76,8 @@ def test_observed_pose_loses_epistemic_value(model, live_env: gym.Env) -> None:
 def test_belief_after_one_view_stays_uncertain_about_unseen_poses(model, live_env: gym.Env) -> None:
     agent = ActiveInferenceAgent(model, SearchConfig(), AgentConfig(num_samples=32))
     _observe(agent, live_env, 10_004, pose=0)
-    z = agent.belief.mu + agent.belief.var.sqrt() * torch.randn(32, agent.belief.mu.shape[-1])
+    noise = torch.randn(32, agent.belief.mu.shape[-1], generator=torch.Generator().manual_seed(0))
+    z = agent.belief.mu + agent.belief.var.sqrt() * noise
     with torch.inference_mode():
         seen = model.decoder(z, agent.viewpoints[0].expand(32, 7))
         far = model.decoder(z, agent.viewpoints[24].expand(32, 7))
