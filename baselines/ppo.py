@@ -771,6 +771,29 @@ def policy_kwargs(config: TrainConfig) -> dict[str, Any]:
     )
 
 
+def build_ppo(config: TrainConfig, venv: Any, seed: int, tensorboard_log: str | None = None) -> PPO:
+    """The SB3 PPO model of ``config`` on ``venv`` (shared by training and the benchmark)."""
+    return PPO(
+        GridActorCriticPolicy,
+        venv,
+        learning_rate=config.learning_rate,
+        n_steps=config.n_steps,
+        batch_size=config.batch_size,
+        n_epochs=config.n_epochs,
+        gamma=config.gamma,
+        gae_lambda=config.gae_lambda,
+        clip_range=config.clip_range,
+        ent_coef=config.ent_coef,
+        vf_coef=config.vf_coef,
+        max_grad_norm=config.max_grad_norm,
+        policy_kwargs=policy_kwargs(config),
+        tensorboard_log=tensorboard_log,
+        seed=seed,
+        device="cpu",
+        verbose=0,
+    )
+
+
 def train(config: TrainConfig, argv: Sequence[str] | None = None) -> TrainResult:
     """Train PPO per ``config``; write and return the run folder and the model."""
     torch.set_num_threads(config.torch_threads)
@@ -819,25 +842,7 @@ def train(config: TrainConfig, argv: Sequence[str] | None = None) -> TrainResult
         return thunk
 
     venv = DummyVecEnv([make_env(rank) for rank in range(config.n_envs)])
-    model = PPO(
-        GridActorCriticPolicy,
-        venv,
-        learning_rate=config.learning_rate,
-        n_steps=config.n_steps,
-        batch_size=config.batch_size,
-        n_epochs=config.n_epochs,
-        gamma=config.gamma,
-        gae_lambda=config.gae_lambda,
-        clip_range=config.clip_range,
-        ent_coef=config.ent_coef,
-        vf_coef=config.vf_coef,
-        max_grad_norm=config.max_grad_norm,
-        policy_kwargs=policy_kwargs(config),
-        tensorboard_log=str(run_dir / "tb"),
-        seed=config.seed,
-        device="cpu",
-        verbose=0,
-    )
+    model = build_ppo(config, venv, seed=config.seed, tensorboard_log=str(run_dir / "tb"))
 
     clock = _Clock()
     dev_eval = _DevEval(

@@ -21,17 +21,15 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from stable_baselines3 import PPO
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from baselines.ppo import (
-    GridActorCriticPolicy,
     RandomSceneTarget,
     ScaleReward,
     SearchMemory,
     TrainConfig,
-    policy_kwargs,
+    build_ppo,
 )
 from envs.view_bank import ViewBank, ViewBankSearchEnv
 
@@ -69,23 +67,7 @@ def main() -> None:
     memory = env_steps_per_s(wrapped(), 20_000)
 
     venv = DummyVecEnv([wrapped for _ in range(cfg.n_envs)])  # type: ignore[list-item, return-value]
-    model = PPO(
-        GridActorCriticPolicy,
-        venv,
-        learning_rate=cfg.learning_rate,
-        n_steps=cfg.n_steps,
-        batch_size=cfg.batch_size,
-        n_epochs=cfg.n_epochs,
-        gamma=cfg.gamma,
-        ent_coef=cfg.ent_coef,
-        gae_lambda=cfg.gae_lambda,
-        clip_range=cfg.clip_range,
-        vf_coef=cfg.vf_coef,
-        max_grad_norm=cfg.max_grad_norm,
-        policy_kwargs=policy_kwargs(cfg),
-        seed=0,
-        device="cpu",
-    )
+    model = build_ppo(cfg, venv, seed=0)
     # a whole number of rollouts, at least --steps
     rollout = cfg.n_envs * cfg.n_steps
     steps = max(rollout, -(-args.steps // rollout) * rollout)
