@@ -23,6 +23,7 @@ demo:
 
 banks:
 	$(SETUP) && $(PY) -m envs.view_bank --split train --out data/banks/train.npz
+	$(PY) -m envs.view_bank --split train-large --out data/banks/train_large.npz --chunk-size 100
 	$(PY) -m envs.view_bank --split dev --out data/banks/dev.npz
 
 lint:

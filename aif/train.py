@@ -51,7 +51,7 @@ from aif.geco import GecoState, geco_update
 from aif.model import GenerativeModel, ModelConfig, images_to_tensor, viewpoint_normalisation
 from envs.active_search import ENV_ID
 from envs.io import atomic_write_json, atomic_write_text
-from envs.splits import SPLITS
+from envs.splits import SPLITS, TRAINING_SPLITS
 from envs.view_bank import ViewBank
 
 PAPER_TOLERANCE_SSE_64 = 75.0
@@ -89,12 +89,15 @@ class TrainConfig:
     warmup_iterations: int = 3_000
     """Autoencoding warm-up: its batches are single-view reconstructions with probability
     falling from 1 to 0, decoded from the belief mean, with the multiplier held (see module doc)."""
+    max_grad_norm: float | None = None
+    """Clip the gradient's global norm to this (None: no clipping)."""
     threads: int = 2
     """torch CPU threads."""
     eval_every: int = 500
     """Iterations between held-out dev evaluations (and checkpoints)."""
-    train_bank: Path = Path("data/banks/train.npz")
-    """View bank of the train split (rendered if missing)."""
+    train_bank: Path = Path("data/banks/train_large.npz")
+    """View bank to train on (rendered from the train-large split if missing; the paper's
+    250-scene train split is data/banks/train.npz)."""
     dev_bank: Path = Path("data/banks/dev.npz")
     """View bank of the dev split (rendered if missing)."""
     runs_dir: Path = Path("runs")
@@ -236,11 +239,18 @@ def _load_or_render(path: Path, split: str) -> ViewBank:
 def train(cfg: TrainConfig, run_dir: Path, progress: bool = True) -> dict[str, Any]:
     """Run (or resume) training in ``run_dir``; returns the final metrics."""
     torch.set_num_threads(cfg.threads)
-    train_bank = _load_or_render(cfg.train_bank, "train")
+    train_bank = _load_or_render(cfg.train_bank, "train-large")
     dev_bank = _load_or_render(cfg.dev_bank, "dev")
     if train_bank.config != dev_bank.config:
         raise ValueError("train and dev view banks were rendered with different configurations")
-    bad = [s for s in dev_bank.seeds.tolist() if s in SPLITS["validation"] or s in SPLITS["train"]]
+    held_out = set(SPLITS["validation"]) | set(SPLITS["dev"])
+    leaked = [s for s in train_bank.seeds.tolist() if s in held_out]
+    if leaked:
+        raise ValueError(
+            f"train bank holds dev/validation scene seeds {leaked[:5]}: refusing to train on them"
+        )
+    training = set().union(*(SPLITS[name] for name in TRAINING_SPLITS)) | set(SPLITS["validation"])
+    bad = [s for s in dev_bank.seeds.tolist() if s in training]
     if bad:
         raise ValueError(
             f"dev bank holds train/validation scene seeds {bad[:5]}: refusing to validate on them"
@@ -330,6 +340,8 @@ def train(cfg: TrainConfig, run_dir: Path, progress: bool = True) -> dict[str, A
         loss = kl.mean() + geco.lagrange * constraint
         opt.zero_grad(set_to_none=True)
         loss.backward()
+        if cfg.max_grad_norm is not None:
+            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.max_grad_norm)
         opt.step()
         if not warm:  # the multiplier only tracks the paper's objective
             geco = geco_update(

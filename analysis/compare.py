@@ -34,7 +34,7 @@ from analysis.stats import markdown_table, paired_against, summarise
 from envs.config import SearchConfig
 from envs.io import atomic_write, atomic_write_text
 from envs.policy import run_episode
-from envs.splits import parse_seeds, refuse_split, target_for
+from envs.splits import TRAINING_SPLITS, parse_seeds, refuse_split, target_for
 
 EPISODE_COLUMNS = [
     "agent",
@@ -148,7 +148,8 @@ def compare(args: CompareArgs) -> tuple[pd.DataFrame, str]:
     """Run the comparison; returns the summary DataFrame and the Markdown table."""
     check_agent_names(args.agents)
     seeds = parse_seeds(args.scene_seeds)
-    refuse_split(seeds, "train", "evaluation")
+    for split in TRAINING_SPLITS:
+        refuse_split(seeds, split, "evaluation")
     args.out.mkdir(parents=True, exist_ok=True)
     env = make_env(args, seeds)
     episodes_path = args.out / "episodes.csv"

@@ -53,7 +53,7 @@ from envs.config import COLOURS, SearchConfig
 from envs.io import atomic_write_json, atomic_write_text
 from envs.policy import EpisodeResult, run_episode
 from envs.scene import validate_action
-from envs.splits import parse_seeds, refuse_split
+from envs.splits import TRAINING_SPLITS, parse_seeds, refuse_split
 from envs.view_bank import ViewBank, ViewBankSearchEnv
 
 CHECKPOINT_FORMAT = 1
@@ -475,7 +475,8 @@ def evaluate(policy: Any, bank: ViewBank, seeds: Sequence[int]) -> EvalSummary:
 
 def check_eval_seeds(seeds: Sequence[int]) -> None:
     """Refuse evaluation scenes from the train split or the held-out validation split."""
-    refuse_split(list(seeds), "train", "PPO evaluation")
+    for split in TRAINING_SPLITS:
+        refuse_split(list(seeds), split, "PPO evaluation")
     refuse_split(list(seeds), "validation", "PPO evaluation (validation is for the final table)")
 
 

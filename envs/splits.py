@@ -1,6 +1,9 @@
 """Fixed, disjoint scene splits by seed, and parsing of seed lists.
 
-- ``train``: seeds 0..249, the paper's 250 training scenes.
+- ``train``: seeds 0..249, the paper's 250 training scenes (PPO trains here).
+- ``train-large``: seeds 0..2999, a superset of ``train`` for the generative model:
+  on 250 scenes it overfits (measured: train SSE 30 against held-out dev SSE 73 at
+  30k iterations), so the default model trains on 12x more scenes.
 - ``dev``: seeds 10_000..10_039, for model selection and training-time evaluation.
 - ``validation``: seeds 20_000..20_029, the 30 held-out scenes of the final table,
   used for nothing else. Each has a fixed target colour drawn from ``VALIDATION_TARGET_SEED``.
@@ -14,9 +17,12 @@ from envs.config import COLOURS
 
 SPLITS: dict[str, range] = {
     "train": range(0, 250),
+    "train-large": range(0, 3_000),
     "dev": range(10_000, 10_040),
     "validation": range(20_000, 20_030),
 }
+TRAINING_SPLITS = ("train", "train-large")
+"""Splits whose scenes some shipped model has trained on: never evaluated on."""
 VALIDATION_TARGET_SEED = 7_031
 """Seed of the generator that draws each validation scene's target colour."""
 

@@ -150,7 +150,9 @@ def test_training_resumes_to_the_same_state(small_bank, tmp_path, monkeypatch) -
     _, path = small_bank
     import aif.train as train_module
 
-    monkeypatch.setattr(train_module, "SPLITS", {"train": range(0), "validation": range(0)})
+    # the small bank holds dev scenes: let them stand in for train and dev here
+    no_splits = {name: range(0) for name in train_module.SPLITS}
+    monkeypatch.setattr(train_module, "SPLITS", no_splits)
     cfg = _tiny_cfg(path, tmp_path, 10)
     straight = tmp_path / "straight"
     straight.mkdir()
@@ -163,6 +165,12 @@ def test_training_resumes_to_the_same_state(small_bank, tmp_path, monkeypatch) -
     b, _ = load_model(interrupted / "model")
     for (name, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items(), strict=True):
         torch.testing.assert_close(x, y, msg=name)
+
+
+def test_training_refuses_held_out_scenes_as_training_data(small_bank, tmp_path) -> None:
+    _, path = small_bank  # dev scenes
+    with pytest.raises(ValueError, match="train bank holds dev/validation scene seeds"):
+        train(_tiny_cfg(path, tmp_path, 1), tmp_path, progress=False)
 
 
 def test_checkpoint_round_trip(tmp_path) -> None:

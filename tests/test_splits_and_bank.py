@@ -24,7 +24,14 @@ def test_splits_are_disjoint_and_sized() -> None:
     assert not sets["train"] & sets["dev"]
     assert not sets["train"] & sets["validation"]
     assert not sets["dev"] & sets["validation"]
-    assert split_of(20_000) == "validation" and split_of(5) == "train" and split_of(99_999) is None
+    assert sets["train"] < sets["train-large"]
+    assert not sets["train-large"] & (sets["dev"] | sets["validation"])
+    assert (
+        split_of(20_000) == "validation"
+        and split_of(5) == "train"
+        and split_of(2_999) == "train-large"
+        and split_of(99_999) is None
+    )
 
 
 def test_validation_targets_are_fixed_and_mixed() -> None:
