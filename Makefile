@@ -40,9 +40,13 @@ typecheck:
 bench:
 	$(SETUP) && $(PY) benchmarks/render_speed.py
 
-## Retrain the shipped generative model (writes a run folder; copy with --export).
+## Retrain the shipped generative models: gqn_paper (paper config, ~45 min), then gqn_default
+## (fine-tuned from it on train-large at tolerance 50, ~35 min); one thread each.
 train-model:
-	$(SETUP) && $(PY) -m aif.train --export aif/checkpoints/gqn_default
+	$(SETUP) && $(PY) -m aif.train --threads 1 --iterations 30000 --export aif/checkpoints/gqn_paper
+	$(PY) -m aif.train --threads 1 --init-from aif/checkpoints/gqn_paper --iterations 24000 \
+		--warmup-iterations 0 --train-split train-large --train-bank data/banks/train_large.npz \
+		--tolerance-per-value 0.0040690104 --max-grad-norm 100000 --export aif/checkpoints/gqn_default
 
 ## Retrain the shipped PPO model (writes a run folder under runs/).
 train-ppo:

@@ -53,6 +53,10 @@ class AgentConfig:
     """Width of the centre window of the 'centre' likelihood, pixels at 64 x 64."""
     no_revisit: bool = False
     """Forbid poses already visited (off by default: a calibrated belief should suffice)."""
+    remember_views: bool = True
+    """Static-scene memory: a visited pose's predicted view is the one recorded there, so its
+    epistemic value is 0 and its instrumental value is that of the real view. The paper
+    predicts every pose from the belief alone (off: ``aif-no-memory``, ``aif-paper``)."""
     threads: int = 2
     """torch CPU threads."""
 
@@ -87,12 +91,17 @@ class ActiveInferenceAgent:
         self.name = {"explore": "aif-explore", "paper": "aif-paper", "centre": "aif"}[
             self.config.mode
         ]
+        if self.config.mode == "centre" and not self.config.remember_views:
+            self.name = "aif-no-memory"
+        elif self.config.mode != "centre" and self.config.remember_views:
+            self.name += "-memory"
         self.viewpoints = torch.from_numpy(camera_poses(search_config))
         self.num_poses = search_config.num_poses
         scale = search_config.image_size / 64
         self.window = centre_window(search_config.image_size, self.config.window_sigma_px * scale)
         self.belief: Belief = prior(model.config.latent_dim)
         self.visited: list[int] = []
+        self.recorded: dict[int, torch.Tensor] = {}
         self.preferred = torch.zeros(3, search_config.image_size, search_config.image_size)
         self.generator = torch.Generator().manual_seed(0)
         self.last: DecisionTerms | None = None
@@ -114,6 +123,7 @@ class ActiveInferenceAgent:
             )
         self.belief = prior(self.model.config.latent_dim)
         self.visited = []
+        self.recorded = {}
         self.preferred = images_to_tensor(torch.from_numpy(preferred))
         self.generator = torch.Generator().manual_seed(int(seed))
         self.last = None
@@ -121,9 +131,9 @@ class ActiveInferenceAgent:
     @torch.inference_mode()
     def observe(self, image: np.ndarray, pose_index: int) -> None:
         """Fuse one real observation into the belief."""
-        mu, var = self.model.encoder(
-            images_to_tensor(torch.from_numpy(image))[None], self.viewpoints[pose_index][None]
-        )
+        view = images_to_tensor(torch.from_numpy(image))
+        mu, var = self.model.encoder(view[None], self.viewpoints[pose_index][None])
+        self.recorded[int(pose_index)] = view
         self.belief = fuse(self.belief, mu[0], var[0])
         self.visited.append(int(pose_index))
 
@@ -140,18 +150,11 @@ class ActiveInferenceAgent:
         imagined = self.model.decoder(z, v)  # (N*K, 3, H, W)
         obs_mu, obs_var = self.model.encoder(imagined, v)
         epistemic = epistemic_value(self.belief, obs_mu, obs_var, cfg.min_var).view(n, k).mean(1)
-        if cfg.mode == "explore":
-            instrumental = torch.zeros(n)
-        elif cfg.mode == "paper":
-            instrumental = (
-                log_likelihood_uniform(imagined, self.preferred, cfg.pixel_var).view(n, k).mean(1)
-            )
-        else:
-            instrumental = (
-                log_likelihood_centred(imagined, self.preferred, self.window, cfg.pixel_var)
-                .view(n, k)
-                .mean(1)
-            )
+        instrumental = self._instrumental(imagined).view(n, k).mean(1)
+        if cfg.remember_views and self.recorded:
+            seen = sorted(self.recorded)
+            epistemic[seen] = 0.0
+            instrumental[seen] = self._instrumental(torch.stack([self.recorded[i] for i in seen]))
         g = expected_free_energy(
             epistemic, instrumental, cfg.epistemic_weight, cfg.instrumental_weight
         )
@@ -161,6 +164,15 @@ class ActiveInferenceAgent:
         mean_view = imagined.view(n, k, *imagined.shape[1:]).mean(1)
         uint8 = (mean_view.movedim(1, -1) * 255).round().clamp(0, 255).to(torch.uint8).numpy()
         return DecisionTerms(uint8, epistemic.numpy(), instrumental.numpy(), g.numpy(), action)
+
+    def _instrumental(self, views: torch.Tensor) -> torch.Tensor:
+        """``log P(o)`` of each view (..., 3, H, W) under the mode's preference (nats)."""
+        cfg = self.config
+        if cfg.mode == "explore":
+            return torch.zeros(views.shape[:-3])
+        if cfg.mode == "paper":
+            return log_likelihood_uniform(views, self.preferred, cfg.pixel_var)
+        return log_likelihood_centred(views, self.preferred, self.window, cfg.pixel_var)
 
     def act(self, obs: dict[str, np.ndarray]) -> int:
         index = int(obs["pose_index"])

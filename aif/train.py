@@ -95,9 +95,10 @@ class TrainConfig:
     """torch CPU threads."""
     eval_every: int = 500
     """Iterations between held-out dev evaluations (and checkpoints)."""
-    train_bank: Path = Path("data/banks/train_large.npz")
-    """View bank to train on (rendered from the train-large split if missing; the paper's
-    250-scene train split is data/banks/train.npz)."""
+    train_bank: Path = Path("data/banks/train.npz")
+    """View bank to train on (rendered from ``train_split`` if missing)."""
+    train_split: str = "train"
+    """Split the train bank holds: ``train`` (the paper's 250 scenes) or ``train-large``."""
     dev_bank: Path = Path("data/banks/dev.npz")
     """View bank of the dev split (rendered if missing)."""
     runs_dir: Path = Path("runs")
@@ -110,6 +111,9 @@ class TrainConfig:
     """Run folder to resume from (its config is used; other flags are ignored)."""
     stop_at: int | None = None
     """With --resume: end at this iteration instead of the saved budget (e.g. to stop early)."""
+    init_from: Path | None = None
+    """Start from this model's weights (a checkpoint stem) instead of a fresh initialisation:
+    a second training stage with its own optimiser, multiplier and tolerance."""
     export: Path | None = None
     """Also write the final model to this stem (e.g. aif/checkpoints/gqn_default)."""
 
@@ -221,7 +225,7 @@ def _config_from_json(data: dict[str, Any]) -> TrainConfig:
     data["model"] = ModelConfig.from_dict(data["model"])
     for key in ("train_bank", "dev_bank", "runs_dir"):
         data[key] = Path(data[key])
-    for key in ("resume", "export"):
+    for key in ("resume", "export", "init_from"):
         data[key] = Path(data[key]) if data.get(key) else None
     return TrainConfig(**data)
 
@@ -239,7 +243,9 @@ def _load_or_render(path: Path, split: str) -> ViewBank:
 def train(cfg: TrainConfig, run_dir: Path, progress: bool = True) -> dict[str, Any]:
     """Run (or resume) training in ``run_dir``; returns the final metrics."""
     torch.set_num_threads(cfg.threads)
-    train_bank = _load_or_render(cfg.train_bank, "train-large")
+    if cfg.train_split not in TRAINING_SPLITS:
+        raise ValueError(f"train_split must be one of {TRAINING_SPLITS}, got {cfg.train_split!r}")
+    train_bank = _load_or_render(cfg.train_bank, cfg.train_split)
     dev_bank = _load_or_render(cfg.dev_bank, "dev")
     if train_bank.config != dev_bank.config:
         raise ValueError("train and dev view banks were rendered with different configurations")
@@ -266,6 +272,15 @@ def train(cfg: TrainConfig, run_dir: Path, progress: bool = True) -> dict[str, A
         cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, **norm))
     torch.manual_seed(cfg.seed)
     model = GenerativeModel(cfg.model)
+    if cfg.init_from is not None:
+        from aif.checkpoint import load_model
+
+        start, _ = load_model(cfg.init_from, expect=train_bank.config)
+        if start.config != cfg.model:
+            raise ValueError(
+                f"--init-from {cfg.init_from} has another architecture than this run's model config"
+            )
+        model.load_state_dict(start.state_dict())
     opt = torch.optim.Adam(model.parameters(), lr=cfg.learning_rate)
     rng = np.random.default_rng(cfg.seed)
     noise = torch.Generator().manual_seed(cfg.seed + 1)
@@ -424,6 +439,12 @@ def train(cfg: TrainConfig, run_dir: Path, progress: bool = True) -> dict[str, A
             train_bank.config,
             dict(train_config=_config_to_json(cfg), metrics=metrics),
         )
+        stem = Path(cfg.export)
+        for name in ("train_log.csv", "command.txt"):
+            if (run_dir / name).exists():
+                atomic_write_text(
+                    stem.with_name(f"{stem.name}_{name}"), (run_dir / name).read_text()
+                )
     return metrics
 
 
@@ -437,6 +458,9 @@ def main(argv: list[str] | None = None) -> None:
         cfg = dataclasses.replace(
             saved, resume=run_dir, export=cli.export, iterations=cli.stop_at or saved.iterations
         )
+        command = shlex.join([sys.executable, "-m", "aif.train", *(argv or sys.argv[1:])])
+        with open(run_dir / "command.txt", "a") as fh:  # provenance of every resumption
+            fh.write(f"# resumed at iteration budget {cfg.iterations}:\n{command}\n")
     else:
         cfg = cli
         run_dir = cfg.runs_dir / f"{ENV_ID}__gqn__{cfg.seed}__{int(time.time())}"

@@ -10,7 +10,13 @@ import torch
 from aif.agent import ActiveInferenceAgent, AgentConfig
 from aif.belief import Belief, prior
 from aif.checkpoint import DEFAULT_MODEL, load_model
-from aif.efe import centre_window, epistemic_value, expected_free_energy, log_likelihood_uniform
+from aif.efe import (
+    centre_window,
+    epistemic_value,
+    expected_free_energy,
+    log_likelihood_centred,
+    log_likelihood_uniform,
+)
 from envs.config import SearchConfig
 from envs.policy import run_episode
 
@@ -59,7 +65,8 @@ def _observe(agent: ActiveInferenceAgent, env: gym.Env, seed: int, pose: int) ->
 
 def test_observed_pose_loses_epistemic_value(model, live_env: gym.Env) -> None:
     """Paper 4.1: after looking somewhere, looking there again is worth less than looking far away."""
-    agent = ActiveInferenceAgent(model, SearchConfig(), AgentConfig(mode="explore", num_samples=32))
+    config = AgentConfig(mode="explore", num_samples=32, remember_views=False)
+    agent = ActiveInferenceAgent(model, SearchConfig(), config)
     for seed in (10_000, 10_001, 10_002):
         _observe(agent, live_env, seed, pose=0)
         terms = agent.evaluate()
@@ -67,11 +74,27 @@ def test_observed_pose_loses_epistemic_value(model, live_env: gym.Env) -> None:
         assert terms.action != 0
 
 
+def test_remembered_view_replaces_the_prediction_of_a_visited_pose(model, live_env) -> None:
+    agent = ActiveInferenceAgent(model, SearchConfig(), AgentConfig(num_samples=8))
+    obs, _ = live_env.reset(seed=10_002)
+    agent.reset(int(obs["target"]), obs["preferred"], seed=0)
+    obs, *_ = live_env.step(12)
+    agent.observe(obs["image"], 12)
+    terms = agent.evaluate()
+    real = torch.from_numpy(obs["image"]).movedim(-1, 0).float() / 255.0
+    expected = log_likelihood_centred(real, agent.preferred, agent.window)
+    assert terms.epistemic[12] == 0.0 and (np.delete(terms.epistemic, 12) > 0).all()
+    assert terms.instrumental[12] == pytest.approx(float(expected), rel=1e-5)
+    forgetful = agent.with_config(remember_views=False)
+    assert forgetful.name == "aif-no-memory" and agent.name == "aif"
+
+
 @pytest.mark.xfail(
     strict=True,
-    reason="known gap of the shipped gqn_default (GECO multiplier still at ~100 when training "
-    "stopped): the latent variance after one view is ~0.01, so imagined far views barely vary "
-    "between samples. strict: this fails loudly once a retrained model fixes it.",
+    reason="known gap of the shipped gqn_default (GECO multiplier ~100 through its tolerance-50 "
+    "stage): after one view, imagined views of the seen pose vary more between samples than far "
+    "unseen ones (dev scene 10004: summed pixel variance 15.6 seen vs 3.5 far), i.e. the belief "
+    "is confident about what it has not seen. strict: fails loudly once a retrained model fixes it.",
 )
 def test_belief_after_one_view_stays_uncertain_about_unseen_poses(model, live_env: gym.Env) -> None:
     agent = ActiveInferenceAgent(model, SearchConfig(), AgentConfig(num_samples=32))
