@@ -53,5 +53,5 @@ train-ppo:
 	$(SETUP) && $(PY) -m baselines.ppo train
 
 figures:
-	$(SETUP) && $(PY) -m aif.figures --mode explore --out results/fig3
-	$(PY) -m aif.figures --mode centre --out results/fig4
+	$(SETUP) && $(PY) -m aif.figures --agent aif-explore --out results/fig3
+	$(PY) -m aif.figures --agent aif --out results/fig4

@@ -61,6 +61,18 @@ class AgentConfig:
     """torch CPU threads."""
 
 
+NAMED_AGENTS: dict[str, AgentConfig] = {
+    # default: centred likelihood, and a visited pose predicts the view recorded there;
+    # clamp 0.01, not the paper's 0.25: the shipped belief's variances fall below 0.25
+    # after one view, which makes the epistemic term flat (dev: 5.11 vs 5.69 steps)
+    "aif": AgentConfig(mode="centre", remember_views=True, min_var=0.01),
+    "aif-no-memory": AgentConfig(mode="centre", remember_views=False, min_var=0.01),
+    "aif-paper": AgentConfig(mode="paper", remember_views=False),  # Eq. 2, Appendix A
+    "aif-explore": AgentConfig(mode="explore", remember_views=False),  # Section 4.1
+}
+"""The active-inference agents of the comparison, by name."""
+
+
 class DecisionTerms(NamedTuple):
     """What one decision computed, per candidate pose (for figures and tests)."""
 

@@ -1,7 +1,7 @@
 """The paper's Fig. 3 / Fig. 4: imagined views and free-energy terms over the grid, per step.
 
-    python -m aif.figures --scene-seed 10003 --mode explore --out results/fig3
-    python -m aif.figures --scene-seed 10003 --mode centre --out results/fig4
+    python -m aif.figures --scene-seed 10003 --agent aif-explore --out results/fig3
+    python -m aif.figures --scene-seed 10003 --agent aif --out results/fig4
 
 For each step: the imagined observation of every candidate pose laid out as the
 grid (top), and heat maps over the grid of the epistemic value (and, when goal
@@ -11,6 +11,7 @@ observed poses, red hatching the goal pose, a black frame the chosen pose.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -23,7 +24,7 @@ import numpy as np  # noqa: E402
 import tyro  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
 
-from aif.agent import ActiveInferenceAgent, AgentConfig, DecisionTerms  # noqa: E402
+from aif.agent import NAMED_AGENTS, ActiveInferenceAgent, DecisionTerms  # noqa: E402
 from aif.checkpoint import DEFAULT_MODEL, load_model  # noqa: E402
 from envs.config import COLOURS, SearchConfig  # noqa: E402
 
@@ -132,8 +133,8 @@ class FigureArgs:
     """Folder for step_XX.png."""
     scene_seed: int = 10_003
     """Scene to show (a dev scene by default)."""
-    mode: Literal["explore", "paper", "centre"] = "centre"
-    """Agent mode: explore (Fig. 3), paper or centre (Fig. 4)."""
+    agent: Literal["aif", "aif-no-memory", "aif-paper", "aif-explore"] = "aif"
+    """Which active-inference agent: aif-explore for Fig. 3, the others for Fig. 4."""
     model: Path = DEFAULT_MODEL
     """Generative model checkpoint stem."""
     steps: int = 6
@@ -151,7 +152,7 @@ class FigureArgs:
 def main(argv: list[str] | None = None) -> None:
     args = tyro.cli(FigureArgs, args=argv)
     model, _ = load_model(args.model, expect=args.search)
-    agent_config = AgentConfig(mode=args.mode, num_samples=args.samples)
+    agent_config = dataclasses.replace(NAMED_AGENTS[args.agent], num_samples=args.samples)
     agent = ActiveInferenceAgent(model, args.search, agent_config)
     if args.backend == "bank":
         from envs.view_bank import ViewBank, ViewBankSearchEnv

@@ -26,22 +26,6 @@ PAPER_STEPS: dict[str, float] = {"aif-paper": 3.7, "aif": 3.7, "grid": 12.5}
 """Steps-to-goal the paper reports (Section 4.2): active inference 3.7, grid search 12.5."""
 
 
-def aif_agent_config(name: str) -> Any:
-    """The ``aif.agent.AgentConfig`` of an active-inference agent name."""
-    from aif.agent import AgentConfig
-
-    configs = {
-        # default: centred likelihood, and a visited pose predicts the view recorded there;
-        # clamp 0.01, not the paper's 0.25: the shipped belief's variances fall below 0.25
-        # after one view, which makes the epistemic term flat (dev: 5.11 vs 5.69 steps)
-        "aif": AgentConfig(mode="centre", remember_views=True, min_var=0.01),
-        "aif-no-memory": AgentConfig(mode="centre", remember_views=False, min_var=0.01),
-        "aif-paper": AgentConfig(mode="paper", remember_views=False),  # Eq. 2, Appendix A
-        "aif-explore": AgentConfig(mode="explore", remember_views=False),  # Section 4.1
-    }
-    return configs[name]
-
-
 def check_agent_names(names: list[str]) -> list[str]:
     unknown = [n for n in names if n not in AGENTS]
     if unknown:
@@ -73,11 +57,11 @@ def build_policy(
         from baselines.ppo import DEFAULT_CHECKPOINT, load_ppo
 
         return load_ppo(ppo_path or DEFAULT_CHECKPOINT, expect=config)
-    from aif.agent import ActiveInferenceAgent
+    from aif.agent import NAMED_AGENTS, ActiveInferenceAgent
     from aif.checkpoint import DEFAULT_MODEL, load_model
 
     model, _ = load_model(model_path or DEFAULT_MODEL, expect=config)
-    agent_config = aif_agent_config(name)
+    agent_config = NAMED_AGENTS[name]
     if num_samples is not None:
         agent_config = dataclasses.replace(agent_config, num_samples=num_samples)
     return ActiveInferenceAgent(model, config, agent_config)
