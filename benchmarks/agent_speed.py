@@ -3,8 +3,8 @@
     python benchmarks/agent_speed.py [--samples 8 32 125] [--scenes dev]
 
 For each sample count: mean wall time of one decision (25 candidates, all samples,
-decode + re-encode + KL + likelihood, batched) and mean steps-to-goal of ``aif``
-and ``aif-paper`` on the dev view bank (validation scenes stay for the final table).
+decode + re-encode + KL + likelihood, batched) and mean steps-to-goal of the named agents (``aif``
+and ``aif-paper`` by default) on the dev view bank (validation scenes stay for the final table).
 The decoder and encoder share the decision; a forward pass of each alone is timed
 as the reference.
 """
@@ -12,13 +12,14 @@ as the reference.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from aif.agent import ActiveInferenceAgent, AgentConfig
+from aif.agent import NAMED_AGENTS, ActiveInferenceAgent
 from aif.checkpoint import DEFAULT_MODEL, load_model
 from envs.config import SearchConfig
 from envs.policy import run_episode
@@ -33,7 +34,9 @@ def main() -> None:
     parser.add_argument("--bank", type=Path, default=Path("data/banks/dev.npz"))
     parser.add_argument("--model", type=Path, default=DEFAULT_MODEL)
     parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--modes", nargs="+", default=["centre", "paper"])
+    parser.add_argument(
+        "--agents", nargs="+", default=["aif", "aif-paper"], choices=list(NAMED_AGENTS)
+    )
     parser.add_argument("--max-scenes", type=int, default=20, help="first N scenes of --scenes")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
@@ -45,13 +48,14 @@ def main() -> None:
     env = ViewBankSearchEnv(bank)
     print(f"torch threads {args.threads}; {len(seeds)} {args.scenes} scenes; model {args.model}")
     print(
-        f"{'mode':>8} {'samples':>7} {'decision_s':>10} {'mean_steps':>10} {'success':>7} {'revisits/ep':>11}"
+        f"{'agent':>13} {'samples':>7} {'decision_s':>10} {'mean_steps':>10} {'success':>7} {'revisits/ep':>11}"
     )
-    for mode in args.modes:
+    for name in args.agents:
         for k in args.samples:
-            agent = ActiveInferenceAgent(
-                model, config, AgentConfig(mode=mode, num_samples=k, threads=args.threads)
-            )  # type: ignore[arg-type]
+            agent_config = dataclasses.replace(
+                NAMED_AGENTS[name], num_samples=k, threads=args.threads
+            )
+            agent = ActiveInferenceAgent(model, config, agent_config)
             agent.reset(0, bank.preferred[0], seed=0)
             agent.evaluate()  # warm up
             t0 = time.perf_counter()
@@ -64,7 +68,7 @@ def main() -> None:
             revisits = np.mean([len(r.poses) - len(set(r.poses)) for r in results])
             success = np.mean([r.success for r in results])
             print(
-                f"{mode:>8} {k:>7} {latency:>10.3f} {steps.mean():>10.2f} {success:>7.0%} {revisits:>11.2f}"
+                f"{name:>13} {k:>7} {latency:>10.3f} {steps.mean():>10.2f} {success:>7.0%} {revisits:>11.2f}"
             )
 
 

@@ -167,6 +167,31 @@ def test_training_resumes_to_the_same_state(small_bank, tmp_path, monkeypatch) -
         torch.testing.assert_close(x, y, msg=name)
 
 
+def test_init_from_starts_from_the_given_weights(small_bank, tmp_path, monkeypatch) -> None:
+    _, path = small_bank
+    import aif.train as train_module
+
+    monkeypatch.setattr(train_module, "SPLITS", {name: range(0) for name in train_module.SPLITS})
+    first = tmp_path / "first"
+    first.mkdir()
+    train(_tiny_cfg(path, tmp_path, 3), first, progress=False)
+    second = tmp_path / "second"
+    second.mkdir()
+    cfg = dataclasses.replace(_tiny_cfg(path, tmp_path, 0), init_from=first / "model", seed=5)
+    train(cfg, second, progress=False)  # zero iterations: the exported weights are the start
+    a, _ = load_model(first / "model")
+    b, _ = load_model(second / "model")
+    for (name, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items(), strict=True):
+        torch.testing.assert_close(x, y, msg=name)
+    wider = dataclasses.replace(
+        cfg, model=ModelConfig(encoder_channels=(8, 8, 8, 16), decoder_channels=(8, 8, 8, 8))
+    )
+    third = tmp_path / "third"
+    third.mkdir()
+    with pytest.raises(ValueError, match="another architecture"):
+        train(wider, third, progress=False)
+
+
 def test_training_refuses_held_out_scenes_as_training_data(small_bank, tmp_path) -> None:
     _, path = small_bank  # dev scenes
     with pytest.raises(ValueError, match="train bank holds dev/validation scene seeds"):
