@@ -77,6 +77,50 @@ class CompareArgs:
     """Task configuration."""
 
 
+def provenance(args: CompareArgs) -> dict[str, Any]:
+    """What the episodes of ``args.out`` depend on besides the scene and agent names.
+
+    A resumed comparison must not mix episodes made with other checkpoints, agent
+    settings or task configuration, so this is stored beside ``episodes.csv`` and
+    checked on every resume.
+    """
+    from aif.agent import NAMED_AGENTS
+    from aif.checkpoint import DEFAULT_MODEL
+    from analysis.golden import file_sha256
+    from baselines.ppo import DEFAULT_CHECKPOINT
+
+    model = Path(args.model or DEFAULT_MODEL)
+    model = model.with_suffix("") if model.suffix in (".json", ".safetensors") else model
+    return dict(
+        search_fingerprint=args.search.fingerprint(),
+        backend=args.backend,
+        policy_seed=args.policy_seed,
+        num_samples=args.num_samples,
+        gqn_sha256=file_sha256(model.with_suffix(".safetensors"))[:16],
+        ppo_sha256=file_sha256(Path(args.ppo or DEFAULT_CHECKPOINT))[:16],
+        aif_agents={name: dataclasses.asdict(c) for name, c in NAMED_AGENTS.items()},
+    )
+
+
+def check_provenance(out: Path, episodes: pd.DataFrame, current: dict[str, Any]) -> None:
+    """Refuse to resume into episodes made under other conditions (nothing is deleted)."""
+    path = out / "provenance.json"
+    if episodes.empty:
+        return
+    if not path.exists():
+        raise ValueError(
+            f"{out / 'episodes.csv'} has no provenance.json (made by an older version): "
+            "use a new --out folder, or move the old one away"
+        )
+    saved = json.loads(path.read_text())
+    changed = sorted(k for k in set(saved) | set(current) if saved.get(k) != current.get(k))
+    if changed:
+        raise ValueError(
+            f"{out} holds episodes made with other {', '.join(changed)}: resuming would mix "
+            "them; use a new --out folder, or move the old one away"
+        )
+
+
 def load_episodes(path: Path) -> pd.DataFrame:
     if not path.exists():
         return pd.DataFrame(columns=EPISODE_COLUMNS)
@@ -154,6 +198,9 @@ def compare(args: CompareArgs) -> tuple[pd.DataFrame, str]:
     env = make_env(args, seeds)
     episodes_path = args.out / "episodes.csv"
     episodes = load_episodes(episodes_path)
+    current = provenance(args)
+    check_provenance(args.out, episodes, current)
+    atomic_write_text(args.out / "provenance.json", json.dumps(current, indent=2) + "\n")
     done = set(zip(episodes["agent"], episodes["scene_seed"].astype(int), strict=True))
     todo = [(a, s) for a in args.agents for s in seeds if (a, s) not in done]
     timing: dict[str, float] = {}

@@ -44,6 +44,17 @@ def test_compare_writes_tables_and_resumes_without_duplicates(small_bank, tmp_pa
     )
 
 
+def test_compare_refuses_to_resume_under_other_conditions(small_bank, tmp_path) -> None:
+    _, path = small_bank
+    compare(_args(tmp_path, path, ["random"]))
+    before = (tmp_path / "cmp" / "episodes.csv").read_text()
+    args = _args(tmp_path, path, ["random"])
+    args.policy_seed = 7
+    with pytest.raises(ValueError, match="other policy_seed"):
+        compare(args)
+    assert (tmp_path / "cmp" / "episodes.csv").read_text() == before  # nothing lost
+
+
 def test_compare_refuses_unknown_agent_and_train_seeds(small_bank, tmp_path) -> None:
     _, path = small_bank
     with pytest.raises(ValueError, match="unknown agent"):
