@@ -24,6 +24,7 @@ from aif.belief import Belief, fuse, prior
 from aif.efe import (
     centre_window,
     epistemic_value,
+    epistemic_value_predictive,
     expected_free_energy,
     log_likelihood_centred,
     log_likelihood_uniform,
@@ -43,6 +44,11 @@ class AgentConfig:
     """Belief samples per candidate (paper: 125)."""
     min_var: float = 0.25
     """Variance clamp of the posteriors in the epistemic term (paper: 0.25)."""
+    epistemic: Literal["latent", "predictive"] = "latent"
+    """How the epistemic value is estimated: re-encode imagined views and take the KL in
+    latent space (paper), or the mutual information in observation space."""
+    predictive_pixel_var: float = 0.01
+    """Observation-noise variance per pixel of the 'predictive' estimate."""
     epistemic_weight: float = 1.0
     """Weight of the epistemic value in G."""
     instrumental_weight: float = 1.0
@@ -160,8 +166,15 @@ class ActiveInferenceAgent:
         z = latents.unsqueeze(0).expand(n, k, -1).reshape(n * k, -1)
         v = self.viewpoints.unsqueeze(1).expand(n, k, -1).reshape(n * k, -1)
         imagined = self.model.decoder(z, v)  # (N*K, 3, H, W)
-        obs_mu, obs_var = self.model.encoder(imagined, v)
-        epistemic = epistemic_value(self.belief, obs_mu, obs_var, cfg.min_var).view(n, k).mean(1)
+        if cfg.epistemic == "predictive":
+            epistemic = epistemic_value_predictive(
+                imagined.view(n, k, *imagined.shape[1:]), cfg.predictive_pixel_var
+            )
+        else:
+            obs_mu, obs_var = self.model.encoder(imagined, v)
+            epistemic = (
+                epistemic_value(self.belief, obs_mu, obs_var, cfg.min_var).view(n, k).mean(1)
+            )
         instrumental = self._instrumental(imagined).view(n, k).mean(1)
         if cfg.remember_views and self.recorded:
             seen = sorted(self.recorded)

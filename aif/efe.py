@@ -36,6 +36,21 @@ def epistemic_value(
     return kl_divergence(after, Belief(mu_b, var_b))
 
 
+def epistemic_value_predictive(imagined: torch.Tensor, pixel_var: float) -> torch.Tensor:
+    """``I(s; o | pi)`` estimated in observation space, per candidate (nats, >= 0).
+
+    ``imagined``: (..., K, 3, H, W) views decoded from K belief samples at one pose.
+    With observations ``o = g(s) + noise`` of fixed per-pixel variance ``pixel_var`` and
+    the predictive distribution taken as a per-pixel Gaussian over the samples, the
+    mutual information ``H[o | pi] - E_s H[o | s, pi]`` is
+    ``0.5 * sum log(1 + Var_K[o] / pixel_var)``. It is the same quantity as the
+    epistemic value (the expected KL between belief after and before ``o``), without
+    re-encoding the imagined views, so it does not depend on the encoder's calibration.
+    """
+    var = imagined.var(dim=-4, unbiased=True)
+    return 0.5 * torch.log1p(var / pixel_var).flatten(-3).sum(-1)
+
+
 def log_likelihood_uniform(
     imagined: torch.Tensor, preferred: torch.Tensor, pixel_var: float = 1.0
 ) -> torch.Tensor:

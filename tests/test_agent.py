@@ -13,6 +13,7 @@ from aif.checkpoint import DEFAULT_MODEL, load_model
 from aif.efe import (
     centre_window,
     epistemic_value,
+    epistemic_value_predictive,
     expected_free_energy,
     log_likelihood_centred,
     log_likelihood_uniform,
@@ -45,6 +46,15 @@ def test_epistemic_value_is_information_gain() -> None:
     assert float(
         epistemic_value(settled, torch.zeros(4), torch.full((4,), 0.01), min_var=0.25)
     ) == pytest.approx(0.0)
+
+
+def test_predictive_epistemic_value_is_gaussian_mutual_information() -> None:
+    same = torch.full((4, 3, 2, 2), 0.3)
+    assert float(epistemic_value_predictive(same, pixel_var=0.01)) == 0.0
+    spread = torch.zeros(2, 3, 2, 2)
+    spread[1] = 0.2  # two samples: unbiased per-pixel variance 0.02
+    expected = 0.5 * np.log1p(0.02 / 0.01) * 12
+    assert float(epistemic_value_predictive(spread, pixel_var=0.01)) == pytest.approx(expected)
 
 
 def test_uniform_likelihood_is_scaled_sse() -> None:
