@@ -32,7 +32,7 @@ from tqdm import tqdm
 from analysis.agents import AGENTS, build_policy, check_agent_names
 from analysis.stats import markdown_table, paired_against, summarise
 from envs.config import SearchConfig
-from envs.io import atomic_write, atomic_write_text
+from envs.io import atomic_write, atomic_write_text, sha256_bytes
 from envs.policy import run_episode
 from envs.splits import TRAINING_SPLITS, parse_seeds, refuse_split, target_for
 
@@ -86,7 +86,6 @@ def provenance(args: CompareArgs) -> dict[str, Any]:
     """
     from aif.agent import NAMED_AGENTS
     from aif.checkpoint import DEFAULT_MODEL
-    from analysis.golden import file_sha256
     from baselines.ppo import DEFAULT_CHECKPOINT
 
     model = Path(args.model or DEFAULT_MODEL)
@@ -96,8 +95,8 @@ def provenance(args: CompareArgs) -> dict[str, Any]:
         backend=args.backend,
         policy_seed=args.policy_seed,
         num_samples=args.num_samples,
-        gqn_sha256=file_sha256(model.with_suffix(".safetensors"))[:16],
-        ppo_sha256=file_sha256(Path(args.ppo or DEFAULT_CHECKPOINT))[:16],
+        gqn_sha256=sha256_bytes(model.with_suffix(".safetensors").read_bytes())[:16],
+        ppo_sha256=sha256_bytes(Path(args.ppo or DEFAULT_CHECKPOINT).read_bytes())[:16],
         aif_agents={name: dataclasses.asdict(c) for name, c in NAMED_AGENTS.items()},
     )
 

@@ -10,7 +10,6 @@ new means (``--write`` prints them).
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 from pathlib import Path
 from typing import Any
@@ -21,7 +20,7 @@ import numpy as np
 import envs  # noqa: F401
 from analysis.agents import build_policy
 from envs.config import SearchConfig
-from envs.io import atomic_write_json
+from envs.io import atomic_write_json, sha256_bytes
 from envs.policy import run_episode
 from envs.splits import SPLITS, target_for
 
@@ -29,17 +28,15 @@ GOLDEN = Path(__file__).resolve().parents[1] / "tests" / "golden" / "validation_
 GOLDEN_AGENTS = ("aif", "ppo", "random")
 
 
-def file_sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
 def checkpoint_fingerprints() -> dict[str, str]:
     from aif.checkpoint import DEFAULT_MODEL
     from baselines.ppo import DEFAULT_CHECKPOINT
 
     return {
-        "gqn_default.safetensors": file_sha256(DEFAULT_MODEL.with_suffix(".safetensors"))[:16],
-        "ppo_default.zip": file_sha256(DEFAULT_CHECKPOINT)[:16],
+        "gqn_default.safetensors": sha256_bytes(
+            DEFAULT_MODEL.with_suffix(".safetensors").read_bytes()
+        )[:16],
+        "ppo_default.zip": sha256_bytes(DEFAULT_CHECKPOINT.read_bytes())[:16],
     }
 
 
