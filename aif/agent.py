@@ -148,12 +148,19 @@ class ActiveInferenceAgent:
 
     @torch.inference_mode()
     def observe(self, image: np.ndarray, pose_index: int) -> None:
-        """Fuse one real observation into the belief."""
+        """Fuse one real observation into the belief.
+
+        With ``remember_views`` a revisit adds nothing: the scene is static, so the view
+        is the one already fused, and fusing it again would count one piece of evidence
+        twice (the belief would grow more confident by looking at the same thing).
+        """
         view = images_to_tensor(torch.from_numpy(image))
+        self.visited.append(int(pose_index))
+        if self.config.remember_views and int(pose_index) in self.recorded:
+            return
         mu, var = self.model.encoder(view[None], self.viewpoints[pose_index][None])
         self.recorded[int(pose_index)] = view
         self.belief = fuse(self.belief, mu[0], var[0])
-        self.visited.append(int(pose_index))
 
     @torch.inference_mode()
     def evaluate(self) -> DecisionTerms:

@@ -38,14 +38,14 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
 import tyro
 from tqdm import tqdm
 
-from aif.belief import Belief, fuse_many, kl_to_standard_normal
+from aif.belief import Belief, fuse_many, kl_divergence, kl_to_standard_normal
 from aif.checkpoint import load_tensors, save_model, save_tensors
 from aif.geco import GecoState, geco_update
 from aif.model import GenerativeModel, ModelConfig, images_to_tensor, viewpoint_normalisation
@@ -72,6 +72,11 @@ class TrainConfig:
     """Fewest context observations per scene (paper: 3)."""
     max_context: int = 10
     """Most context observations per scene (paper: 10)."""
+    objective: Literal["prior", "conditional"] = "prior"
+    """'prior': the paper's ``KL[Q(s|C) || N(0, I)]``, the query decoded from a sample of the
+    context belief. 'conditional': the GQN bound, ``KL[Q(s|C, o_q) || Q(s|C)]`` with the
+    query decoded from a sample of the belief that has seen it, which trains the belief
+    after C to be uncertain about what C does not show (see module doc)."""
     learning_rate: float = 1e-3
     """Adam learning rate (paper: 1e-4, which learns too slowly for a 30-minute CPU budget)."""
     tolerance_per_value: float = DEFAULT_TOLERANCE_SSE_64 / (64 * 64 * 3)
@@ -154,16 +159,38 @@ def batch_loss(
     query: np.ndarray,
     generator: torch.Generator | None = None,
     sample: bool = True,
+    objective: str = "prior",
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Per-scene (KL to the prior, summed squared error of the query view)."""
-    images = torch.from_numpy(bank.images[scenes[:, None], context])
-    belief = encode_context(model, images, poses[torch.from_numpy(context)])
+    """Per-scene (KL term, summed squared error of the query view).
+
+    ``objective='prior'``: ``KL[Q(s|C) || N(0, I)]``, decoding a sample of ``Q(s|C)``.
+    ``objective='conditional'``: ``KL[Q(s|C, o_q) || Q(s|C)]``, decoding a sample of
+    ``Q(s|C, o_q)``: the information the query view adds beyond the context, which is
+    the agent's epistemic value of that view.
+    """
+    if objective not in ("prior", "conditional"):
+        raise ValueError(f"objective must be 'prior' or 'conditional', got {objective!r}")
+    target_u8 = torch.from_numpy(bank.images[scenes, query])
+    if objective == "conditional":
+        seen = np.concatenate([context, query[:, None]], axis=1)
+        images = torch.from_numpy(bank.images[scenes[:, None], seen])
+        b, k = images.shape[:2]
+        mu, var = model.encoder(
+            images_to_tensor(images.flatten(0, 1)), poses[torch.from_numpy(seen)].flatten(0, 1)
+        )
+        mu, var = mu.view(b, k, -1), var.view(b, k, -1)
+        before = fuse_many(mu[:, :-1], var[:, :-1])
+        belief = fuse_many(mu, var)
+        kl = kl_divergence(belief, before)
+    else:
+        images = torch.from_numpy(bank.images[scenes[:, None], context])
+        belief = encode_context(model, images, poses[torch.from_numpy(context)])
+        kl = kl_to_standard_normal(belief)
     eps = torch.randn(belief.mu.shape, generator=generator)
     latent = belief.mu + belief.var.sqrt() * eps if sample else belief.mu
     predicted = model.decoder(latent, poses[torch.from_numpy(query)])
-    target = images_to_tensor(torch.from_numpy(bank.images[scenes, query]))
-    sse = ((predicted - target) ** 2).flatten(1).sum(dim=1)
-    return kl_to_standard_normal(belief), sse
+    sse = ((predicted - images_to_tensor(target_u8)) ** 2).flatten(1).sum(dim=1)
+    return kl, sse
 
 
 @torch.no_grad()
@@ -349,7 +376,15 @@ def train(cfg: TrainConfig, run_dir: Path, progress: bool = True) -> dict[str, A
         if warm and rng.random() < 1.0 - it / cfg.warmup_iterations:
             context, query = context[:, :1], context[:, 0]  # reconstruct the one view seen
         kl, sse = batch_loss(
-            model, train_bank, poses, scenes, context, query, noise, sample=not warm
+            model,
+            train_bank,
+            poses,
+            scenes,
+            context,
+            query,
+            noise,
+            sample=not warm,
+            objective="prior" if warm else cfg.objective,
         )
         constraint = sse.mean() - tol
         loss = kl.mean() + geco.lagrange * constraint

@@ -99,6 +99,22 @@ def test_remembered_view_replaces_the_prediction_of_a_visited_pose(model, live_e
     assert forgetful.name == "aif-no-memory" and agent.name == "aif"
 
 
+def test_revisit_is_not_fused_twice_with_view_memory(model, live_env) -> None:
+    agent = ActiveInferenceAgent(model, SearchConfig(), AgentConfig(num_samples=8))
+    obs, _ = live_env.reset(seed=10_002)
+    agent.reset(int(obs["target"]), obs["preferred"], seed=0)
+    obs, *_ = live_env.step(12)
+    agent.observe(obs["image"], 12)
+    once = agent.belief
+    agent.observe(obs["image"], 12)
+    assert torch.equal(agent.belief.var, once.var) and agent.visited == [12, 12]
+    forgetful = agent.with_config(remember_views=False)  # the paper fuses every observation
+    forgetful.reset(int(obs["target"]), obs["preferred"], seed=0)
+    forgetful.observe(obs["image"], 12)
+    forgetful.observe(obs["image"], 12)
+    assert bool((forgetful.belief.var < once.var).all())
+
+
 @pytest.mark.xfail(
     strict=True,
     reason="known gap of the shipped gqn_default (GECO multiplier ~100 through its tolerance-50 "

@@ -12,7 +12,7 @@ import torch
 from aif.belief import Belief, fuse, fuse_many, kl_divergence, kl_to_standard_normal, prior
 from aif.checkpoint import CheckpointError, load_model, save_model
 from aif.geco import GecoState, geco_update
-from aif.model import GenerativeModel, ModelConfig
+from aif.model import GenerativeModel, ModelConfig, images_to_tensor
 from aif.train import TrainConfig, batch_loss, sample_batch, train
 from envs.config import SearchConfig
 
@@ -131,6 +131,30 @@ def test_short_training_lowers_the_loss(small_bank) -> None:
         loss.backward()
         opt.step()
     assert held_loss() < 0.5 * before
+
+
+def test_conditional_objective_is_the_information_the_query_adds(small_bank) -> None:
+    """'conditional' KL = KL[fuse(C + query) || fuse(C)], computed from the encoder by hand."""
+    bank, _ = small_bank
+    torch.manual_seed(0)
+    model = GenerativeModel(ModelConfig())
+    poses = torch.from_numpy(bank.poses)
+    scenes, context, query = sample_batch(bank, np.random.default_rng(3), 3, 2, 2)
+    with torch.no_grad():
+        kl, sse = batch_loss(model, bank, poses, scenes, context, query, objective="conditional")
+        before = Belief(*prior(32, (3,)))
+        for j in range(context.shape[1]):
+            view = torch.from_numpy(bank.images[scenes, context[:, j]])
+            mu, var = model.encoder(images_to_tensor(view), poses[context[:, j]])
+            before = fuse(before, mu, var)
+        q_mu, q_var = model.encoder(
+            images_to_tensor(torch.from_numpy(bank.images[scenes, query])), poses[query]
+        )
+        after = fuse(before, q_mu, q_var)
+    torch.testing.assert_close(kl, kl_divergence(after, before), rtol=1e-4, atol=1e-4)
+    assert sse.shape == (3,) and bool((kl >= 0).all())
+    with pytest.raises(ValueError, match="objective must be"):
+        batch_loss(model, bank, poses, scenes, context, query, objective="elbo")
 
 
 def _tiny_cfg(bank_path, tmp_path, iterations: int) -> TrainConfig:
