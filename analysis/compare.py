@@ -98,7 +98,33 @@ def provenance(args: CompareArgs) -> dict[str, Any]:
         gqn_sha256=sha256_bytes(model.with_suffix(".safetensors").read_bytes())[:16],
         ppo_sha256=sha256_bytes(Path(args.ppo or DEFAULT_CHECKPOINT).read_bytes())[:16],
         aif_agents={name: dataclasses.asdict(c) for name, c in NAMED_AGENTS.items()},
+        policy_code_sha256=policy_code_sha256(),
     )
+
+
+POLICY_SOURCES: tuple[str, ...] = (
+    "envs/*.py",
+    "aif/agent.py",
+    "aif/belief.py",
+    "aif/checkpoint.py",
+    "aif/efe.py",
+    "aif/model.py",
+    "baselines/search.py",
+    "baselines/ppo.py",
+)
+"""Source files that decide an episode's poses (task, agents, models); not training code."""
+
+
+def policy_code_sha256() -> str:
+    """Hash of ``POLICY_SOURCES``: a code change that could alter episodes blocks a resume.
+
+    Conservative (an edited comment counts too), because mixed episodes would be silent.
+    """
+    root = Path(__file__).resolve().parent.parent
+    files = sorted({f for pattern in POLICY_SOURCES for f in root.glob(pattern)})
+    return sha256_bytes(*(f.relative_to(root).as_posix().encode() + f.read_bytes() for f in files))[
+        :16
+    ]
 
 
 def check_provenance(out: Path, episodes: pd.DataFrame, current: dict[str, Any]) -> None:

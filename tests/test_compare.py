@@ -44,7 +44,9 @@ def test_compare_writes_tables_and_resumes_without_duplicates(small_bank, tmp_pa
     )
 
 
-def test_compare_refuses_to_resume_under_other_conditions(small_bank, tmp_path) -> None:
+def test_compare_refuses_to_resume_under_other_conditions(
+    small_bank, tmp_path, monkeypatch
+) -> None:
     _, path = small_bank
     compare(_args(tmp_path, path, ["random"]))
     before = (tmp_path / "cmp" / "episodes.csv").read_text()
@@ -53,6 +55,13 @@ def test_compare_refuses_to_resume_under_other_conditions(small_bank, tmp_path) 
     with pytest.raises(ValueError, match="other policy_seed"):
         compare(args)
     assert (tmp_path / "cmp" / "episodes.csv").read_text() == before  # nothing lost
+    import analysis.compare as compare_module
+
+    edited = compare_module.policy_code_sha256()[::-1]  # as if agent code had changed
+    monkeypatch.setattr(compare_module, "policy_code_sha256", lambda: edited)
+    with pytest.raises(ValueError, match="other policy_code_sha256"):
+        compare(_args(tmp_path, path, ["random"]))
+    assert (tmp_path / "cmp" / "episodes.csv").read_text() == before
 
 
 def test_compare_refuses_unknown_agent_and_train_seeds(small_bank, tmp_path) -> None:
