@@ -128,6 +128,15 @@ def tolerance_sse(cfg: TrainConfig) -> float:
     return cfg.tolerance_per_value * cfg.model.image_size**2 * 3
 
 
+def encode_views(
+    model: GenerativeModel, images: torch.Tensor, viewpoints: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-view Gaussians (B, K, D) from (B, K, H, W, 3) uint8 images and (B, K, 7) viewpoints."""
+    b, k = images.shape[:2]
+    mu, var = model.encoder(images_to_tensor(images.flatten(0, 1)), viewpoints.flatten(0, 1))
+    return mu.view(b, k, -1), var.view(b, k, -1)
+
+
 def encode_context(
     model: GenerativeModel,
     images: torch.Tensor,
@@ -135,9 +144,7 @@ def encode_context(
     mask: torch.Tensor | None = None,
 ) -> Belief:
     """Scene beliefs from (B, K, H, W, 3) uint8 images and (B, K, 7) viewpoints."""
-    b, k = images.shape[:2]
-    mu, var = model.encoder(images_to_tensor(images.flatten(0, 1)), viewpoints.flatten(0, 1))
-    return fuse_many(mu.view(b, k, -1), var.view(b, k, -1), mask)
+    return fuse_many(*encode_views(model, images, viewpoints), mask)
 
 
 def sample_batch(
@@ -174,11 +181,7 @@ def batch_loss(
     if objective == "conditional":
         seen = np.concatenate([context, query[:, None]], axis=1)
         images = torch.from_numpy(bank.images[scenes[:, None], seen])
-        b, k = images.shape[:2]
-        mu, var = model.encoder(
-            images_to_tensor(images.flatten(0, 1)), poses[torch.from_numpy(seen)].flatten(0, 1)
-        )
-        mu, var = mu.view(b, k, -1), var.view(b, k, -1)
+        mu, var = encode_views(model, images, poses[torch.from_numpy(seen)])
         before = fuse_many(mu[:, :-1], var[:, :-1])
         belief = fuse_many(mu, var)
         kl = kl_divergence(belief, before)

@@ -66,11 +66,12 @@ def test_uniform_likelihood_is_scaled_sse() -> None:
 
 
 def _observe(agent: ActiveInferenceAgent, env: gym.Env, seed: int, pose: int) -> dict:
-    obs, info = env.reset(seed=seed)
+    """Reset ``env`` and ``agent`` on scene ``seed``, look at ``pose``; returns that observation."""
+    obs, _ = env.reset(seed=seed)
     agent.reset(int(obs["target"]), obs["preferred"], seed=0)
     obs, *_ = env.step(pose)
     agent.observe(obs["image"], pose)
-    return info
+    return obs
 
 
 def test_observed_pose_loses_epistemic_value(model, live_env: gym.Env) -> None:
@@ -86,10 +87,7 @@ def test_observed_pose_loses_epistemic_value(model, live_env: gym.Env) -> None:
 
 def test_remembered_view_replaces_the_prediction_of_a_visited_pose(model, live_env) -> None:
     agent = ActiveInferenceAgent(model, SearchConfig(), AgentConfig(num_samples=8))
-    obs, _ = live_env.reset(seed=10_002)
-    agent.reset(int(obs["target"]), obs["preferred"], seed=0)
-    obs, *_ = live_env.step(12)
-    agent.observe(obs["image"], 12)
+    obs = _observe(agent, live_env, 10_002, pose=12)
     terms = agent.evaluate()
     real = torch.from_numpy(obs["image"]).movedim(-1, 0).float() / 255.0
     expected = log_likelihood_centred(real, agent.preferred, agent.window)
@@ -101,10 +99,7 @@ def test_remembered_view_replaces_the_prediction_of_a_visited_pose(model, live_e
 
 def test_revisit_is_not_fused_twice_with_view_memory(model, live_env) -> None:
     agent = ActiveInferenceAgent(model, SearchConfig(), AgentConfig(num_samples=8))
-    obs, _ = live_env.reset(seed=10_002)
-    agent.reset(int(obs["target"]), obs["preferred"], seed=0)
-    obs, *_ = live_env.step(12)
-    agent.observe(obs["image"], 12)
+    obs = _observe(agent, live_env, 10_002, pose=12)
     once = agent.belief
     agent.observe(obs["image"], 12)
     assert torch.equal(agent.belief.var, once.var) and agent.visited == [12, 12]
