@@ -46,6 +46,9 @@ train-model:
 	$(SETUP) && $(PY) -m aif.train --threads 1 --iterations 30000 --export aif/checkpoints/gqn_paper
 	$(PY) -m aif.train --threads 1 --init-from aif/checkpoints/gqn_paper --iterations 24000 \
 		--warmup-iterations 0 --train-split train-large --train-bank data/banks/train_large.npz \
+		--tolerance-per-value 0.0040690104 --max-grad-norm 100000 --export runs/gqn_stage2
+	$(PY) -m aif.train --threads 1 --init-from runs/gqn_stage2 --seed 1 --iterations 8000 \
+		--warmup-iterations 3000 --train-split train-large --train-bank data/banks/train_large.npz \
 		--tolerance-per-value 0.0040690104 --max-grad-norm 100000 --export aif/checkpoints/gqn_default
 
 ## Retrain the shipped PPO model (writes a run folder under runs/).

@@ -24,6 +24,7 @@ from aif.belief import Belief, fuse, prior
 from aif.efe import (
     centre_window,
     epistemic_value,
+    epistemic_value_marginal,
     epistemic_value_predictive,
     expected_free_energy,
     log_likelihood_centred,
@@ -44,9 +45,11 @@ class AgentConfig:
     """Belief samples per candidate (paper: 125)."""
     min_var: float = 0.25
     """Variance clamp of the posteriors in the epistemic term (paper: 0.25)."""
-    epistemic: Literal["latent", "predictive"] = "latent"
-    """How the epistemic value is estimated: re-encode imagined views and take the KL in
-    latent space (paper), or the mutual information in observation space."""
+    epistemic: Literal["latent", "marginal", "predictive"] = "latent"
+    """How the epistemic value is estimated: re-encode imagined views and take the KL to
+    the current belief (paper), or to the marginal of the imagined posteriors (the
+    mutual information, ``aif.efe.epistemic_value_marginal``), or the mutual information
+    in observation space."""
     predictive_pixel_var: float = 0.01
     """Observation-noise variance per pixel of the 'predictive' estimate."""
     epistemic_weight: float = 1.0
@@ -176,6 +179,11 @@ class ActiveInferenceAgent:
         if cfg.epistemic == "predictive":
             epistemic = epistemic_value_predictive(
                 imagined.view(n, k, *imagined.shape[1:]), cfg.predictive_pixel_var
+            )
+        elif cfg.epistemic == "marginal":
+            obs_mu, obs_var = self.model.encoder(imagined, v)
+            epistemic = epistemic_value_marginal(
+                self.belief, obs_mu.view(n, k, -1), obs_var.view(n, k, -1), cfg.min_var
             )
         else:
             obs_mu, obs_var = self.model.encoder(imagined, v)

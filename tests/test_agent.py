@@ -13,6 +13,7 @@ from aif.checkpoint import DEFAULT_MODEL, load_model
 from aif.efe import (
     centre_window,
     epistemic_value,
+    epistemic_value_marginal,
     epistemic_value_predictive,
     expected_free_energy,
     log_likelihood_centred,
@@ -55,6 +56,23 @@ def test_predictive_epistemic_value_is_gaussian_mutual_information() -> None:
     spread[1] = 0.2  # two samples: unbiased per-pixel variance 0.02
     expected = 0.5 * np.log1p(0.02 / 0.01) * 12
     assert float(epistemic_value_predictive(spread, pixel_var=0.01)) == pytest.approx(expected)
+
+
+def test_marginal_epistemic_value_counts_only_the_spread_between_outcomes() -> None:
+    belief = prior(1)
+    # every imagined view re-encodes to the same offset code: the paper's KL counts the
+    # offset as information, the mutual information does not (all outcomes agree)
+    offset_mu, obs_var = torch.full((4, 1), 3.0), torch.ones(4, 1)
+    assert float(epistemic_value(belief, offset_mu, obs_var, 1e-6).mean()) > 1.0
+    assert float(epistemic_value_marginal(belief, offset_mu, obs_var, 1e-6)) == pytest.approx(0.0)
+    # two outcomes +-a, each fused with N(0, 1): posteriors N(+-a/2, 1/2), marginal
+    # variance 1/2 + a^2/4, so I = 0.5 log(1 + a^2/2)
+    a = 2.0
+    two = torch.tensor([[a], [-a]])
+    expected = 0.5 * np.log(1 + a**2 / 2)
+    assert float(epistemic_value_marginal(belief, two, torch.ones(2, 1), 1e-6)) == pytest.approx(
+        expected, rel=1e-5
+    )
 
 
 def test_uniform_likelihood_is_scaled_sse() -> None:
@@ -110,14 +128,9 @@ def test_revisit_is_not_fused_twice_with_view_memory(model, live_env) -> None:
     assert bool((forgetful.belief.var < once.var).all())
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known gap of the shipped gqn_default (GECO multiplier ~100 through its tolerance-50 "
-    "stage): after one view, imagined views of the seen pose vary more between samples than far "
-    "unseen ones (dev scene 10004: summed pixel variance 15.6 seen vs 3.5 far), i.e. the belief "
-    "is confident about what it has not seen. strict: fails loudly once a retrained model fixes it.",
-)
 def test_belief_after_one_view_stays_uncertain_about_unseen_poses(model, live_env: gym.Env) -> None:
+    # the shipped stage-2 model failed this (seen 15.6 vs far 3.5); stage 3's re-warm-up
+    # left a broader belief (dev scene 10004: far 112.7 vs seen 53.5)
     agent = ActiveInferenceAgent(model, SearchConfig(), AgentConfig(num_samples=32))
     _observe(agent, live_env, 10_004, pose=0)
     noise = torch.randn(32, agent.belief.mu.shape[-1], generator=torch.Generator().manual_seed(0))
