@@ -72,10 +72,10 @@ class AgentConfig:
 
 NAMED_AGENTS: dict[str, AgentConfig] = {
     # default: centred likelihood, and a visited pose predicts the view recorded there;
-    # clamp 0.01, not the paper's 0.25: the shipped belief's variances fall below 0.25
-    # after one view, which makes the epistemic term flat (dev: 5.11 vs 5.69 steps)
-    "aif": AgentConfig(mode="centre", remember_views=True, min_var=0.01),
-    "aif-no-memory": AgentConfig(mode="centre", remember_views=False, min_var=0.01),
+    # the paper's clamp 0.25 (dev, stage-3 model: 4.88 steps; 0.05: 5.08; 0.01: 4.93. The
+    # stage-2 model needed 0.01, its belief fell below 0.25 after one view: 5.11 vs 5.69)
+    "aif": AgentConfig(mode="centre", remember_views=True),
+    "aif-no-memory": AgentConfig(mode="centre", remember_views=False),
     "aif-paper": AgentConfig(mode="paper", remember_views=False),  # Eq. 2, Appendix A
     "aif-explore": AgentConfig(mode="explore", remember_views=False),  # Section 4.1
 }

@@ -72,6 +72,14 @@ def time_to_tolerance(run: Path) -> tuple[int, float, float, float] | None:
     return None
 
 
+def started_from(run: Path) -> str | None:
+    """The ``--init-from`` model a run was fine-tuned from, if any."""
+    config_path = run / "config.json" if run.is_dir() else run.with_suffix(".json")
+    config = json.loads(config_path.read_text())
+    value = config.get("train_config", config).get("init_from")
+    return None if value is None else str(value)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--iterations", type=int, default=40)
@@ -104,6 +112,12 @@ def main() -> None:
                 f"{args.run}: dev SSE {sse:.1f} <= tolerance {tol:.1f} first at iteration {it:,}, "
                 f"{elapsed:,.0f} s ({elapsed / 60:.1f} min) of training"
             )
+            init_from = started_from(args.run)
+            if init_from is not None:
+                print(
+                    f"  (a later stage: it started from {init_from}, whose training time "
+                    "comes on top of this)"
+                )
 
 
 if __name__ == "__main__":
