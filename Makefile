@@ -40,8 +40,9 @@ typecheck:
 bench:
 	$(SETUP) && $(PY) benchmarks/render_speed.py
 
-## Retrain the shipped generative models: gqn_paper (paper config, ~45 min), then gqn_default
-## (fine-tuned from it on train-large at tolerance 50, ~35 min); one thread each.
+## Retrain the shipped generative models: gqn_paper (paper config, ~45 min), then stage 2
+## (fine-tuned from it on train-large at tolerance 50, ~35 min), then gqn_default (stage 3:
+## an autoencoding re-warm-up and GECO at tolerance 50, ~11 min); one thread each.
 train-model:
 	$(SETUP) && $(PY) -m aif.train --threads 1 --iterations 30000 --export aif/checkpoints/gqn_paper
 	$(PY) -m aif.train --threads 1 --init-from aif/checkpoints/gqn_paper --iterations 24000 \
