@@ -180,16 +180,15 @@ class ActiveInferenceAgent:
             epistemic = epistemic_value_predictive(
                 imagined.view(n, k, *imagined.shape[1:]), cfg.predictive_pixel_var
             )
-        elif cfg.epistemic == "marginal":
-            obs_mu, obs_var = self.model.encoder(imagined, v)
-            epistemic = epistemic_value_marginal(
-                self.belief, obs_mu.view(n, k, -1), obs_var.view(n, k, -1), cfg.min_var
-            )
         else:
             obs_mu, obs_var = self.model.encoder(imagined, v)
-            epistemic = (
-                epistemic_value(self.belief, obs_mu, obs_var, cfg.min_var).view(n, k).mean(1)
-            )
+            if cfg.epistemic == "marginal":
+                epistemic = epistemic_value_marginal(
+                    self.belief, obs_mu.view(n, k, -1), obs_var.view(n, k, -1), cfg.min_var
+                )
+            else:
+                kl = epistemic_value(self.belief, obs_mu, obs_var, cfg.min_var)
+                epistemic = kl.view(n, k).mean(1)
         instrumental = self._instrumental(imagined).view(n, k).mean(1)
         if cfg.remember_views and self.recorded:
             seen = sorted(self.recorded)

@@ -52,12 +52,17 @@ def seconds_per_iteration(
     return (time.perf_counter() - t0) / iterations
 
 
+def run_train_config(run: Path) -> dict:
+    """The training config of a run folder, or of an exported checkpoint stem."""
+    config_path = run / "config.json" if run.is_dir() else run.with_suffix(".json")
+    config = json.loads(config_path.read_text())
+    return config.get("train_config", config)
+
+
 def time_to_tolerance(run: Path) -> tuple[int, float, float, float] | None:
     """(iteration, elapsed_s, dev_sse, tolerance) at the first dev evaluation within tolerance."""
     log = run / "train_log.csv" if run.is_dir() else run.with_name(run.name + "_train_log.csv")
-    config_path = run / "config.json" if run.is_dir() else run.with_suffix(".json")
-    config = json.loads(config_path.read_text())
-    train_config = config.get("train_config", config)
+    train_config = run_train_config(run)
     size = train_config["model"]["image_size"]
     tolerance = float(train_config["tolerance_per_value"]) * size * size * 3
     with log.open() as f:
@@ -74,9 +79,7 @@ def time_to_tolerance(run: Path) -> tuple[int, float, float, float] | None:
 
 def started_from(run: Path) -> str | None:
     """The ``--init-from`` model a run was fine-tuned from, if any."""
-    config_path = run / "config.json" if run.is_dir() else run.with_suffix(".json")
-    config = json.loads(config_path.read_text())
-    value = config.get("train_config", config).get("init_from")
+    value = run_train_config(run).get("init_from")
     return None if value is None else str(value)
 
 
