@@ -2,7 +2,7 @@
 PY := .venv/bin/python
 SETUP := bash scripts/setup.sh
 
-.PHONY: setup test test-all compare demo lint format typecheck bench banks train-model train-ppo figures
+.PHONY: setup test test-all compare demo lint format typecheck bench banks train-model train-spatial-model train-ppo figures
 
 setup:
 	$(SETUP)
@@ -51,6 +51,15 @@ train-model:
 	$(PY) -m aif.train --threads 1 --init-from runs/gqn_stage2 --seed 1 --iterations 8000 \
 		--warmup-iterations 3000 --train-split train-large --train-bank data/banks/train_large.npz \
 		--tolerance-per-value 0.0040690104 --max-grad-norm 100000 --export aif/checkpoints/gqn_default
+
+## Retrain the spatial-map model that aif uses (spatial_default): one command from scratch,
+## about 16 min on one thread (see README, Training).
+train-spatial-model:
+	$(SETUP) && $(PY) -m aif.train --threads 1 --seed 0 --iterations 10000 --warmup-iterations 3000 \
+		--train-split train-large --train-bank data/banks/train_large.npz \
+		--tolerance-per-value 0.0028483073 --max-grad-norm 100000 \
+		--model.architecture spatial --model.map-rows 5 --model.map-cols 5 --model.cell-dim 8 \
+		--model.latent-dim 200 --export aif/checkpoints/spatial_default
 
 ## Retrain the shipped PPO model (writes a run folder under runs/).
 train-ppo:

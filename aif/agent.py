@@ -15,12 +15,14 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Literal, NamedTuple
 
 import numpy as np
 import torch
 
 from aif.belief import Belief, fuse, prior
+from aif.checkpoint import DEFAULT_MODEL, SPATIAL_MODEL
 from aif.efe import (
     centre_window,
     epistemic_value,
@@ -29,6 +31,7 @@ from aif.efe import (
     expected_free_energy,
     log_likelihood_centred,
     log_likelihood_uniform,
+    target_presence,
 )
 from aif.model import GenerativeModel, images_to_tensor
 from envs.config import COLOURS, SearchConfig
@@ -58,6 +61,9 @@ class AgentConfig:
     """Weight of the instrumental value in G."""
     pixel_var: float = 1.0
     """Variance of each pixel's Gaussian in log P(o) (paper: 1)."""
+    presence_weight: float = 0.0
+    """Nats of preference for the target anywhere in view, ``log P(y=1) - log P(y=0)`` of the
+    outcome 'target in view' (``aif.efe.target_presence``), added to the 'centre' likelihood."""
     window_sigma_px: float = 6.0
     """Width of the centre window of the 'centre' likelihood, pixels at 64 x 64."""
     no_revisit: bool = False
@@ -72,14 +78,25 @@ class AgentConfig:
 
 NAMED_AGENTS: dict[str, AgentConfig] = {
     # default: centred likelihood, and a visited pose predicts the view recorded there;
-    # the paper's clamp 0.25 (dev, stage-3 model: 4.88 steps; 0.05: 5.08; 0.01: 4.93. The
-    # stage-2 model needed 0.01, its belief fell below 0.25 after one view: 5.11 vs 5.69)
+    # the paper's clamp 0.25 (dev, GQN model: 4.88 steps; 0.05: 5.08; 0.01: 4.93)
     "aif": AgentConfig(mode="centre", remember_views=True),
+    "aif-gqn": AgentConfig(mode="centre", remember_views=True),  # aif with the paper's model
     "aif-no-memory": AgentConfig(mode="centre", remember_views=False),
     "aif-paper": AgentConfig(mode="paper", remember_views=False),  # Eq. 2, Appendix A
     "aif-explore": AgentConfig(mode="explore", remember_views=False),  # Section 4.1
 }
 """The active-inference agents of the comparison, by name."""
+
+NAMED_AGENT_MODELS: dict[str, Path] = {
+    "aif": SPATIAL_MODEL,
+    "aif-gqn": DEFAULT_MODEL,
+    "aif-no-memory": SPATIAL_MODEL,
+    "aif-paper": DEFAULT_MODEL,
+    "aif-explore": DEFAULT_MODEL,
+}
+"""The generative model each named agent uses: the paper's agents the paper's GQN-like
+model, the suite's default ``aif`` (and its memory ablation) the spatial-map model,
+and ``aif-gqn`` the default's scoring with the GQN-like model, to separate the two."""
 
 
 class DecisionTerms(NamedTuple):
@@ -100,7 +117,11 @@ class ActiveInferenceAgent:
     """Policy that minimises expected free energy over the grid poses."""
 
     def __init__(
-        self, model: GenerativeModel, search_config: SearchConfig, config: AgentConfig | None = None
+        self,
+        model: GenerativeModel,
+        search_config: SearchConfig,
+        config: AgentConfig | None = None,
+        name: str | None = None,
     ) -> None:
         self.model = model.eval()
         self.config = config or AgentConfig()
@@ -116,6 +137,8 @@ class ActiveInferenceAgent:
             self.name = "aif-no-memory"
         elif self.config.mode != "centre" and self.config.remember_views:
             self.name += "-memory"
+        if name is not None:
+            self.name = name
         self.viewpoints = torch.from_numpy(camera_poses(search_config))
         self.num_poses = search_config.num_poses
         scale = search_config.image_size / 64
@@ -128,7 +151,7 @@ class ActiveInferenceAgent:
         self.last: DecisionTerms | None = None
 
     def with_config(self, **changes: Any) -> ActiveInferenceAgent:
-        """A copy of this agent with some configuration fields changed."""
+        """A copy of this agent with some configuration fields changed (named from its mode)."""
         config = dataclasses.replace(self.config, **changes)
         return ActiveInferenceAgent(self.model, self.search_config, config)
 
@@ -211,7 +234,10 @@ class ActiveInferenceAgent:
             return torch.zeros(views.shape[:-3])
         if cfg.mode == "paper":
             return log_likelihood_uniform(views, self.preferred, cfg.pixel_var)
-        return log_likelihood_centred(views, self.preferred, self.window, cfg.pixel_var)
+        value = log_likelihood_centred(views, self.preferred, self.window, cfg.pixel_var)
+        if cfg.presence_weight:
+            value = value + cfg.presence_weight * target_presence(views, self.preferred)
+        return value
 
     def act(self, obs: dict[str, np.ndarray]) -> int:
         index = int(obs["pose_index"])

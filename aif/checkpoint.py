@@ -20,6 +20,9 @@ from envs.io import atomic_write, atomic_write_json
 
 CHECKPOINT_FORMAT = 1
 DEFAULT_MODEL = Path(__file__).resolve().parent / "checkpoints" / "gqn_default"
+"""The shipped GQN-like model (the paper's architecture), used by the paper's agents."""
+SPATIAL_MODEL = Path(__file__).resolve().parent / "checkpoints" / "spatial_default"
+"""The shipped spatial-map model (``ModelConfig(architecture='spatial')``), used by ``aif``."""
 
 
 class CheckpointError(ValueError):

@@ -24,8 +24,13 @@ import numpy as np  # noqa: E402
 import tyro  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
 
-from aif.agent import NAMED_AGENTS, ActiveInferenceAgent, DecisionTerms  # noqa: E402
-from aif.checkpoint import DEFAULT_MODEL, load_model  # noqa: E402
+from aif.agent import (  # noqa: E402
+    NAMED_AGENT_MODELS,
+    NAMED_AGENTS,
+    ActiveInferenceAgent,
+    DecisionTerms,
+)
+from aif.checkpoint import load_model  # noqa: E402
 from envs.config import COLOURS, SearchConfig  # noqa: E402
 
 
@@ -133,10 +138,10 @@ class FigureArgs:
     """Folder for step_XX.png."""
     scene_seed: int = 10_003
     """Scene to show (a dev scene by default)."""
-    agent: Literal["aif", "aif-no-memory", "aif-paper", "aif-explore"] = "aif"
+    agent: Literal["aif", "aif-gqn", "aif-no-memory", "aif-paper", "aif-explore"] = "aif"
     """Which active-inference agent: aif-explore for Fig. 3, the others for Fig. 4."""
-    model: Path = DEFAULT_MODEL
-    """Generative model checkpoint stem."""
+    model: Path | None = None
+    """Generative model checkpoint stem (default: the agent's own, ``NAMED_AGENT_MODELS``)."""
     steps: int = 6
     """Most steps to draw."""
     samples: int = 32
@@ -151,9 +156,9 @@ class FigureArgs:
 
 def main(argv: list[str] | None = None) -> None:
     args = tyro.cli(FigureArgs, args=argv)
-    model, _ = load_model(args.model, expect=args.search)
+    model, _ = load_model(args.model or NAMED_AGENT_MODELS[args.agent], expect=args.search)
     agent_config = dataclasses.replace(NAMED_AGENTS[args.agent], num_samples=args.samples)
-    agent = ActiveInferenceAgent(model, args.search, agent_config)
+    agent = ActiveInferenceAgent(model, args.search, agent_config, args.agent)
     if args.backend == "bank":
         from envs.view_bank import ViewBank, ViewBankSearchEnv
 

@@ -12,13 +12,21 @@
 
 The decoder is kept narrow at high resolution because the agent decodes every
 candidate pose for every belief sample at each decision.
+
+``architecture='spatial'`` (the suite's map model, not the paper's) keeps the same
+encoder and decoder but gives the scene latent a layout: ``cell_dim`` numbers per
+grid cell of the table, a ``map_rows x map_cols`` map. A view from a pose writes
+(encoder) and reads (decoder) only the 3 x 3 cells around it; the other cells get
+no evidence from it (variance ``OUT_OF_VIEW_VAR``). The belief then knows, cell by
+cell, what it has not seen, which the paper's single 32-D latent does not learn
+(see ``aif/checkpoints/README``).
 """
 
 from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -26,6 +34,8 @@ from torch import nn
 from torch.nn import functional as F
 
 VIEWPOINT_DIM = 7
+OUT_OF_VIEW_VAR = 1e8
+"""Variance a spatial encoder gives the cells a view does not show: precision ~0, no evidence."""
 
 
 @dataclass(frozen=True)
@@ -53,9 +63,29 @@ class ModelConfig:
     """Divides the centred viewpoint: the grid spans only +-0.2 m, which FiLM layers
     fed raw metres learn from slowly; scaled to about +-1 they learn it quickly."""
 
+    architecture: Literal["gqn", "spatial"] = "gqn"
+    """'gqn': one scene latent (the paper). 'spatial': a map of ``cell_dim`` latents per grid
+    cell, each view reading and writing the 3 x 3 cells around its pose (module doc)."""
+    map_rows: int = 0
+    """Spatial map: cells along x (the task's grid rows); 0 for 'gqn'."""
+    map_cols: int = 0
+    """Spatial map: cells along y (the task's grid columns); 0 for 'gqn'."""
+    cell_dim: int = 0
+    """Spatial map: latent numbers per cell; ``latent_dim`` must be rows x cols x this."""
+
     def __post_init__(self) -> None:
         if self.image_size % 16:
             raise ValueError(f"image_size must be divisible by 16, got {self.image_size}")
+        if self.architecture not in ("gqn", "spatial"):
+            raise ValueError(f"architecture must be 'gqn' or 'spatial', got {self.architecture!r}")
+        if self.architecture == "spatial":
+            cells = self.map_rows * self.map_cols * self.cell_dim
+            if min(self.map_rows, self.map_cols, self.cell_dim) < 1 or cells != self.latent_dim:
+                raise ValueError(
+                    "a spatial model needs map_rows, map_cols, cell_dim >= 1 and latent_dim = "
+                    f"map_rows * map_cols * cell_dim; got {self.map_rows} x {self.map_cols} x "
+                    f"{self.cell_dim} = {cells} and latent_dim {self.latent_dim}"
+                )
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -232,14 +262,96 @@ class Decoder(nn.Module):
         return torch.sigmoid(F.pixel_shuffle(self.out(x), 2))
 
 
+def neighbourhood_cells(viewpoint: torch.Tensor, config: ModelConfig) -> torch.Tensor:
+    """(B, 9) flat map index of the 3 x 3 cells around each (B, 7) raw viewpoint; -1 off the map.
+
+    Cells are laid out like the poses (``envs.scene.grid_xy``: row 0 at the largest x,
+    column 0 at the largest y), so cell ``p`` lies under pose ``p``. Slot
+    ``3 * (di + 1) + (dj + 1)`` holds the cell at offset (di, dj). The cell under a
+    viewpoint comes from its normalised xy, which spans [-1, 1] over the grid
+    (``viewpoint_normalisation``), so the map needs normalised viewpoints.
+    """
+    rows, cols = config.map_rows, config.map_cols
+    centre = torch.tensor(config.viewpoint_center[:2], dtype=viewpoint.dtype)
+    scale = torch.tensor(config.viewpoint_scale[:2], dtype=viewpoint.dtype)
+    xy = (viewpoint[:, :2] - centre) / scale
+    i = torch.round((1 - xy[:, 0]) / 2 * (rows - 1)).long().clamp(0, rows - 1)
+    j = torch.round((1 - xy[:, 1]) / 2 * (cols - 1)).long().clamp(0, cols - 1)
+    offsets = torch.tensor([-1, 0, 1])
+    ni = i[:, None, None] + offsets[None, :, None]
+    nj = j[:, None, None] + offsets[None, None, :]
+    inside = (ni >= 0) & (ni < rows) & (nj >= 0) & (nj < cols)
+    return torch.where(inside, ni * cols + nj, -1).flatten(1)
+
+
+def local_config(config: ModelConfig) -> ModelConfig:
+    """The plain encoder/decoder config behind a spatial model: one latent for 3 x 3 cells."""
+    return dataclasses.replace(
+        config,
+        architecture="gqn",
+        map_rows=0,
+        map_cols=0,
+        cell_dim=0,
+        latent_dim=9 * config.cell_dim,
+    )
+
+
+class SpatialEncoder(nn.Module):
+    """(image, viewpoint) -> (mu, var) over the whole map; cells out of view get no evidence."""
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        self.config = config
+        self.local = Encoder(local_config(config))
+
+    def forward(
+        self, image: torch.Tensor, viewpoint: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        cfg = self.config
+        b, cells = len(image), cfg.map_rows * cfg.map_cols
+        mu9, var9 = self.local(image, viewpoint)
+        index = neighbourhood_cells(viewpoint, cfg)
+        index = torch.where(index < 0, cells, index)  # off-map slots land in a spare cell
+        index = index[:, :, None].expand(b, 9, cfg.cell_dim)
+        mu = mu9.new_zeros(b, cells + 1, cfg.cell_dim)
+        var = var9.new_full((b, cells + 1, cfg.cell_dim), OUT_OF_VIEW_VAR)
+        mu = mu.scatter(1, index, mu9.view(b, 9, -1))[:, :cells]
+        var = var.scatter(1, index, var9.view(b, 9, -1))[:, :cells]
+        return mu.flatten(1), var.flatten(1)
+
+
+class SpatialDecoder(nn.Module):
+    """(map latent, viewpoint) -> image, from the 3 x 3 cells around the viewpoint only."""
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        self.config = config
+        self.local = Decoder(local_config(config))
+
+    def forward(self, latent: torch.Tensor, viewpoint: torch.Tensor) -> torch.Tensor:
+        cfg = self.config
+        b, cells = len(latent), cfg.map_rows * cfg.map_cols
+        grid = latent.view(b, cells, cfg.cell_dim)
+        grid = torch.cat([grid, grid.new_zeros(b, 1, cfg.cell_dim)], dim=1)  # off-map: zeros
+        index = neighbourhood_cells(viewpoint, cfg)
+        index = torch.where(index < 0, cells, index)[:, :, None].expand(b, 9, cfg.cell_dim)
+        return self.local(grid.gather(1, index).flatten(1), viewpoint)
+
+
 class GenerativeModel(nn.Module):
     """Encoder + decoder; the belief maths lives in ``aif.belief``."""
 
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
         self.config = config
-        self.encoder = Encoder(config)
-        self.decoder = Decoder(config)
+        self.encoder: Encoder | SpatialEncoder
+        self.decoder: Decoder | SpatialDecoder
+        if config.architecture == "spatial":
+            self.encoder = SpatialEncoder(config)
+            self.decoder = SpatialDecoder(config)
+        else:
+            self.encoder = Encoder(config)
+            self.decoder = Decoder(config)
 
 
 def images_to_tensor(images: torch.Tensor) -> torch.Tensor:

@@ -11,6 +11,7 @@ from envs.policy import Policy
 
 AGENTS: tuple[str, ...] = (
     "aif",
+    "aif-gqn",
     "aif-no-memory",
     "aif-paper",
     "aif-explore",
@@ -22,7 +23,7 @@ AGENTS: tuple[str, ...] = (
 )
 """Every agent name ``python -m analysis.compare --agents`` accepts."""
 
-PAPER_STEPS: dict[str, float] = {"aif-paper": 3.7, "aif": 3.7, "grid": 12.5}
+PAPER_STEPS: dict[str, float] = {"aif-paper": 3.7, "aif": 3.7, "aif-gqn": 3.7, "grid": 12.5}
 """Steps-to-goal the paper reports (Section 4.2): active inference 3.7, grid search 12.5."""
 
 
@@ -41,7 +42,11 @@ def build_policy(
     ppo_path: Path | None = None,
     num_samples: int | None = None,
 ) -> Policy:
-    """The named agent, using the shipped checkpoints unless paths are given."""
+    """The named agent, using the shipped checkpoints unless paths are given.
+
+    ``model_path`` replaces the generative model of every active-inference agent
+    (by default each uses its own, ``aif.agent.NAMED_AGENT_MODELS``).
+    """
     check_agent_names([name])
     from baselines.search import ColourHeuristic, GridSearch, Oracle, RandomSearch, privileged_goal
 
@@ -57,11 +62,11 @@ def build_policy(
         from baselines.ppo import DEFAULT_CHECKPOINT, load_ppo
 
         return load_ppo(ppo_path or DEFAULT_CHECKPOINT, expect=config)
-    from aif.agent import NAMED_AGENTS, ActiveInferenceAgent
-    from aif.checkpoint import DEFAULT_MODEL, load_model
+    from aif.agent import NAMED_AGENT_MODELS, NAMED_AGENTS, ActiveInferenceAgent
+    from aif.checkpoint import load_model
 
-    model, _ = load_model(model_path or DEFAULT_MODEL, expect=config)
+    model, _ = load_model(model_path or NAMED_AGENT_MODELS[name], expect=config)
     agent_config = NAMED_AGENTS[name]
     if num_samples is not None:
         agent_config = dataclasses.replace(agent_config, num_samples=num_samples)
-    return ActiveInferenceAgent(model, config, agent_config)
+    return ActiveInferenceAgent(model, config, agent_config, name)

@@ -66,7 +66,8 @@ class CompareArgs:
     policy_seed: int = 0
     """Seed of the agents' own randomness (episode i uses policy_seed + i)."""
     model: Path | None = None
-    """Generative model checkpoint stem (default: the shipped aif/checkpoints/gqn_default)."""
+    """Generative model checkpoint stem for every aif agent (default: each agent's shipped
+    model, ``aif.agent.NAMED_AGENT_MODELS``)."""
     ppo: Path | None = None
     """PPO checkpoint zip (default: the shipped baselines/checkpoints/ppo_default.zip)."""
     num_samples: int | None = None
@@ -84,18 +85,21 @@ def provenance(args: CompareArgs) -> dict[str, Any]:
     settings or task configuration, so this is stored beside ``episodes.csv`` and
     checked on every resume.
     """
-    from aif.agent import NAMED_AGENTS
-    from aif.checkpoint import DEFAULT_MODEL
+    from aif.agent import NAMED_AGENT_MODELS, NAMED_AGENTS
     from baselines.ppo import DEFAULT_CHECKPOINT
 
-    model = Path(args.model or DEFAULT_MODEL)
-    model = model.with_suffix("") if model.suffix in (".json", ".safetensors") else model
+    def model_sha(stem: Path) -> str:
+        stem = stem.with_suffix("") if stem.suffix in (".json", ".safetensors") else stem
+        return sha256_bytes(stem.with_suffix(".safetensors").read_bytes())[:16]
+
     return dict(
         search_fingerprint=args.search.fingerprint(),
         backend=args.backend,
         policy_seed=args.policy_seed,
         num_samples=args.num_samples,
-        gqn_sha256=sha256_bytes(model.with_suffix(".safetensors").read_bytes())[:16],
+        model_sha256={
+            name: model_sha(Path(args.model or stem)) for name, stem in NAMED_AGENT_MODELS.items()
+        },
         ppo_sha256=sha256_bytes(Path(args.ppo or DEFAULT_CHECKPOINT).read_bytes())[:16],
         aif_agents={name: dataclasses.asdict(c) for name, c in NAMED_AGENTS.items()},
         policy_code_sha256=policy_code_sha256(),

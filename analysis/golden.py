@@ -29,13 +29,16 @@ GOLDEN_AGENTS = ("aif", "ppo", "random")
 
 
 def checkpoint_fingerprints() -> dict[str, str]:
-    from aif.checkpoint import DEFAULT_MODEL
+    from aif.checkpoint import DEFAULT_MODEL, SPATIAL_MODEL
     from baselines.ppo import DEFAULT_CHECKPOINT
 
     return {
-        "gqn_default.safetensors": sha256_bytes(
-            DEFAULT_MODEL.with_suffix(".safetensors").read_bytes()
-        )[:16],
+        **{
+            stem.name + ".safetensors": sha256_bytes(stem.with_suffix(".safetensors").read_bytes())[
+                :16
+            ]
+            for stem in (DEFAULT_MODEL, SPATIAL_MODEL)
+        },
         "ppo_default.zip": sha256_bytes(DEFAULT_CHECKPOINT.read_bytes())[:16],
     }
 

@@ -9,7 +9,7 @@ import torch
 
 from aif.agent import ActiveInferenceAgent, AgentConfig
 from aif.belief import Belief, prior
-from aif.checkpoint import DEFAULT_MODEL, load_model
+from aif.checkpoint import DEFAULT_MODEL, SPATIAL_MODEL, load_model
 from aif.efe import (
     centre_window,
     epistemic_value,
@@ -26,6 +26,12 @@ from envs.policy import run_episode
 @pytest.fixture(scope="module")
 def model():
     model, _ = load_model(DEFAULT_MODEL, expect=SearchConfig())
+    return model
+
+
+@pytest.fixture(scope="module")
+def spatial_model():
+    model, _ = load_model(SPATIAL_MODEL, expect=SearchConfig())
     return model
 
 
@@ -141,8 +147,12 @@ def test_belief_after_one_view_stays_uncertain_about_unseen_poses(model, live_en
     assert float(far.var(0).sum()) > 2 * float(seen.var(0).sum())
 
 
-def test_instrumental_term_prefers_goal_once_target_seen(model, live_env: gym.Env) -> None:
-    agent = ActiveInferenceAgent(model, SearchConfig(), AgentConfig(mode="centre", num_samples=16))
+@pytest.mark.parametrize("which", ["gqn", "spatial"])
+def test_instrumental_term_prefers_goal_once_target_seen(
+    which: str, model, spatial_model, live_env: gym.Env
+) -> None:
+    chosen = {"gqn": model, "spatial": spatial_model}[which]
+    agent = ActiveInferenceAgent(chosen, SearchConfig(), AgentConfig(mode="centre", num_samples=16))
     hits = 0
     seeds = (10_000, 10_001, 10_002, 10_003, 10_005, 10_006)
     for seed in seeds:
@@ -172,3 +182,19 @@ def test_bad_target_or_observation_is_refused(model) -> None:
     agent.reset(0, preferred)
     with pytest.raises(ValueError, match="pose_index"):
         agent.act({"image": preferred, "pose_index": np.int64(40)})
+
+
+def test_spatial_epistemic_value_tracks_coverage(spatial_model, live_env: gym.Env) -> None:
+    """With the map model a view is worth the unseen cells it shows: 9 inside, 6 on an edge,
+    4 in a corner; after the centre view, a diagonal neighbour (5 new cells) beats a
+    direct one (3 new cells). The GQN-like model's map is a gradient towards one corner."""
+    agent = ActiveInferenceAgent(spatial_model, SearchConfig(), AgentConfig(num_samples=32))
+    obs, _ = live_env.reset(seed=10_004)
+    agent.reset(int(obs["target"]), obs["preferred"], seed=0)
+    value = agent.evaluate().epistemic.reshape(5, 5)
+    corners = value[[0, 0, 4, 4], [0, 4, 0, 4]].mean()
+    edges = np.concatenate([value[0, 1:4], value[4, 1:4], value[1:4, 0], value[1:4, 4]]).mean()
+    assert value[1:4, 1:4].min() > edges > corners
+    _observe(agent, live_env, 10_004, pose=12)
+    value = agent.evaluate().epistemic
+    assert value[[6, 8, 16, 18]].mean() > value[[7, 11, 13, 17]].mean()

@@ -12,9 +12,17 @@ import torch
 from aif.belief import Belief, fuse, fuse_many, kl_divergence, kl_to_standard_normal, prior
 from aif.checkpoint import CheckpointError, load_model, save_model
 from aif.geco import GecoState, geco_update
-from aif.model import GenerativeModel, ModelConfig, images_to_tensor
+from aif.model import (
+    OUT_OF_VIEW_VAR,
+    GenerativeModel,
+    ModelConfig,
+    images_to_tensor,
+    neighbourhood_cells,
+    viewpoint_normalisation,
+)
 from aif.train import TrainConfig, batch_loss, sample_batch, train
 from envs.config import SearchConfig
+from envs.scene import camera_poses
 
 
 def test_shapes() -> None:
@@ -248,3 +256,63 @@ def test_damaged_and_mismatched_checkpoints_are_refused(tmp_path) -> None:
         load_model(tmp_path / "o")
     with pytest.raises(CheckpointError, match="no model config"):
         load_model(tmp_path / "missing")
+
+
+def _spatial_config(cell_dim: int = 2) -> ModelConfig:
+    task = SearchConfig()
+    norm = viewpoint_normalisation(
+        camera_poses(task), task.height_m * float(np.tan(task.fov_rad / 2))
+    )
+    return ModelConfig(
+        architecture="spatial",
+        map_rows=task.grid_rows,
+        map_cols=task.grid_cols,
+        cell_dim=cell_dim,
+        latent_dim=task.num_poses * cell_dim,
+        encoder_channels=(8, 8, 8, 8),
+        decoder_channels=(8, 8, 8, 8),
+        **norm,
+    )
+
+
+def test_spatial_map_cells_are_the_cells_each_view_covers() -> None:
+    from baselines.search import ColourHeuristic
+
+    task = SearchConfig()
+    cells = neighbourhood_cells(torch.from_numpy(camera_poses(task)), _spatial_config())
+    assert cells[:, 4].tolist() == list(range(task.num_poses))  # cell p lies under pose p
+    covers = ColourHeuristic(task).covers  # from the camera's geometry, not the model
+    for p in range(task.num_poses):
+        assert sorted(c for c in cells[p].tolist() if c >= 0) == np.flatnonzero(covers[p]).tolist()
+
+
+@torch.no_grad()
+def test_spatial_model_writes_and_reads_only_the_cells_in_view() -> None:
+    torch.manual_seed(0)
+    cfg = _spatial_config()
+    model = GenerativeModel(cfg)
+    poses = torch.from_numpy(camera_poses(SearchConfig()))
+    cells = neighbourhood_cells(poses, cfg)
+    mu, var = model.encoder(torch.rand(len(poses), 3, 64, 64), poses)
+    assert mu.shape == var.shape == (len(poses), cfg.latent_dim)
+    informed = (var.view(len(poses), -1, cfg.cell_dim) < OUT_OF_VIEW_VAR).all(-1)
+    for p in range(len(poses)):
+        assert np.flatnonzero(informed[p].numpy()).tolist() == sorted(
+            c for c in cells[p].tolist() if c >= 0
+        )
+    # the decoder at pose 0 (a corner: cells 0, 1, 5, 6) ignores every other cell
+    latent = torch.randn(1, cfg.latent_dim)
+    elsewhere = latent.clone().view(1, -1, cfg.cell_dim)
+    elsewhere[:, [2, 3, 4, 7, 12, 24]] += 5.0
+    inside = latent.clone().view(1, -1, cfg.cell_dim)
+    inside[:, 6] += 5.0
+    view = model.decoder(latent, poses[:1])
+    torch.testing.assert_close(model.decoder(elsewhere.view(1, -1), poses[:1]), view)
+    assert float((model.decoder(inside.view(1, -1), poses[:1]) - view).abs().max()) > 1e-4
+
+
+def test_spatial_config_needs_a_consistent_latent_size() -> None:
+    with pytest.raises(ValueError, match="latent_dim = map_rows"):
+        ModelConfig(architecture="spatial", map_rows=5, map_cols=5, cell_dim=4, latent_dim=32)
+    with pytest.raises(ValueError, match="architecture"):
+        ModelConfig(architecture="transformer")  # type: ignore[arg-type]
