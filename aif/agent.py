@@ -31,7 +31,6 @@ from aif.efe import (
     expected_free_energy,
     log_likelihood_centred,
     log_likelihood_uniform,
-    target_presence,
 )
 from aif.model import GenerativeModel, images_to_tensor
 from envs.config import COLOURS, SearchConfig
@@ -61,9 +60,6 @@ class AgentConfig:
     """Weight of the instrumental value in G."""
     pixel_var: float = 1.0
     """Variance of each pixel's Gaussian in log P(o) (paper: 1)."""
-    presence_weight: float = 0.0
-    """Nats of preference for the target anywhere in view, ``log P(y=1) - log P(y=0)`` of the
-    outcome 'target in view' (``aif.efe.target_presence``), added to the 'centre' likelihood."""
     window_sigma_px: float = 6.0
     """Width of the centre window of the 'centre' likelihood, pixels at 64 x 64."""
     no_revisit: bool = False
@@ -234,10 +230,7 @@ class ActiveInferenceAgent:
             return torch.zeros(views.shape[:-3])
         if cfg.mode == "paper":
             return log_likelihood_uniform(views, self.preferred, cfg.pixel_var)
-        value = log_likelihood_centred(views, self.preferred, self.window, cfg.pixel_var)
-        if cfg.presence_weight:
-            value = value + cfg.presence_weight * target_presence(views, self.preferred)
-        return value
+        return log_likelihood_centred(views, self.preferred, self.window, cfg.pixel_var)
 
     def act(self, obs: dict[str, np.ndarray]) -> int:
         index = int(obs["pose_index"])

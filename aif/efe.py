@@ -106,30 +106,6 @@ def log_likelihood_centred(
     return -0.5 * (window * (imagined - preferred) ** 2).flatten(-3).sum(-1) / pixel_var
 
 
-def target_presence(imagined: torch.Tensor, preferred: torch.Tensor) -> torch.Tensor:
-    """``q``: the fraction of the target cube in view, per imagined view (..., 3, H, W), in [0, 1].
-
-    Read from the preferred observation alone: its centre gives the target's colour
-    ``c``, its median the table's ``b``. Each pixel's share of the target is its
-    projection onto ``c - b``, clipped to [0, 1], so a pixel half way between table and
-    target counts half (a view averaged over scenes counts the target in proportion to
-    the scenes that put it there); other cubes' colours project near or below zero.
-    The sum is divided by the preferred view's own sum (one whole cube in view).
-    """
-    size = preferred.shape[-1]
-    c = size // 2
-    r = max(1, size // 20)
-    target_rgb = preferred[:, c - r : c + r, c - r : c + r].mean(dim=(1, 2))
-    target_chroma = target_rgb - target_rgb.mean()
-    direction = target_chroma / target_chroma.square().sum()
-
-    def share(views: torch.Tensor) -> torch.Tensor:
-        chroma = views - views.mean(dim=-3, keepdim=True)
-        return (chroma * direction[:, None, None]).sum(-3).clamp(0.0, 1.0).flatten(-2).sum(-1)
-
-    return (share(imagined) / share(preferred)).clamp(max=1.0)
-
-
 def expected_free_energy(
     epistemic: torch.Tensor,
     instrumental: torch.Tensor,
