@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from aif.agent import NAMED_AGENTS, ActiveInferenceAgent
-from aif.checkpoint import DEFAULT_MODEL, load_model
+from aif.agent import NAMED_AGENT_MODELS, NAMED_AGENTS, ActiveInferenceAgent
+from aif.checkpoint import load_model
 from envs.config import SearchConfig
 from envs.policy import run_episode
 from envs.splits import parse_seeds, refuse_split
@@ -32,7 +32,9 @@ def main() -> None:
     parser.add_argument("--samples", type=int, nargs="+", default=[8, 16, 32, 125])
     parser.add_argument("--scenes", default="dev")
     parser.add_argument("--bank", type=Path, default=Path("data/banks/dev.npz"))
-    parser.add_argument("--model", type=Path, default=DEFAULT_MODEL)
+    parser.add_argument(
+        "--model", type=Path, default=None, help="model for every agent (default: each its own)"
+    )
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument(
         "--agents", nargs="+", default=["aif", "aif-paper"], choices=list(NAMED_AGENTS)
@@ -43,14 +45,16 @@ def main() -> None:
     seeds = parse_seeds(args.scenes)[: args.max_scenes]
     refuse_split(seeds, "validation", "this benchmark")
     config = SearchConfig()
-    model, _ = load_model(args.model, expect=config)
     bank = ViewBank.load(args.bank, expect=config)
     env = ViewBankSearchEnv(bank)
-    print(f"torch threads {args.threads}; {len(seeds)} {args.scenes} scenes; model {args.model}")
+    print(f"torch threads {args.threads}; {len(seeds)} {args.scenes} scenes")
     print(
         f"{'agent':>13} {'samples':>7} {'decision_s':>10} {'mean_steps':>10} {'success':>7} {'revisits/ep':>11}"
     )
     for name in args.agents:
+        stem = args.model or NAMED_AGENT_MODELS[name]
+        model, _ = load_model(stem, expect=config)
+        print(f"{name}: model {stem}")
         for k in args.samples:
             agent_config = dataclasses.replace(
                 NAMED_AGENTS[name], num_samples=k, threads=args.threads
