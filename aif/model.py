@@ -19,7 +19,7 @@ grid cell of the table, a ``map_rows x map_cols`` map. A view from a pose writes
 (encoder) and reads (decoder) only the 3 x 3 cells around it; the other cells get
 no evidence from it (variance ``OUT_OF_VIEW_VAR``). The belief then knows, cell by
 cell, what it has not seen, which the paper's single 32-D latent does not learn
-(see ``aif/checkpoints/README``).
+(README, "The generative model of ``aif``").
 """
 
 from __future__ import annotations
@@ -284,6 +284,15 @@ def neighbourhood_cells(viewpoint: torch.Tensor, config: ModelConfig) -> torch.T
     return torch.where(inside, ni * cols + nj, -1).flatten(1)
 
 
+def slot_index(viewpoint: torch.Tensor, config: ModelConfig) -> torch.Tensor:
+    """(B, 9, cell_dim) map index of each view's 3 x 3 slots; off-map slots point at a spare
+    cell ``map_rows * map_cols`` that the encoder drops and the decoder reads as zeros."""
+    cells = config.map_rows * config.map_cols
+    index = neighbourhood_cells(viewpoint, config)
+    index = torch.where(index < 0, cells, index)
+    return index[:, :, None].expand(len(viewpoint), 9, config.cell_dim)
+
+
 def local_config(config: ModelConfig) -> ModelConfig:
     """The plain encoder/decoder config behind a spatial model: one latent for 3 x 3 cells."""
     return dataclasses.replace(
@@ -310,9 +319,7 @@ class SpatialEncoder(nn.Module):
         cfg = self.config
         b, cells = len(image), cfg.map_rows * cfg.map_cols
         mu9, var9 = self.local(image, viewpoint)
-        index = neighbourhood_cells(viewpoint, cfg)
-        index = torch.where(index < 0, cells, index)  # off-map slots land in a spare cell
-        index = index[:, :, None].expand(b, 9, cfg.cell_dim)
+        index = slot_index(viewpoint, cfg)
         mu = mu9.new_zeros(b, cells + 1, cfg.cell_dim)
         var = var9.new_full((b, cells + 1, cfg.cell_dim), OUT_OF_VIEW_VAR)
         mu = mu.scatter(1, index, mu9.view(b, 9, -1))[:, :cells]
@@ -333,9 +340,7 @@ class SpatialDecoder(nn.Module):
         b, cells = len(latent), cfg.map_rows * cfg.map_cols
         grid = latent.view(b, cells, cfg.cell_dim)
         grid = torch.cat([grid, grid.new_zeros(b, 1, cfg.cell_dim)], dim=1)  # off-map: zeros
-        index = neighbourhood_cells(viewpoint, cfg)
-        index = torch.where(index < 0, cells, index)[:, :, None].expand(b, 9, cfg.cell_dim)
-        return self.local(grid.gather(1, index).flatten(1), viewpoint)
+        return self.local(grid.gather(1, slot_index(viewpoint, cfg)).flatten(1), viewpoint)
 
 
 class GenerativeModel(nn.Module):
