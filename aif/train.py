@@ -501,7 +501,8 @@ def main(argv: list[str] | None = None) -> None:
             fh.write(f"# resumed at iteration budget {cfg.iterations}:\n{command}\n")
     else:
         cfg = cli
-        run_dir = cfg.runs_dir / f"{ENV_ID}__gqn__{cfg.seed}__{int(time.time())}"
+        name = f"{ENV_ID}__{cfg.model.architecture}__{cfg.seed}__{int(time.time())}"
+        run_dir = cfg.runs_dir / name
         run_dir.mkdir(parents=True, exist_ok=False)
         atomic_write_json(run_dir / "config.json", _config_to_json(cfg))
         command = shlex.join(
