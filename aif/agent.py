@@ -32,7 +32,7 @@ from aif.efe import (
     log_likelihood_centred,
     log_likelihood_uniform,
 )
-from aif.model import GenerativeModel, images_to_tensor
+from aif.model import GenerativeModel, check_map_fits_task, images_to_tensor
 from envs.config import COLOURS, SearchConfig
 from envs.scene import camera_poses
 
@@ -126,6 +126,7 @@ class ActiveInferenceAgent:
             raise ValueError(
                 f"model works at {model.config.image_size} px but the task renders {search_config.image_size} px"
             )
+        check_map_fits_task(model.config, search_config)
         self.name = {"explore": "aif-explore", "paper": "aif-paper", "centre": "aif"}[
             self.config.mode
         ]

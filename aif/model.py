@@ -26,12 +26,15 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 import torch
 from torch import nn
 from torch.nn import functional as F
+
+if TYPE_CHECKING:
+    from envs.config import SearchConfig
 
 VIEWPOINT_DIM = 7
 OUT_OF_VIEW_VAR = 1e8
@@ -282,6 +285,28 @@ def neighbourhood_cells(viewpoint: torch.Tensor, config: ModelConfig) -> torch.T
     nj = j[:, None, None] + offsets[None, None, :]
     inside = (ni >= 0) & (ni < rows) & (nj >= 0) & (nj < cols)
     return torch.where(inside, ni * cols + nj, -1).flatten(1)
+
+
+def check_map_fits_task(config: ModelConfig, task: SearchConfig) -> None:
+    """Refuse a spatial model whose map does not match the task's grid and camera.
+
+    The map assumes one cell per grid pose and views that show exactly the 3 x 3
+    cells around their pose: a cube one cell away is in view, one two cells away is
+    not (the same reach as ``baselines.search.ColourHeuristic.covers``).
+    """
+    if config.architecture != "spatial":
+        return
+    if (config.map_rows, config.map_cols) != (task.grid_rows, task.grid_cols):
+        raise ValueError(
+            f"spatial model map is {config.map_rows} x {config.map_cols} cells but the task's "
+            f"grid is {task.grid_rows} x {task.grid_cols}"
+        )
+    reach_m = task.height_m * float(np.tan(task.fov_rad / 2)) - task.cube_half_size_m
+    if not task.spacing_m <= reach_m < 2 * task.spacing_m:
+        raise ValueError(
+            f"a spatial model needs views that show the 3 x 3 cells around their pose; this "
+            f"camera reaches {reach_m:.3f} m for cells {task.spacing_m} m apart"
+        )
 
 
 def slot_index(viewpoint: torch.Tensor, config: ModelConfig) -> torch.Tensor:

@@ -48,7 +48,13 @@ from tqdm import tqdm
 from aif.belief import Belief, fuse_many, kl_divergence, kl_to_standard_normal
 from aif.checkpoint import load_tensors, save_model, save_tensors
 from aif.geco import GecoState, geco_update
-from aif.model import GenerativeModel, ModelConfig, images_to_tensor, viewpoint_normalisation
+from aif.model import (
+    GenerativeModel,
+    ModelConfig,
+    check_map_fits_task,
+    images_to_tensor,
+    viewpoint_normalisation,
+)
 from envs.active_search import ENV_ID
 from envs.io import atomic_write_json, atomic_write_text
 from envs.splits import SPLITS, TRAINING_SPLITS
@@ -295,6 +301,9 @@ def train(cfg: TrainConfig, run_dir: Path, progress: bool = True) -> dict[str, A
         raise ValueError(
             f"model image_size {cfg.model.image_size} != view bank image_size {train_bank.config.image_size}"
         )
+    check_map_fits_task(cfg.model, train_bank.config)
+    if cfg.model.architecture == "spatial" and not cfg.normalise_viewpoints:
+        raise ValueError("a spatial model finds a view's cells from normalised viewpoints")
     if cfg.normalise_viewpoints:
         task = train_bank.config
         half_width_m = task.height_m * float(np.tan(task.fov_rad / 2))

@@ -16,6 +16,7 @@ from aif.model import (
     OUT_OF_VIEW_VAR,
     GenerativeModel,
     ModelConfig,
+    check_map_fits_task,
     images_to_tensor,
     neighbourhood_cells,
     viewpoint_normalisation,
@@ -316,3 +317,12 @@ def test_spatial_config_needs_a_consistent_latent_size() -> None:
         ModelConfig(architecture="spatial", map_rows=5, map_cols=5, cell_dim=4, latent_dim=32)
     with pytest.raises(ValueError, match="architecture"):
         ModelConfig(architecture="transformer")  # type: ignore[arg-type]
+
+
+def test_spatial_map_must_fit_the_task() -> None:
+    cfg = _spatial_config()
+    check_map_fits_task(cfg, SearchConfig())  # the default task fits
+    with pytest.raises(ValueError, match="grid is 4 x 5"):
+        check_map_fits_task(cfg, dataclasses.replace(SearchConfig(), grid_rows=4))
+    with pytest.raises(ValueError, match="3 x 3 cells"):
+        check_map_fits_task(cfg, dataclasses.replace(SearchConfig(), fov_rad=2.0))
