@@ -53,7 +53,7 @@ train-model:
 		--tolerance-per-value 0.0040690104 --max-grad-norm 100000 --export aif/checkpoints/gqn_default
 
 ## Retrain the spatial-map model that aif uses (spatial_default): one command from scratch,
-## about 16 min on one thread (see README, Training).
+## 15-20 min on one thread (868 s and 1,211 s measured; see README, Training).
 train-spatial-model:
 	$(SETUP) && $(PY) -m aif.train --threads 1 --seed 0 --iterations 10000 --warmup-iterations 3000 \
 		--train-split train-large --train-bank data/banks/train_large.npz \

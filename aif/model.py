@@ -26,15 +26,15 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Literal
+from typing import Any, Literal
 
 import numpy as np
 import torch
 from torch import nn
 from torch.nn import functional as F
 
-if TYPE_CHECKING:
-    from envs.config import SearchConfig
+from envs.config import SearchConfig
+from envs.scene import view_reach_m
 
 VIEWPOINT_DIM = 7
 OUT_OF_VIEW_VAR = 1e8
@@ -292,7 +292,7 @@ def check_map_fits_task(config: ModelConfig, task: SearchConfig) -> None:
 
     The map assumes one cell per grid pose and views that show exactly the 3 x 3
     cells around their pose: a cube one cell away is in view, one two cells away is
-    not (the same reach as ``baselines.search.ColourHeuristic.covers``).
+    not (``envs.scene.view_reach_m``, as for ``baselines.search.ColourHeuristic.covers``).
     """
     if config.architecture != "spatial":
         return
@@ -301,7 +301,7 @@ def check_map_fits_task(config: ModelConfig, task: SearchConfig) -> None:
             f"spatial model map is {config.map_rows} x {config.map_cols} cells but the task's "
             f"grid is {task.grid_rows} x {task.grid_cols}"
         )
-    reach_m = task.height_m * float(np.tan(task.fov_rad / 2)) - task.cube_half_size_m
+    reach_m = view_reach_m(task)
     if not task.spacing_m <= reach_m < 2 * task.spacing_m:
         raise ValueError(
             f"a spatial model needs views that show the 3 x 3 cells around their pose; this "

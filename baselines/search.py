@@ -12,7 +12,7 @@ from collections.abc import Callable
 import numpy as np
 
 from envs.config import SearchConfig
-from envs.scene import grid_xy
+from envs.scene import grid_xy, view_reach_m
 
 
 def serpentine_order(config: SearchConfig) -> list[int]:
@@ -134,7 +134,7 @@ class ColourHeuristic:
         depth = config.height_m - 2 * config.cube_half_size_m
         self.half_width_m = depth * np.tan(config.fov_rad / 2)
         self.m_per_px = 2 * self.half_width_m / config.image_size
-        reach = config.height_m * np.tan(config.fov_rad / 2) - config.cube_half_size_m
+        reach = view_reach_m(config)
         d = np.abs(self.xy[:, None, :] - self.xy[None, :, :]).max(axis=-1)
         self.covers = d <= reach + 1e-9  # covers[p, c]: cell c's centre visible from pose p
         self._reset_state(0)

@@ -40,6 +40,16 @@ def grid_xy(config: SearchConfig) -> np.ndarray:
     return np.stack([xx.ravel(), yy.ravel()], axis=1) + centre
 
 
+def view_reach_m(config: SearchConfig) -> float:
+    """How far from the view centre, along x or y, a cube's centre can lie and still show.
+
+    Half the table width the camera sees, less half a cube (the cube's near edge must
+    enter the view). Cells whose centre lies within this Chebyshev distance of a pose
+    are in that pose's view.
+    """
+    return config.height_m * float(np.tan(config.fov_rad / 2)) - config.cube_half_size_m
+
+
 def camera_poses(config: SearchConfig) -> np.ndarray:
     """(N, 7) camera poses (x, y, z, qw, qx, qy, qz), the paper's 7-D viewpoint.
 
