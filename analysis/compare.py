@@ -10,7 +10,10 @@ Writes into ``--out``:
   steps_ecdf.png distribution of steps-to-goal per agent
   timing.csv     wall time per agent
 Episodes are saved as they finish (atomic rewrite), so a killed run resumes without
-losing or repeating an episode.
+losing or repeating an episode. One process writes a folder at a time (a second one is
+refused), each episode's agent seed comes from its scene seed alone
+(``envs.policy.episode_seed``), and ``provenance.json`` holds everything else that
+decides an episode (checkpoints, agent settings, code), checked on every resume.
 """
 
 from __future__ import annotations
@@ -33,8 +36,9 @@ from analysis.agents import AGENTS, build_policy, check_agent_names
 from analysis.stats import markdown_table, paired_against, summarise
 from envs.config import SearchConfig
 from envs.io import atomic_write, atomic_write_text, sha256_bytes
-from envs.policy import run_episode
-from envs.splits import TRAINING_SPLITS, parse_seeds, refuse_split, target_for
+from envs.policy import episode_seed, run_episode
+from envs.runs import command_line, exclusive_folder, file_sha256, run_cli
+from envs.splits import TRAINING_SPLITS, parse_seeds, refuse_split, target_for, unique_in_order
 
 EPISODE_COLUMNS = [
     "agent",
@@ -64,7 +68,8 @@ class CompareArgs:
     bank: Path | None = None
     """View bank for --backend bank (default data/banks/<split>.npz, rendered if missing)."""
     policy_seed: int = 0
-    """Seed of the agents' own randomness (episode i uses policy_seed + i)."""
+    """Seed of the agents' own randomness: an episode's seed is
+    ``envs.policy.episode_seed(scene_seed, policy_seed)``, whatever the scene list."""
     model: Path | None = None
     """Generative model checkpoint stem for every aif agent (default: each agent's shipped
     model, ``aif.agent.NAMED_AGENT_MODELS``)."""
@@ -88,19 +93,24 @@ def provenance(args: CompareArgs) -> dict[str, Any]:
     from aif.agent import NAMED_AGENT_MODELS, NAMED_AGENTS
     from baselines.ppo import DEFAULT_CHECKPOINT
 
-    def model_sha(stem: Path) -> str:
+    def checkpoint_sha(stem: Path) -> dict[str, str]:
         stem = stem.with_suffix("") if stem.suffix in (".json", ".safetensors") else stem
-        return sha256_bytes(stem.with_suffix(".safetensors").read_bytes())[:16]
+        return {
+            "weights": file_sha256(stem.with_suffix(".safetensors")),
+            "config": file_sha256(stem.with_suffix(".json")),
+        }
 
+    ppo = Path(args.ppo or DEFAULT_CHECKPOINT)
     return dict(
         search_fingerprint=args.search.fingerprint(),
         backend=args.backend,
         policy_seed=args.policy_seed,
         num_samples=args.num_samples,
         model_sha256={
-            name: model_sha(Path(args.model or stem)) for name, stem in NAMED_AGENT_MODELS.items()
+            name: checkpoint_sha(Path(args.model or stem))
+            for name, stem in NAMED_AGENT_MODELS.items()
         },
-        ppo_sha256=sha256_bytes(Path(args.ppo or DEFAULT_CHECKPOINT).read_bytes())[:16],
+        ppo_sha256={"weights": file_sha256(ppo), "config": file_sha256(ppo.with_suffix(".json"))},
         aif_agents={name: dataclasses.asdict(c) for name, c in NAMED_AGENTS.items()},
         policy_code_sha256=policy_code_sha256(),
     )
@@ -108,6 +118,7 @@ def provenance(args: CompareArgs) -> dict[str, Any]:
 
 POLICY_SOURCES: tuple[str, ...] = (
     "envs/*.py",
+    "analysis/agents.py",
     "aif/agent.py",
     "aif/belief.py",
     "aif/checkpoint.py",
@@ -116,7 +127,8 @@ POLICY_SOURCES: tuple[str, ...] = (
     "baselines/search.py",
     "baselines/ppo.py",
 )
-"""Source files that decide an episode's poses (task, agents, models); not training code."""
+"""Source files that decide an episode's poses (task, agent registry, agents, models);
+not training code."""
 
 
 def policy_code_sha256() -> str:
@@ -217,13 +229,24 @@ def plot_ecdf(episodes: pd.DataFrame, path: Path, caption: str) -> None:
     plt.close(fig)
 
 
-def compare(args: CompareArgs) -> tuple[pd.DataFrame, str]:
-    """Run the comparison; returns the summary DataFrame and the Markdown table."""
-    check_agent_names(args.agents)
+def compare(args: CompareArgs, argv: list[str] | None = None) -> tuple[pd.DataFrame, str]:
+    """Run the comparison; returns the summary DataFrame and the Markdown table.
+
+    Holds ``args.out`` exclusively while it runs: a second comparison into the same
+    folder is refused before it writes anything. ``argv`` is recorded in command.txt
+    (None: the process's own arguments).
+    """
+    agents = unique_in_order(check_agent_names(args.agents), "--agents")
     seeds = parse_seeds(args.scene_seeds)
     for split in TRAINING_SPLITS:
         refuse_split(seeds, split, "evaluation")
-    args.out.mkdir(parents=True, exist_ok=True)
+    with exclusive_folder(args.out, "comparison folder"):
+        return _compare(dataclasses.replace(args, agents=agents), seeds, argv)
+
+
+def _compare(
+    args: CompareArgs, seeds: list[int], argv: list[str] | None
+) -> tuple[pd.DataFrame, str]:
     env = make_env(args, seeds)
     episodes_path = args.out / "episodes.csv"
     episodes = load_episodes(episodes_path)
@@ -236,7 +259,7 @@ def compare(args: CompareArgs) -> tuple[pd.DataFrame, str]:
     policies: dict[str, Any] = {}
     bar = tqdm(total=len(todo), desc="episodes", unit="ep", mininterval=2.0)
     for agent in args.agents:
-        for i, seed in enumerate(seeds):
+        for seed in seeds:
             if (agent, seed) in done:
                 continue
             if agent not in policies:
@@ -249,7 +272,7 @@ def compare(args: CompareArgs) -> tuple[pd.DataFrame, str]:
                 policies[agent],
                 seed,
                 target=target_for(seed),
-                policy_seed=args.policy_seed + i,
+                policy_seed=episode_seed(seed, args.policy_seed),
             )
             timing[agent] = timing.get(agent, 0.0) + time.perf_counter() - t0
             row = dict(
@@ -290,10 +313,7 @@ def compare(args: CompareArgs) -> tuple[pd.DataFrame, str]:
     atomic_write_text(
         args.out / "args.json", json.dumps(dataclasses.asdict(args), default=str, indent=2) + "\n"
     )
-    atomic_write_text(
-        args.out / "command.txt",
-        " ".join([sys.executable, "-m", "analysis.compare", *sys.argv[1:]]) + "\n",
-    )
+    atomic_write_text(args.out / "command.txt", command_line("analysis.compare", argv) + "\n")
     if args.figures:
         plot_ecdf(
             episodes,
@@ -307,7 +327,7 @@ def compare(args: CompareArgs) -> tuple[pd.DataFrame, str]:
 def main(argv: list[str] | None = None) -> None:
     args = tyro.cli(CompareArgs, args=argv)
     t0 = time.perf_counter()
-    _, table = compare(args)
+    _, table = compare(args, argv)
     print(table)
     print(
         f"total wall time {time.perf_counter() - t0:.1f} s; results in {args.out}", file=sys.stderr
@@ -315,4 +335,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -3,7 +3,8 @@
 Importing this package registers ``PandaActiveSearch-v1`` with ManiSkill and gymnasium.
 ``gymnasium.make("PandaActiveSearch-v1")`` gives one environment in NumPy form with
 ``Discrete`` actions; ``gymnasium.make("PandaActiveSearch-v1", batched=True)`` gives
-ManiSkill's raw batched torch form.
+ManiSkill's raw batched torch form, made through ManiSkill's own registration (its
+``MSTimeLimit`` wrapper, batched ``truncated``).
 """
 
 from __future__ import annotations
@@ -18,19 +19,36 @@ from envs.scene import SceneSpec, camera_poses, goal_indices, grid_xy, sample_sc
 from envs.splits import SPLITS, parse_seeds, split_of, target_for
 from envs.wrappers import SingleEnvNumpy
 
+# register_env gave gymnasium ManiSkill's raw form under ENV_ID; keep that spec for
+# ``batched=True`` and register the NumPy single-env form as the default.
+MANISKILL_SPEC = gym.registry.pop(ENV_ID)
+
 
 def make_env(batched: bool = False, **kwargs: Any) -> gym.Env:
-    """Build the live task; NumPy single-env form unless ``batched``."""
-    from mani_skill.utils.registration import make
+    """Build the live task; NumPy single-env form unless ``batched``.
 
-    env = make(ENV_ID, **kwargs)
+    The raw form is made from ManiSkill's registration, so it carries ManiSkill's
+    ``MSTimeLimit`` at the configuration's ``max_steps``.
+    """
+    config = kwargs.get("search_config")
+    if isinstance(config, dict):
+        config = SearchConfig.from_dict(config)
+    max_steps = (config or SearchConfig()).max_steps
+    env = gym.make(MANISKILL_SPEC, max_episode_steps=max_steps, **kwargs)
     return env if batched else SingleEnvNumpy(env)
 
 
-# register_env registered ManiSkill's raw form under ENV_ID; give gymnasium the
-# wrapped form by default instead, keeping the raw one behind ``batched=True``.
-gym.registry.pop(ENV_ID, None)
-gym.register(ENV_ID, entry_point="envs:make_env", max_episode_steps=None)
+# ManiSkill disables gymnasium's passive checker for its torch form; the tests run the full
+# checkers (gymnasium's and SB3's) on the NumPy form instead. The raw form inside already
+# enforces reset-before-step, so the NumPy form is the outermost layer and its own methods
+# (``action_masks``) are reachable as ``env.action_masks()``.
+gym.register(
+    ENV_ID,
+    entry_point="envs:make_env",
+    max_episode_steps=None,
+    disable_env_checker=True,
+    order_enforce=False,
+)
 
 __all__ = [
     "COLOURS",

@@ -8,11 +8,19 @@ positions from inverse kinematics solved once per pose) and the hand camera,
 pointing straight down, renders an RGB image. The agent must reach the pose
 above the target cube.
 
-**Randomizations.** From the scene seed alone (``reset(seed=...)``): the grid
+**Randomizations.** From the scene seed alone: the grid
 cell of each cube (distinct cells, ``placement='cell'``) or its position anywhere
 on the workspace (``placement='uniform'``), an offset of up to ``cell_jitter_m``
 from the cell centre, and a yaw in [0, pi/2). The target colour comes from
 ``options['target']`` or, if absent, from the scene seed (``envs.splits.target_for``).
+
+**Seeding** (gymnasium's contract). ``reset(seed=s)`` shows scene ``s`` and seeds the
+env's RNG with ``s``; ``options={"scene_seed": k}`` shows scene ``k`` whatever the
+seed. An unseeded ``reset()`` draws a new scene from the env's RNG, among the
+``envs.splits.UNSEEDED_RESET_SPLIT`` scenes (the training scenes, never dev,
+validation or test), so ``make_vec_env(..., seed=0)``, rl-zoo or ``Monitor`` pipelines
+see a different scene in most episodes, deterministically from the first seed.
+Evaluation always names its scenes.
 
 **Success conditions.** The arm is at the goal pose, the grid pose whose view
 centre is nearest (in xy) to the target cube: the episode terminates. Reward is
@@ -24,9 +32,15 @@ centre is nearest (in xy) to the target cube: the episode terminates. Reward is
 all-zero image and pose); ``target`` colour index; ``preferred`` the image seen
 from above the target cube alone on the table, centred under the camera.
 
+**State.** ``get_state_dict()`` holds ManiSkill's simulation state and, under
+``"task"``, the task's own (scene seed, target, goal, pose index, visited poses,
+cube positions, steps), so ``set_state_dict`` restores the episode, not only the arm.
+
 ``gymnasium.make("PandaActiveSearch-v1")`` wraps this in
 ``envs.wrappers.SingleEnvNumpy`` (NumPy, unbatched, ``Discrete`` actions); pass
-``batched=True`` for this raw ManiSkill form.
+``batched=True`` for this raw ManiSkill form (ManiSkill's registration: its
+``MSTimeLimit`` wrapper at ``max_steps``, batched ``truncated``). Only
+``robot_uids="panda_wristcam"`` and ``obs_mode="rgb"`` are supported; others are refused.
 """
 
 from __future__ import annotations
@@ -46,9 +60,11 @@ from mani_skill.utils.structs.types import SimConfig
 
 from envs.config import COLOUR_RGBA, COLOURS, SearchConfig, colour_index
 from envs.scene import SceneSpec, camera_poses, sample_scene, validate_action
-from envs.splits import target_for
+from envs.splits import SPLITS, UNSEEDED_RESET_SPLIT, target_for
 
 ENV_ID = "PandaActiveSearch-v1"
+SUPPORTED_OBS_MODES = ("rgb",)
+"""The task's observation is its own dict (image, pose, target, preferred), rendered in RGB."""
 ROBOT_BASE_XYZ = (-0.615, 0.0, 0.0)
 HAND_CAMERA = "hand_camera"
 PARKED_XYZ = (0.0, 0.0, -5.0)
@@ -91,7 +107,7 @@ def _solve_grid_ik(robot: Any, camera_link_name: str, poses: np.ndarray) -> np.n
     return np.stack(solutions).astype(np.float32)
 
 
-@register_env(ENV_ID, max_episode_steps=None)
+@register_env(ENV_ID, max_episode_steps=SearchConfig().max_steps)
 class PandaActiveSearchEnv(BaseEnv):
     """ManiSkill task for the paper's active visual search (see module docstring)."""
 
@@ -105,8 +121,22 @@ class PandaActiveSearchEnv(BaseEnv):
         search_config: SearchConfig | dict | None = None,
         **kwargs: Any,
     ) -> None:
+        if robot_uids not in self.SUPPORTED_ROBOTS:
+            raise ValueError(
+                f"{ENV_ID} supports robot_uids {self.SUPPORTED_ROBOTS} only, got {robot_uids!r}"
+            )
+        obs_mode = kwargs.get("obs_mode", "rgb")
+        if obs_mode not in SUPPORTED_OBS_MODES:
+            raise ValueError(
+                f"{ENV_ID} supports obs_mode {list(SUPPORTED_OBS_MODES)} only (its observation is "
+                f"the task's own dict of image, pose, target and preferred image), got {obs_mode!r}"
+            )
         if isinstance(search_config, dict):
             search_config = SearchConfig.from_dict(search_config)
+        elif search_config is not None and not isinstance(search_config, SearchConfig):
+            raise TypeError(
+                f"search_config must be a SearchConfig or a dict, got {type(search_config).__name__}"
+            )
         self.search_config: SearchConfig = search_config or SearchConfig()
         cfg = self.search_config
         self.grid_poses = camera_poses(cfg)
@@ -241,10 +271,76 @@ class PandaActiveSearchEnv(BaseEnv):
             cube.set_pose(Pose.create_from_pq(full_p, full_q))
 
     def reset(self, seed: int | list[int] | None = None, options: dict | None = None):  # type: ignore[override]
-        # gymnasium's checker (and users) expect env.np_random seeded by reset(seed=...).
-        if isinstance(seed, int):
-            self._np_random, self._np_random_seed = gym.utils.seeding.np_random(seed)
+        """Reset (see the module doc, *Seeding*): ``seed`` is the scene seed and seeds the RNG;
+        ``options["scene_seed"]`` picks scenes; with neither, scenes are drawn from the RNG."""
+        options = dict(options or {})
+        if seed is not None:
+            seeds = np.atleast_1d(np.asarray(seed))
+            if seeds.dtype.kind not in "iu" or (seeds < 0).any():
+                raise ValueError(f"seed must be a non-negative integer (or list), got {seed!r}")
+            # gymnasium's checker (and users) expect env.np_random seeded by reset(seed=...)
+            self._np_random, self._np_random_seed = gym.utils.seeding.np_random(int(seeds[0]))
+        scene_seed = options.pop("scene_seed", None)
+        if scene_seed is None and seed is None:
+            scene_seed = self._draw_scene_seeds(options.get("env_idx"))
+        if scene_seed is not None:
+            # ManiSkill seeds each episode with its scene seed: keep its own seeding path
+            seed = np.atleast_1d(np.asarray(scene_seed)).astype(np.int64).tolist()
         return super().reset(seed=seed, options=options)
+
+    def _draw_scene_seeds(self, env_idx: Any) -> list[int]:
+        """Scene seeds for an unseeded reset, from the env's RNG (one per environment)."""
+        pool = SPLITS[UNSEEDED_RESET_SPLIT]
+        current: Any = getattr(self, "_episode_seed", None)
+        seeds = (
+            np.asarray(current, dtype=np.int64).copy()
+            if current is not None and len(current) == self.num_envs
+            else np.zeros(self.num_envs, dtype=np.int64)
+        )
+        idx = np.arange(self.num_envs) if env_idx is None else np.asarray(env_idx.cpu())
+        seeds[idx] = pool.start + self.np_random.integers(len(pool), size=len(idx))
+        return seeds.tolist()
+
+    # ------------------------------------------------------------------ state
+    @property
+    def episode_seeds(self) -> np.ndarray:
+        """(num_envs,) the scene seed of each environment's current episode."""
+        seeds: Any = self._episode_seed
+        return np.asarray(seeds, dtype=np.int64)
+
+    def get_state_dict(self) -> dict:
+        """ManiSkill's simulation state plus the task's own under ``"task"`` (batched)."""
+        state = super().get_state_dict()
+        state["task"] = dict(
+            scene_seed=torch.as_tensor(np.asarray(self.episode_seeds), dtype=torch.long),
+            target=self.target.clone(),
+            goal_index=self.goal_index.clone(),
+            pose_index=self.pose_index.clone(),
+            visited=self.visited.clone(),
+            cube_xyz=self.cube_xyz.clone(),
+            elapsed_steps=self._elapsed_steps.clone(),
+        )
+        return state
+
+    def set_state_dict(self, state: dict, env_idx: torch.Tensor | None = None) -> None:
+        """Restore a state from ``get_state_dict`` (the task's own part too, when present)."""
+        state = dict(state)
+        task = state.pop("task", None)
+        super().set_state_dict(state, env_idx)
+        if task is None:
+            return
+        idx = torch.arange(self.num_envs) if env_idx is None else torch.as_tensor(env_idx)
+        rows = idx if len(task["pose_index"]) == self.num_envs else torch.arange(len(idx))
+        seeds = self.episode_seeds.copy()
+        seeds[idx.cpu().numpy()] = torch.as_tensor(task["scene_seed"])[rows].cpu().numpy()
+        self._episode_seed = seeds
+        for name in ("target", "goal_index", "pose_index", "visited", "cube_xyz"):
+            getattr(self, name)[idx] = torch.as_tensor(task[name])[rows].to(self.device)
+        self._elapsed_steps[idx] = torch.as_tensor(task["elapsed_steps"])[rows].to(
+            self._elapsed_steps
+        )
+        for i in idx.tolist():  # the cubes' poses came back with the simulation state
+            self.scene_specs[i] = sample_scene(int(seeds[i]), self.search_config)
 
     # ------------------------------------------------------------------ step
     def _step_action(self, action: Any) -> torch.Tensor:
@@ -294,6 +390,17 @@ class PandaActiveSearchEnv(BaseEnv):
         obs, reward, terminated, _, info = super().step(action)
         truncated = (self._elapsed_steps >= self.search_config.max_steps) & ~terminated
         return obs, reward, terminated, truncated, info
+
+    def action_masks(self) -> torch.Tensor:
+        """(num_envs, N) bool: poses not yet visited (all poses once every one has been).
+
+        sb3-contrib's ``MaskablePPO`` convention (True = allowed); a policy that never
+        revisits a pose can use it without reading private attributes.
+        """
+        mask = ~self.visited
+        full = ~mask.any(dim=1)
+        mask[full] = True
+        return mask
 
     # ------------------------------------------------------------------ observations
     def render_hand_camera(self) -> torch.Tensor:

@@ -13,6 +13,8 @@ import json
 from dataclasses import dataclass
 from typing import Any, Literal
 
+import numpy as np
+
 COLOURS: tuple[str, ...] = ("red", "green", "blue")
 """Cube colours, in the order used by every index (target 0 is red)."""
 
@@ -63,20 +65,50 @@ class SearchConfig:
     """Episodes truncate after this many pose choices."""
 
     def __post_init__(self) -> None:
+        for name in ("grid_rows", "grid_cols", "image_size", "max_steps"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | np.integer):
+                raise ValueError(f"SearchConfig.{name} must be an integer, got {value!r}")
+        for name in ("spacing_m", "height_m", "fov_rad", "cube_half_size_m", "cell_jitter_m"):
+            value = getattr(self, name)
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, int | float)
+                or not np.isfinite(value)
+            ):
+                raise ValueError(f"SearchConfig.{name} must be a finite number, got {value!r}")
         if self.grid_rows < 1 or self.grid_cols < 1:
             raise ValueError(
-                f"grid must be at least 1 x 1, got {self.grid_rows} x {self.grid_cols}"
+                f"SearchConfig grid must be at least 1 x 1, got {self.grid_rows} x {self.grid_cols}"
             )
+        if self.spacing_m <= 0:
+            raise ValueError(f"SearchConfig.spacing_m must be > 0 metres, got {self.spacing_m}")
+        if self.height_m <= 0:
+            raise ValueError(f"SearchConfig.height_m must be > 0 metres, got {self.height_m}")
         if self.image_size < 8:
-            raise ValueError(f"image_size must be >= 8 pixels, got {self.image_size}")
+            raise ValueError(f"SearchConfig.image_size must be >= 8 pixels, got {self.image_size}")
         if not 0.1 < self.fov_rad < 3.0:
-            raise ValueError(f"fov_rad must lie in (0.1, 3.0), got {self.fov_rad}")
+            raise ValueError(f"SearchConfig.fov_rad must lie in (0.1, 3.0), got {self.fov_rad}")
+        if not 0 < self.cube_half_size_m < self.height_m / 2:
+            raise ValueError(
+                "SearchConfig.cube_half_size_m must lie in (0, height_m / 2) so the cube stands "
+                f"on the table below the camera, got {self.cube_half_size_m}"
+            )
+        if not 0 <= self.cell_jitter_m < self.spacing_m / 2:
+            raise ValueError(
+                "SearchConfig.cell_jitter_m must lie in [0, spacing_m / 2) so a cube stays in its "
+                f"cell, got {self.cell_jitter_m}"
+            )
         if self.placement not in ("cell", "uniform"):
-            raise ValueError(f"placement must be 'cell' or 'uniform', got {self.placement!r}")
+            raise ValueError(
+                f"SearchConfig.placement must be 'cell' or 'uniform', got {self.placement!r}"
+            )
         if self.placement == "cell" and self.grid_rows * self.grid_cols < len(COLOURS):
-            raise ValueError("'cell' placement needs at least one grid cell per cube")
+            raise ValueError("SearchConfig: 'cell' placement needs at least one grid cell per cube")
         if self.max_steps < 1:
-            raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
+            raise ValueError(f"SearchConfig.max_steps must be >= 1, got {self.max_steps}")
+        _check_vector("workspace_center_xy", self.workspace_center_xy, 2, None)
+        _check_vector("table_rgb", self.table_rgb, 3, (0.0, 1.0))
 
     @property
     def num_poses(self) -> int:
@@ -104,6 +136,20 @@ class SearchConfig:
         """Human-readable list of fields that differ, for error messages."""
         mine, theirs = self.to_dict(), other.to_dict()
         return [f"{k}: {theirs[k]!r} != {mine[k]!r}" for k in mine if mine[k] != theirs[k]]
+
+
+def _check_vector(name: str, value: Any, length: int, bounds: tuple[float, float] | None) -> None:
+    """Refuse a SearchConfig vector field of the wrong length, non-finite or out of bounds."""
+    try:
+        array = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"SearchConfig.{name} must be {length} numbers, got {value!r}") from None
+    if array.shape != (length,) or not np.isfinite(array).all():
+        raise ValueError(f"SearchConfig.{name} must be {length} finite numbers, got {value!r}")
+    if bounds is not None and not ((array >= bounds[0]) & (array <= bounds[1])).all():
+        raise ValueError(
+            f"SearchConfig.{name} values must lie in [{bounds[0]}, {bounds[1]}], got {value!r}"
+        )
 
 
 def colour_index(colour: str | int) -> int:

@@ -29,6 +29,25 @@ class Policy(Protocol):
         """The next pose index, given the latest observation (reset obs first)."""
 
 
+EPISODE_SEED_SALT = 0x5EED
+"""Mixed into every episode seed so an agent's RNG never replays the scene's own stream."""
+
+
+def episode_seed(scene_seed: int, policy_seed: int = 0) -> int:
+    """The RNG seed of an agent's episode on a scene: the one rule of every evaluation.
+
+    It depends on the scene seed itself (never on the scene's position in a list), so
+    a comparison, a golden file and a PPO evaluation give a scene the same draws,
+    and a resumed run with a longer scene list reproduces the finished episodes.
+    ``envs.scene.sample_scene`` draws the cube cells from ``default_rng(scene_seed)``:
+    a random searcher seeded with the scene seed itself would replay that stream and
+    find the cubes far too soon (7.2 instead of ~12 mean steps on dev), hence the salt.
+    ``policy_seed`` selects another set of draws for every scene (0: the default).
+    """
+    entropy = [int(scene_seed), EPISODE_SEED_SALT, int(policy_seed)]
+    return int(np.random.SeedSequence(entropy).generate_state(1)[0])
+
+
 class EpisodeResult(NamedTuple):
     """What one search episode did."""
 

@@ -11,6 +11,10 @@
 
 from __future__ import annotations
 
+import warnings
+from collections.abc import Hashable, Sequence
+from typing import TypeVar
+
 import numpy as np
 
 from envs.config import COLOURS
@@ -23,6 +27,10 @@ SPLITS: dict[str, range] = {
 }
 TRAINING_SPLITS = ("train", "train-large")
 """Splits whose scenes some shipped model has trained on: never evaluated on."""
+UNSEEDED_RESET_SPLIT = "train-large"
+"""Scenes an unseeded ``reset()`` of the live task draws from: training scenes only, so a
+standard RL pipeline (``make_vec_env``, rl-zoo) trains on many scenes and never on an
+evaluation one."""
 VALIDATION_TARGET_SEED = 7_031
 """Seed of the generator that draws each validation scene's target colour."""
 
@@ -48,8 +56,26 @@ def target_for(seed: int) -> int:
     return int(np.random.default_rng([int(seed), 1]).integers(0, len(COLOURS)))
 
 
+H = TypeVar("H", bound=Hashable)
+
+
+def unique_in_order(values: Sequence[H], what: str) -> list[H]:
+    """``values`` without repeats (first occurrence kept), warning if any were dropped.
+
+    A repeated scene or agent would otherwise be run and counted twice (n=3 for 2 scenes).
+    """
+    kept = list(dict.fromkeys(values))
+    if len(kept) < len(values):
+        repeated = [v for v in kept if values.count(v) > 1]
+        warnings.warn(f"{what} repeats {repeated[:5]}: each is used once", stacklevel=3)
+    return kept
+
+
 def parse_seeds(spec: str) -> list[int]:
-    """Seeds from a split name, a range ``a-b`` (inclusive) or a list ``a,b,c``."""
+    """Seeds from a split name, a range ``a-b`` (inclusive) or a list ``a,b,c``.
+
+    A seed named twice is kept once, with a warning.
+    """
     spec = spec.strip()
     if spec in SPLITS:
         return list(SPLITS[spec])
@@ -74,7 +100,7 @@ def parse_seeds(spec: str) -> list[int]:
         raise ValueError(f"scene seed spec {spec!r} names no seeds")
     if any(s < 0 for s in seeds):
         raise ValueError("scene seeds must be non-negative")
-    return seeds
+    return unique_in_order(seeds, f"scene seed spec {spec!r}")
 
 
 def refuse_split(seeds: list[int], forbidden: str, purpose: str) -> None:

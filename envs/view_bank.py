@@ -30,10 +30,13 @@ from tqdm import tqdm
 from envs.active_search import observation_space
 from envs.config import COLOURS, TASK_VERSION, SearchConfig, colour_index
 from envs.io import atomic_write, sha256_bytes
+from envs.runs import exclusive_folder, run_cli
 from envs.scene import camera_poses, validate_action
 from envs.splits import parse_seeds, target_for
 
-BANK_FORMAT = 1
+BANK_FORMAT = 2
+"""2: the checksum covers every array that decides an outcome (1 covered the images only)."""
+CHECKSUMMED_ARRAYS = ("seeds", "images", "poses", "cube_xyz", "goal_index", "targets", "preferred")
 
 
 class ViewBankError(ValueError):
@@ -70,7 +73,12 @@ class ViewBank:
         return int(hits[0])
 
     def checksum(self) -> str:
-        return sha256_bytes(self.seeds.tobytes(), self.images.tobytes(), self.preferred.tobytes())
+        """SHA-256 over every array (dtype, shape and bytes): images, goals, targets, poses."""
+        chunks: list[bytes] = []
+        for name in CHECKSUMMED_ARRAYS:
+            array = np.ascontiguousarray(getattr(self, name))
+            chunks += [f"{name}:{array.dtype.str}:{array.shape}".encode(), array.tobytes()]
+        return sha256_bytes(*chunks)
 
     def manifest(self) -> dict[str, Any]:
         return dict(
@@ -146,13 +154,19 @@ def render_bank(
 
     Chunks are written atomically into ``<out>.parts/`` as they finish, so a killed
     run continues where it stopped; the final file is assembled atomically and
-    the chunks removed.
+    the chunks removed. A second process rendering the same ``out`` is refused.
     """
-    from envs import make_env
-
     out = Path(out)
     parts = out.with_name(out.name + ".parts")
-    parts.mkdir(parents=True, exist_ok=True)
+    with exclusive_folder(parts, "view bank chunk folder"):
+        return _render_chunks(seeds, config, out, parts, chunk_size, progress)
+
+
+def _render_chunks(
+    seeds: list[int], config: SearchConfig, out: Path, parts: Path, chunk_size: int, progress: bool
+) -> ViewBank:
+    from envs import make_env
+
     chunks = [seeds[i : i + chunk_size] for i in range(0, len(seeds), chunk_size)]
     env = None
     bar = tqdm(total=len(seeds), desc=f"rendering {out.name}", unit="scene", disable=not progress)
@@ -219,9 +233,11 @@ def _render_chunk(env: gym.Env, seeds: list[int], config: SearchConfig, bar: tqd
 class ViewBankSearchEnv(gym.Env):
     """The task replayed from a view bank: same spaces and semantics as the live task.
 
-    ``reset(seed=s)`` loads scene ``s`` (which must be in the bank); with no seed a
-    bank scene is drawn from ``np_random``. ``options={"target": ...}`` overrides
-    the scene's fixed target colour.
+    Seeding follows gymnasium: ``reset(seed=s)`` seeds the env's RNG; if ``s`` is a
+    scene seed of the bank that scene is shown (as on the live task), otherwise a
+    bank scene is drawn from the freshly seeded RNG, as on every unseeded ``reset()``.
+    ``options={"scene_seed": k}`` shows bank scene ``k`` whatever the seed, and
+    ``options={"target": ...}`` overrides the scene's fixed target colour.
     """
 
     metadata: dict[str, Any] = {"render_modes": []}
@@ -237,6 +253,13 @@ class ViewBankSearchEnv(gym.Env):
         self._target = 0
         self._pose = self.num_poses
         self._steps = 0
+        self._visited = np.zeros(self.num_poses, dtype=bool)
+        self._seed_index = {int(s): i for i, s in enumerate(bank.seeds.tolist())}
+
+    def action_masks(self) -> np.ndarray:
+        """(N,) bool: poses not yet visited this episode (MaskablePPO's convention)."""
+        mask = ~self._visited
+        return mask if mask.any() else np.ones_like(mask)
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -244,9 +267,20 @@ class ViewBankSearchEnv(gym.Env):
         options = options or {}
         super().reset(seed=seed)
         if "scene_index" in options:
-            self._scene = int(options["scene_index"])
-        elif seed is not None:
-            self._scene = self.bank.index_of(int(seed))
+            index = options["scene_index"]
+            if (
+                isinstance(index, bool)
+                or int(index) != index
+                or not 0 <= index < len(self.bank.seeds)
+            ):
+                raise ValueError(
+                    f"scene_index {index!r} is outside this bank's 0..{len(self.bank.seeds) - 1}"
+                )
+            self._scene = int(index)
+        elif options.get("scene_seed") is not None:
+            self._scene = self.bank.index_of(int(options["scene_seed"]))
+        elif seed is not None and int(seed) in self._seed_index:
+            self._scene = self._seed_index[int(seed)]
         else:
             self._scene = int(self.np_random.integers(len(self.bank.seeds)))
         target = options.get("target")
@@ -255,10 +289,12 @@ class ViewBankSearchEnv(gym.Env):
         )
         self._pose = self.num_poses
         self._steps = 0
+        self._visited[:] = False
         return self._obs(), self._info()
 
     def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
         self._pose = validate_action(action, self.num_poses)
+        self._visited[self._pose] = True
         self._steps += 1
         info = self._info()
         terminated = info["success"]
@@ -322,4 +358,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

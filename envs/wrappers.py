@@ -23,8 +23,9 @@ def to_numpy_unbatched(value: Any) -> Any:
 class SingleEnvNumpy(gym.Wrapper):
     """One ManiSkill ``PandaActiveSearchEnv`` as a plain gymnasium environment.
 
-    Actions are ``int`` pose indices (``Discrete(N)``); observations, rewards and
-    infos are NumPy / Python values without the batch dimension.
+    Actions are ``int`` pose indices (``Discrete(N)``); observations, rewards,
+    infos and ``render()`` frames are NumPy / Python values without the batch
+    dimension, so gymnasium's wrappers (``RecordVideo``, ``Monitor``) and SB3 work on it.
     """
 
     def __init__(self, env: gym.Env) -> None:
@@ -37,6 +38,8 @@ class SingleEnvNumpy(gym.Wrapper):
         self.observation_space = base.single_observation_space
         self.num_poses: int = base.num_poses
         self.action_space = gym.spaces.Discrete(self.num_poses)
+        self.metadata = {**base.metadata, "render_modes": ["rgb_array"]}
+        self.metadata.setdefault("render_fps", base.control_freq)
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -55,6 +58,19 @@ class SingleEnvNumpy(gym.Wrapper):
             bool(to_numpy_unbatched(truncated)),
             self._info(info),
         )
+
+    def render(self) -> np.ndarray:  # type: ignore[override]
+        """The overview camera's frame as NumPy uint8 (H, W, 3)."""
+        frame: Any = self.env.render()
+        if isinstance(frame, torch.Tensor):
+            frame = frame.detach().cpu().numpy()
+        array = np.asarray(frame, dtype=np.uint8)
+        return array.reshape(array.shape[-3:])
+
+    def action_masks(self) -> np.ndarray:
+        """(N,) bool: poses not yet visited this episode (MaskablePPO's convention)."""
+        base: Any = self.env.unwrapped
+        return base.action_masks()[0].cpu().numpy()
 
     def _obs(self, obs: dict) -> dict[str, np.ndarray]:
         out = to_numpy_unbatched(obs)

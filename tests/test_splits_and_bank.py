@@ -117,7 +117,7 @@ def test_damaged_bank_is_refused(small_bank, tmp_path) -> None:
 def test_bank_env_refuses_unknown_scene_and_bad_action(small_bank) -> None:
     env = ViewBankSearchEnv(small_bank[0])
     with pytest.raises(KeyError, match="not in this view bank"):
-        env.reset(seed=123)
+        env.reset(options={"scene_seed": 123})
     env.reset(seed=10_000)
     with pytest.raises(ValueError, match="off the grid"):
         env.step(99)

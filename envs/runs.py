@@ -1,0 +1,172 @@
+"""Run folders and provenance, written once for every command of the suite.
+
+A training or evaluation run keeps, beside its results, the configuration it ran
+with (``config.json``) and the exact command line (``command.txt``), as CleanRL and
+rl-baselines3-zoo do. Run folders are named ``<task>__<agent>__<seed>__<unix time>``.
+This module also owns the other bookkeeping that several commands share: dataclass
+configurations to and from JSON, file checksums, a lock so that two processes never
+write one output folder at once, and the command-line error handling (one line,
+traceback behind ``--debug``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import fcntl
+import json
+import os
+import shlex
+import sys
+import time
+import types
+import typing
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, TypeVar
+
+from envs.io import atomic_write_json, atomic_write_text, sha256_bytes
+
+T = TypeVar("T")
+
+RUN_FOLDER_SEPARATOR = "__"
+
+
+def run_name(task: str, agent: str, seed: int, unix_time: int | None = None) -> str:
+    """``<task>__<agent>__<seed>__<unix time>``, CleanRL's run-folder convention."""
+    stamp = int(time.time()) if unix_time is None else int(unix_time)
+    return RUN_FOLDER_SEPARATOR.join([task, agent, str(int(seed)), str(stamp)])
+
+
+def new_run_dir(root: str | Path, task: str, agent: str, seed: int) -> Path:
+    """Create a fresh run folder under ``root`` (never reuses an existing one)."""
+    root = Path(root)
+    stamp = int(time.time())
+    while True:
+        path = root / run_name(task, agent, seed, stamp)
+        try:
+            path.mkdir(parents=True, exist_ok=False)
+            return path
+        except FileExistsError:
+            stamp += 1  # two runs started within one second: the later one takes the next second
+
+
+def command_line(module: str, argv: Sequence[str] | None) -> str:
+    """The command that reproduces a run: ``python -m <module> <argv...>``.
+
+    ``argv`` is what the command's ``main`` was given; ``None`` means the real
+    process arguments. A ``main(argv)`` called from Python (e.g. a test) records its
+    own arguments, never pytest's.
+    """
+    args = list(sys.argv[1:] if argv is None else argv)
+    return shlex.join([Path(sys.executable).name, "-m", module, *args])
+
+
+def to_json(config: Any) -> dict[str, Any]:
+    """A dataclass as JSON-ready data (paths as strings, tuples as lists)."""
+    return json.loads(json.dumps(dataclasses.asdict(config), default=str))
+
+
+def from_json(cls: type[T], data: dict[str, Any]) -> T:
+    """Rebuild dataclass ``cls`` from ``to_json`` output, with nested dataclasses, paths
+    and tuples restored from the field types; unknown fields are refused by name."""
+    if not isinstance(data, dict):
+        raise ValueError(f"{cls.__name__} must be a JSON object, got {type(data).__name__}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ValueError(f"unknown {cls.__name__} fields: {unknown}")
+    hints = typing.get_type_hints(cls)
+    return cls(**{name: _restore(hints[name], value) for name, value in data.items()})
+
+
+def _restore(hint: Any, value: Any) -> Any:
+    if value is None:
+        return None
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        options = [a for a in typing.get_args(hint) if a is not type(None)]
+        return _restore(options[0], value) if len(options) == 1 else value
+    if dataclasses.is_dataclass(hint) and isinstance(value, dict):
+        from_dict = getattr(hint, "from_dict", None)
+        return from_dict(value) if from_dict else from_json(hint, value)  # type: ignore[arg-type]
+    if hint is Path or hint == Path:
+        return Path(value)
+    if origin is tuple or hint is tuple:
+        return tuple(value)
+    return value
+
+
+def write_run_files(
+    run_dir: Path, config: dict[str, Any], module: str, argv: Sequence[str] | None
+) -> str:
+    """Write ``config.json`` and ``command.txt`` into ``run_dir``; returns the command."""
+    command = command_line(module, argv)
+    atomic_write_json(run_dir / "config.json", config)
+    atomic_write_text(run_dir / "command.txt", command + "\n")
+    return command
+
+
+def append_command(run_dir: Path, note: str, module: str, argv: Sequence[str] | None) -> None:
+    """Record a later command on an existing run (e.g. a resumption) in ``command.txt``."""
+    with open(run_dir / "command.txt", "a") as fh:
+        fh.write(f"# {note}:\n{command_line(module, argv)}\n")
+
+
+def file_sha256(path: str | Path, length: int = 16) -> str:
+    """Hex SHA-256 of a file's bytes, cut to ``length`` characters."""
+    return sha256_bytes(Path(path).read_bytes())[:length]
+
+
+def json_sha256(data: Any, length: int = 16) -> str:
+    """Hex SHA-256 of JSON data in canonical form (sorted keys), cut to ``length``."""
+    return sha256_bytes(json.dumps(data, sort_keys=True).encode())[:length]
+
+
+class FolderBusyError(RuntimeError):
+    """Another process is writing the same output folder."""
+
+
+@contextmanager
+def exclusive_folder(folder: str | Path, what: str = "output folder") -> Iterator[Path]:
+    """Hold an exclusive lock on ``folder`` (``.lock`` inside it) while writing it.
+
+    A second writer is refused at once with a clear message instead of silently
+    overwriting the first one's results. The lock is the kernel's (``flock``), so a
+    killed process never leaves a stale lock behind.
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    fd = os.open(folder / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "another process"
+            raise FolderBusyError(
+                f"{what} {folder} is being written by {holder}; wait for it, or use another folder"
+            ) from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"process {os.getpid()}\n".encode(), 0)
+        yield folder
+    finally:
+        os.close(fd)
+
+
+def run_cli(main: Callable[[list[str]], Any], argv: Sequence[str] | None = None) -> None:
+    """Run a command's ``main(argv)``; a user error prints one line and exits 2.
+
+    ``--debug`` anywhere on the command line (removed before ``main`` sees it) shows
+    the full traceback instead.
+    """
+    args = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in args
+    args = [a for a in args if a != "--debug"]
+    try:
+        main(args)
+    except (ValueError, TypeError, KeyError, OSError, RuntimeError) as exc:
+        if debug:
+            raise
+        message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+        print(f"error: {message} (rerun with --debug for the traceback)", file=sys.stderr)
+        raise SystemExit(2) from None

@@ -1,0 +1,165 @@
+"""Hostile input to the comparison, the view bank and the command lines (issue 13).
+
+Each test is a way a real user lost data or got a wrong number before; all use
+freshly rendered view banks (real rendering) and the real commands.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import threading
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from analysis.compare import CompareArgs, compare
+from envs.runs import FolderBusyError, exclusive_folder
+from envs.view_bank import CHECKSUMMED_ARRAYS, ViewBank, ViewBankError
+from tests.conftest import REPO_ROOT
+
+
+def _args(out, bank_path, agents, seeds="10000-10003") -> CompareArgs:
+    return CompareArgs(
+        out=out, scene_seeds=seeds, agents=agents, backend="bank", bank=bank_path, figures=False
+    )
+
+
+def test_a_second_comparison_into_the_same_folder_is_refused(small_bank, tmp_path) -> None:
+    _, path = small_bank
+    out = tmp_path / "cmp"
+    compare(_args(out, path, ["grid"]))
+    before = (out / "episodes.csv").read_text()
+    held, release = threading.Event(), threading.Event()
+
+    def first_writer() -> None:  # another comparison, still running
+        with exclusive_folder(out):
+            held.set()
+            release.wait(30)
+
+    thread = threading.Thread(target=first_writer)
+    thread.start()
+    held.wait(30)
+    try:
+        with pytest.raises(FolderBusyError, match="being written"):
+            compare(_args(out, path, ["random"]))
+    finally:
+        release.set()
+        thread.join()
+    assert (out / "episodes.csv").read_text() == before  # nothing the first run wrote is lost
+    compare(_args(out, path, ["random"]))  # once it has finished, the folder is free again
+    assert set(pd.read_csv(out / "episodes.csv")["agent"]) == {"grid", "random"}
+
+
+def test_two_comparison_processes_never_lose_a_run(small_bank, tmp_path) -> None:
+    _, path = small_bank
+    out = tmp_path / "cmp"
+    command = [sys.executable, "-m", "analysis.compare", "--out", str(out), "--backend", "bank"]
+    command += ["--bank", str(path), "--scene-seeds", "10000-10003", "--no-figures", "--agents"]
+    procs = [
+        subprocess.Popen([*command, agent], cwd=REPO_ROOT, stderr=subprocess.PIPE, text=True)
+        for agent in ("random", "grid")
+    ]
+    results = [(p.wait(120), p.stderr.read() if p.stderr else "") for p in procs]
+    episodes = pd.read_csv(out / "episodes.csv")
+    finished = {a for a, (rc, _) in zip(("random", "grid"), results, strict=True) if rc == 0}
+    refused = [err for rc, err in results if rc != 0]
+    assert finished, results
+    assert set(episodes["agent"]) == finished  # every run that exited 0 kept its rows
+    for err in refused:
+        assert "being written" in err and err.strip().count("\n") == 0
+
+
+def test_episode_seeds_come_from_the_scene_not_its_place_in_the_list(small_bank, tmp_path) -> None:
+    _, path = small_bank
+    compare(_args(tmp_path / "a", path, ["random"], seeds="10000,10001,10002"))
+    compare(_args(tmp_path / "b", path, ["random"], seeds="10002,10001"))
+    a = pd.read_csv(tmp_path / "a" / "episodes.csv").set_index("scene_seed")
+    b = pd.read_csv(tmp_path / "b" / "episodes.csv").set_index("scene_seed")
+    for seed in (10_001, 10_002):
+        assert a.loc[seed, "poses"] == b.loc[seed, "poses"]
+    # a resume with a longer list keeps exactly what a fresh run would produce
+    compare(_args(tmp_path / "b", path, ["random"], seeds="10000-10003"))
+    compare(_args(tmp_path / "c", path, ["random"], seeds="10000-10003"))
+    resumed = pd.read_csv(tmp_path / "b" / "episodes.csv").set_index("scene_seed").sort_index()
+    fresh = pd.read_csv(tmp_path / "c" / "episodes.csv").set_index("scene_seed").sort_index()
+    pd.testing.assert_series_equal(resumed["poses"], fresh["poses"])
+
+
+def test_resume_is_refused_when_a_checkpoint_config_changed(small_bank, tmp_path) -> None:
+    import shutil
+
+    from aif.checkpoint import DEFAULT_MODEL
+
+    _, path = small_bank
+    stem = tmp_path / "model"
+    for suffix in (".json", ".safetensors"):
+        shutil.copy(DEFAULT_MODEL.with_suffix(suffix), stem.with_suffix(suffix))
+    args = _args(tmp_path / "cmp", path, ["grid"])
+    args.model = stem
+    compare(args)
+    meta = stem.with_suffix(".json")
+    meta.write_text(meta.read_text().replace("{", '{"edited": 1, ', 1))  # weights untouched
+    with pytest.raises(ValueError, match="model_sha256"):
+        compare(args)
+
+
+def test_repeated_scenes_and_agents_are_counted_once(small_bank, tmp_path) -> None:
+    _, path = small_bank
+    with pytest.warns(UserWarning, match="repeats"):
+        summary, _ = compare(_args(tmp_path / "s", path, ["random"], seeds="10000,10000,10001"))
+    assert int(summary.set_index("agent").loc["random", "n"]) == 2
+    with pytest.warns(UserWarning, match="repeats"):
+        summary, _ = compare(_args(tmp_path / "a", path, ["random", "random"], seeds="10000-10001"))
+    assert len(summary) == 1 and int(summary["n"].iloc[0]) == 2
+    assert len(pd.read_csv(tmp_path / "a" / "episodes.csv")) == 2
+
+
+@pytest.mark.parametrize("name", CHECKSUMMED_ARRAYS)
+def test_bank_checksum_covers_every_array_that_decides_an_outcome(
+    small_bank, tmp_path, name: str
+) -> None:
+    _, path = small_bank
+    with np.load(path, allow_pickle=False) as data:
+        arrays = {k: data[k].copy() for k in data.files}
+    arrays[name] = np.zeros_like(arrays[name])  # e.g. goal_index all 0: "success" in one step
+    edited = tmp_path / f"edited_{name}.npz"
+    np.savez_compressed(edited, **arrays)
+    with pytest.raises(ViewBankError, match="checksum"):
+        ViewBank.load(edited)
+
+
+def _run(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", *args], cwd=REPO_ROOT, capture_output=True, text=True, timeout=120
+    )
+
+
+@pytest.mark.parametrize(
+    ("command", "message"),
+    [
+        (("analysis.compare", "--scene-seeds", "5-7", "--agents", "grid"), "train"),
+        (("analysis.compare", "--scene-seeds", "10000-x", "--agents", "grid"), "scene seed"),
+        (("analysis.compare", "--agents", "alphago"), "unknown agent"),
+        (("envs.view_bank", "--split", "nonsense", "--out", "/tmp/never.npz"), "scene seed spec"),
+    ],
+)
+def test_command_line_errors_are_one_line(command: tuple[str, ...], message: str) -> None:
+    result = _run(*command)
+    assert result.returncode == 2, result.stderr
+    lines = [line for line in result.stderr.strip().splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], lines
+    assert "Traceback" not in result.stderr
+
+
+def test_bad_flag_values_name_the_field_without_a_traceback() -> None:
+    # tyro parses the flags and reports its own errors (a short box naming the problem)
+    result = _run("envs.view_bank", "--split", "dev", "--out", "x.npz", "--config.spacing-m", "0")
+    assert result.returncode == 2 and "spacing_m" in result.stderr
+    assert "Traceback" not in result.stderr
+
+
+def test_debug_flag_shows_the_traceback() -> None:
+    result = _run("analysis.compare", "--agents", "alphago", "--debug")
+    assert result.returncode != 0 and "Traceback" in result.stderr
