@@ -21,13 +21,11 @@ from typing import Any, Literal, NamedTuple
 import numpy as np
 import torch
 
-from aif.belief import Belief, fuse, prior
-from aif.checkpoint import DEFAULT_MODEL, SPATIAL_MODEL
+from aif.belief import Belief, fuse, prior, sample
+from aif.checkpoint import DEFAULT_MODEL, GQN_MODEL
 from aif.efe import (
     centre_window,
     epistemic_value,
-    epistemic_value_marginal,
-    epistemic_value_predictive,
     expected_free_energy,
     log_likelihood_centred,
     log_likelihood_uniform,
@@ -47,13 +45,6 @@ class AgentConfig:
     """Belief samples per candidate (paper: 125)."""
     min_var: float = 0.25
     """Variance clamp of the posteriors in the epistemic term (paper: 0.25)."""
-    epistemic: Literal["latent", "marginal", "predictive"] = "latent"
-    """How the epistemic value is estimated: re-encode imagined views and take the KL to
-    the current belief (paper), or to the marginal of the imagined posteriors (the
-    mutual information, ``aif.efe.epistemic_value_marginal``), or the mutual information
-    in observation space."""
-    predictive_pixel_var: float = 0.01
-    """Observation-noise variance per pixel of the 'predictive' estimate."""
     epistemic_weight: float = 1.0
     """Weight of the epistemic value in G."""
     instrumental_weight: float = 1.0
@@ -62,8 +53,6 @@ class AgentConfig:
     """Variance of each pixel's Gaussian in log P(o) (paper: 1)."""
     window_sigma_px: float = 6.0
     """Width of the centre window of the 'centre' likelihood, pixels at 64 x 64."""
-    no_revisit: bool = False
-    """Forbid poses already visited (off by default: a calibrated belief should suffice)."""
     remember_views: bool = True
     """Static-scene memory: a visited pose's predicted view is the one recorded there, so its
     epistemic value is 0 and its instrumental value is that of the real view. The paper
@@ -84,11 +73,11 @@ NAMED_AGENTS: dict[str, AgentConfig] = {
 """The active-inference agents of the comparison, by name."""
 
 NAMED_AGENT_MODELS: dict[str, Path] = {
-    "aif": SPATIAL_MODEL,
-    "aif-gqn": DEFAULT_MODEL,
-    "aif-no-memory": SPATIAL_MODEL,
-    "aif-paper": DEFAULT_MODEL,
-    "aif-explore": DEFAULT_MODEL,
+    "aif": DEFAULT_MODEL,
+    "aif-gqn": GQN_MODEL,
+    "aif-no-memory": DEFAULT_MODEL,
+    "aif-paper": GQN_MODEL,
+    "aif-explore": GQN_MODEL,
 }
 """The generative model each named agent uses: the paper's agents the paper's GQN-like
 model, the suite's default ``aif`` (and its memory ablation) the spatial-map model,
@@ -116,26 +105,19 @@ class ActiveInferenceAgent:
         self,
         model: GenerativeModel,
         search_config: SearchConfig,
-        config: AgentConfig | None = None,
-        name: str | None = None,
+        config: AgentConfig,
+        name: str,
     ) -> None:
         self.model = model.eval()
-        self.config = config or AgentConfig()
+        self.config = config
         self.search_config = search_config
         if model.config.image_size != search_config.image_size:
             raise ValueError(
                 f"model works at {model.config.image_size} px but the task renders {search_config.image_size} px"
             )
         check_map_fits_task(model.config, search_config)
-        self.name = {"explore": "aif-explore", "paper": "aif-paper", "centre": "aif"}[
-            self.config.mode
-        ]
-        if self.config.mode == "centre" and not self.config.remember_views:
-            self.name = "aif-no-memory"
-        elif self.config.mode != "centre" and self.config.remember_views:
-            self.name += "-memory"
-        if name is not None:
-            self.name = name
+        self.name = name
+        """Given by whoever builds the agent (e.g. a name of ``NAMED_AGENTS``)."""
         self.viewpoints = torch.from_numpy(camera_poses(search_config))
         self.num_poses = search_config.num_poses
         scale = search_config.image_size / 64
@@ -147,10 +129,10 @@ class ActiveInferenceAgent:
         self.generator = torch.Generator().manual_seed(0)
         self.last: DecisionTerms | None = None
 
-    def with_config(self, **changes: Any) -> ActiveInferenceAgent:
-        """A copy of this agent with some configuration fields changed (named from its mode)."""
+    def with_config(self, name: str, **changes: Any) -> ActiveInferenceAgent:
+        """A copy of this agent named ``name``, with some configuration fields changed."""
         config = dataclasses.replace(self.config, **changes)
-        return ActiveInferenceAgent(self.model, self.search_config, config)
+        return ActiveInferenceAgent(self.model, self.search_config, config, name)
 
     def reset(self, target: int, preferred: np.ndarray, seed: int = 0) -> None:
         if not 0 <= int(target) < len(COLOURS):
@@ -191,24 +173,12 @@ class ActiveInferenceAgent:
         torch.set_num_threads(self.config.threads)
         cfg = self.config
         n, k = self.num_poses, cfg.num_samples
-        eps = torch.randn((k, self.belief.mu.shape[-1]), generator=self.generator)
-        latents = self.belief.mu + self.belief.var.sqrt() * eps  # (K, D)
+        latents = sample(self.belief, k, self.generator)  # (K, D)
         z = latents.unsqueeze(0).expand(n, k, -1).reshape(n * k, -1)
         v = self.viewpoints.unsqueeze(1).expand(n, k, -1).reshape(n * k, -1)
         imagined = self.model.decoder(z, v)  # (N*K, 3, H, W)
-        if cfg.epistemic == "predictive":
-            epistemic = epistemic_value_predictive(
-                imagined.view(n, k, *imagined.shape[1:]), cfg.predictive_pixel_var
-            )
-        else:
-            obs_mu, obs_var = self.model.encoder(imagined, v)
-            if cfg.epistemic == "marginal":
-                epistemic = epistemic_value_marginal(
-                    self.belief, obs_mu.view(n, k, -1), obs_var.view(n, k, -1), cfg.min_var
-                )
-            else:
-                kl = epistemic_value(self.belief, obs_mu, obs_var, cfg.min_var)
-                epistemic = kl.view(n, k).mean(1)
+        obs_mu, obs_var = self.model.encoder(imagined, v)
+        epistemic = epistemic_value(self.belief, obs_mu, obs_var, cfg.min_var).view(n, k).mean(1)
         instrumental = self._instrumental(imagined).view(n, k).mean(1)
         if cfg.remember_views and self.recorded:
             seen = sorted(self.recorded)
@@ -217,8 +187,6 @@ class ActiveInferenceAgent:
         g = expected_free_energy(
             epistemic, instrumental, cfg.epistemic_weight, cfg.instrumental_weight
         )
-        if cfg.no_revisit and len(set(self.visited)) < n:
-            g[self.visited] = float("inf")
         action = int(torch.argmin(g))
         mean_view = imagined.view(n, k, *imagined.shape[1:]).mean(1)
         uint8 = (mean_view.movedim(1, -1) * 255).round().clamp(0, 255).to(torch.uint8).numpy()

@@ -1,48 +1,89 @@
 """Checkpoints that load without executing code: safetensors weights + JSON config.
 
 A model file ``NAME.safetensors`` sits beside ``NAME.json`` (the architecture, the
-task configuration it was trained for, training config and metrics). Loading one
-made for another configuration, or a damaged file, fails with a clear message.
+task configuration it was trained for, training config and metrics). The JSON also
+records two SHA-256 checksums, verified on every load:
+
+* ``weights_sha256``: of the ``.safetensors`` file's bytes, so damaged or swapped
+  weights are refused instead of loading silently;
+* ``config_sha256``: of ``model_config`` and ``search_config`` in canonical JSON
+  (sorted keys), so an edited number (``viewpoint_scale``, ``min_var``) is refused.
+
+Loading one made for another configuration, a damaged file, or one without checksums
+fails with a clear message. A checkpoint saved before checksums were recorded is
+sealed once, by whoever trusts its files, with::
+
+    python -m aif.checkpoint --seal aif/checkpoints/NAME
+
+which adds the checksums to ``NAME.json`` and leaves the weights byte-identical.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 from pathlib import Path
 from typing import Any
 
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load as load_safetensors
+from safetensors.torch import save as save_safetensors
 
 from aif.model import GenerativeModel, ModelConfig
 from envs.config import SearchConfig
-from envs.io import atomic_write, atomic_write_json
+from envs.io import atomic_write, atomic_write_json, sha256_bytes
+from envs.runs import json_sha256, run_cli
 
 CHECKPOINT_FORMAT = 1
-DEFAULT_MODEL = Path(__file__).resolve().parent / "checkpoints" / "gqn_default"
+CHECKPOINTS = Path(__file__).resolve().parent / "checkpoints"
+DEFAULT_MODEL = CHECKPOINTS / "spatial_default"
+"""The shipped spatial-map model (``ModelConfig(architecture='spatial')``), used by the
+default agent ``aif``."""
+GQN_MODEL = CHECKPOINTS / "gqn_default"
 """The shipped GQN-like model (the paper's architecture), used by the paper's agents."""
-SPATIAL_MODEL = Path(__file__).resolve().parent / "checkpoints" / "spatial_default"
-"""The shipped spatial-map model (``ModelConfig(architecture='spatial')``), used by ``aif``."""
+SEAL_COMMAND = "python -m aif.checkpoint --seal"
 
 
 class CheckpointError(ValueError):
     """A checkpoint that is missing, damaged or made for another configuration."""
 
 
-def save_tensors(path: Path, tensors: dict[str, torch.Tensor]) -> None:
+def config_checksum(meta: dict[str, Any]) -> str:
+    """SHA-256 of a checkpoint's ``model_config`` and ``search_config`` (canonical JSON)."""
+    return json_sha256(
+        {"model_config": meta["model_config"], "search_config": meta["search_config"]}, 64
+    )
+
+
+def tensors_to_bytes(
+    tensors: dict[str, torch.Tensor], metadata: dict[str, str] | None = None
+) -> bytes:
+    """A safetensors file's bytes (CPU, contiguous copies of ``tensors``)."""
     contiguous = {k: v.detach().cpu().contiguous() for k, v in tensors.items()}
-    atomic_write(path, lambda p: save_file(contiguous, str(p)))
+    return save_safetensors(contiguous, metadata)
 
 
-def load_tensors(path: Path) -> dict[str, torch.Tensor]:
-    if not path.exists():
-        raise CheckpointError(f"no checkpoint weights at {path}")
+def tensors_from_bytes(data: bytes, path: Path) -> dict[str, torch.Tensor]:
     try:
-        return load_file(str(path))
+        return load_safetensors(data)
     except Exception as exc:
         raise CheckpointError(
             f"checkpoint {path} is damaged or not a safetensors file: {exc}"
         ) from exc
+
+
+def write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically (a crash leaves the old file whole)."""
+
+    def write(tmp: Path) -> None:
+        tmp.write_bytes(data)
+
+    atomic_write(path, write)
+
+
+def _stem(stem: str | Path) -> Path:
+    stem = Path(stem)
+    return stem.with_suffix("") if stem.suffix in (".json", ".safetensors") else stem
 
 
 def save_model(
@@ -51,49 +92,80 @@ def save_model(
     search_config: SearchConfig,
     extra: dict[str, Any] | None = None,
 ) -> Path:
-    """Write ``stem.safetensors`` and ``stem.json`` atomically."""
-    stem = Path(stem)
-    save_tensors(stem.with_suffix(".safetensors"), model.state_dict())
-    meta = dict(
-        format=CHECKPOINT_FORMAT,
-        model_config=model.config.to_dict(),
-        search_config=search_config.to_dict(),
-        search_fingerprint=search_config.fingerprint(),
-        **(extra or {}),
+    """Write ``stem.safetensors`` and then ``stem.json`` (with both checksums), atomically.
+
+    A kill between the two leaves a JSON whose weights checksum does not match: the
+    pair is refused on load rather than read as mismatched halves.
+    """
+    stem = _stem(stem)
+    weights = tensors_to_bytes(model.state_dict())
+    write_bytes(stem.with_suffix(".safetensors"), weights)
+    meta: dict[str, Any] = json.loads(
+        json.dumps(
+            dict(
+                format=CHECKPOINT_FORMAT,
+                model_config=model.config.to_dict(),
+                search_config=search_config.to_dict(),
+                search_fingerprint=search_config.fingerprint(),
+                **(extra or {}),
+            )
+        )
+    )
+    meta["checksums"] = dict(
+        weights_sha256=sha256_bytes(weights), config_sha256=config_checksum(meta)
     )
     atomic_write_json(stem.with_suffix(".json"), meta)
     return stem
 
 
-def load_model(
-    stem: str | Path = DEFAULT_MODEL, expect: SearchConfig | None = None
-) -> tuple[GenerativeModel, dict[str, Any]]:
-    """Load a model; refuse a damaged file or one trained for another task configuration."""
-    stem = Path(stem)
-    if stem.suffix in (".json", ".safetensors"):
-        stem = stem.with_suffix("")
+def _read_meta(stem: Path) -> dict[str, Any]:
     meta_path = stem.with_suffix(".json")
     if not meta_path.exists():
         raise CheckpointError(
             f"no model config at {meta_path}; train one with `python -m aif.train` "
-            "or use the shipped aif/checkpoints/gqn_default"
+            "or use a shipped one in aif/checkpoints"
         )
     try:
         meta = json.loads(meta_path.read_text())
     except json.JSONDecodeError as exc:
         raise CheckpointError(f"model config {meta_path} is damaged: {exc}") from exc
-    if meta.get("format") != CHECKPOINT_FORMAT:
+    if not isinstance(meta, dict) or meta.get("format") != CHECKPOINT_FORMAT:
+        found = meta.get("format") if isinstance(meta, dict) else None
         raise CheckpointError(
-            f"{meta_path} has checkpoint format {meta.get('format')}, expected {CHECKPOINT_FORMAT}"
+            f"{meta_path} has checkpoint format {found}, expected {CHECKPOINT_FORMAT}"
         )
-    trained_for = SearchConfig.from_dict(meta["search_config"])
-    if expect is not None and trained_for != expect:
+    return meta
+
+
+def _read_weights(stem: Path) -> bytes:
+    path = stem.with_suffix(".safetensors")
+    if not path.exists():
+        raise CheckpointError(f"no checkpoint weights at {path}")
+    return path.read_bytes()
+
+
+def _verify_checksums(stem: Path, meta: dict[str, Any], weights: bytes) -> None:
+    sums = meta.get("checksums")
+    if not isinstance(sums, dict) or not {"weights_sha256", "config_sha256"} <= set(sums):
         raise CheckpointError(
-            f"model {stem} was trained for another task configuration: "
-            + "; ".join(expect.differences(trained_for))
+            f"{stem}.json records no checksums (saved before they were recorded): if you "
+            f"trust its files, add them once with `{SEAL_COMMAND} {stem}`"
         )
+    if sums["config_sha256"] != config_checksum(meta):
+        raise CheckpointError(
+            f"the model/search config in {stem}.json does not match its config_sha256 "
+            "checksum: the JSON was edited or damaged"
+        )
+    if sums["weights_sha256"] != sha256_bytes(weights):
+        raise CheckpointError(
+            f"the weights {stem}.safetensors do not match the weights_sha256 checksum in "
+            f"{stem}.json: the file is damaged or was replaced"
+        )
+
+
+def _build(stem: Path, meta: dict[str, Any], weights: bytes) -> GenerativeModel:
     model = GenerativeModel(ModelConfig.from_dict(meta["model_config"]))
-    tensors = load_tensors(stem.with_suffix(".safetensors"))
+    tensors = tensors_from_bytes(weights, stem.with_suffix(".safetensors"))
     own = model.state_dict()
     missing = sorted(set(own) - set(tensors))
     unexpected = sorted(set(tensors) - set(own))
@@ -104,5 +176,60 @@ def load_model(
             f"unexpected {unexpected[:3]}, wrong shape {wrong[:3]}"
         )
     model.load_state_dict(tensors)
-    model.eval()
-    return model, meta
+    return model.eval()
+
+
+def load_model(
+    stem: str | Path = DEFAULT_MODEL, expect: SearchConfig | None = None
+) -> tuple[GenerativeModel, dict[str, Any]]:
+    """Load a model; refuse a damaged file, one without checksums, or one trained for
+    another task configuration."""
+    stem = _stem(stem)
+    meta = _read_meta(stem)
+    weights = _read_weights(stem)
+    _verify_checksums(stem, meta, weights)
+    trained_for = SearchConfig.from_dict(meta["search_config"])
+    if expect is not None and trained_for != expect:
+        raise CheckpointError(
+            f"model {stem} was trained for another task configuration: "
+            + "; ".join(expect.differences(trained_for))
+        )
+    return _build(stem, meta, weights), meta
+
+
+def seal(stem: str | Path) -> bool:
+    """Add the checksums to a checkpoint saved without them; the weights are not touched.
+
+    Returns False when it is already sealed. A checkpoint whose recorded checksums do
+    not match is refused (sealing it again would hide the damage).
+    """
+    stem = _stem(stem)
+    meta = _read_meta(stem)
+    weights = _read_weights(stem)
+    if "checksums" in meta:
+        _verify_checksums(stem, meta, weights)
+        return False
+    SearchConfig.from_dict(meta["search_config"])
+    _build(stem, meta, weights)  # refuse weights that do not fit the recorded architecture
+    meta["checksums"] = dict(
+        weights_sha256=sha256_bytes(weights), config_sha256=config_checksum(meta)
+    )
+    atomic_write_json(stem.with_suffix(".json"), meta)
+    return True
+
+
+def main(argv: list[str]) -> None:
+    parser = argparse.ArgumentParser(
+        prog="python -m aif.checkpoint",
+        description="Add checksums to checkpoints saved without them.",
+    )
+    parser.add_argument(
+        "--seal", nargs="+", type=Path, required=True, metavar="STEM", help="checkpoint stems"
+    )
+    args = parser.parse_args(argv)
+    for stem in args.seal:
+        print(f"{stem}: {'sealed' if seal(stem) else 'already sealed, checksums match'}")
+
+
+if __name__ == "__main__":
+    run_cli(main)

@@ -36,45 +36,6 @@ def epistemic_value(
     return kl_divergence(after, Belief(mu_b, var_b))
 
 
-def epistemic_value_marginal(
-    belief: Belief, obs_mu: torch.Tensor, obs_var: torch.Tensor, min_var: float
-) -> torch.Tensor:
-    """``I(s; o | pi)`` from the K re-encoded imagined views of one pose (nats, >= 0).
-
-    ``obs_mu``, ``obs_var``: (..., K, D) encoder outputs of the K views imagined at a
-    pose. Each is fused into ``belief`` to give ``Q(s | o_k, pi)``; their mixture is
-    the marginal, moment-matched to ``N(m, V)`` with ``m = mean_k mu_k`` and
-    ``V = mean_k var_k + Var_k mu_k``. Then
-    ``I = H[N(m, V)] - mean_k H[Q(s | o_k, pi)] = 0.5 * sum(log V - mean_k log var_k)``.
-
-    This is the paper's expected KL with the current belief replaced by the marginal
-    of the imagined posteriors. The two are equal for a self-consistent model
-    (decoding belief samples and re-encoding them returns the belief on average);
-    for a learned one they are not: views of some poses re-encode to codes far from
-    the belief's mean, and the paper's KL counts that offset as information although
-    every imagined outcome shares it. Here only the spread between outcomes counts.
-    """
-    after = clamp_variance(fuse(belief, obs_mu, obs_var), min_var)
-    spread = after.mu.var(dim=-2, unbiased=False)
-    marginal_var = after.var.mean(dim=-2) + spread
-    return 0.5 * (torch.log(marginal_var) - torch.log(after.var).mean(dim=-2)).sum(dim=-1)
-
-
-def epistemic_value_predictive(imagined: torch.Tensor, pixel_var: float) -> torch.Tensor:
-    """``I(s; o | pi)`` estimated in observation space, per candidate (nats, >= 0).
-
-    ``imagined``: (..., K, 3, H, W) views decoded from K belief samples at one pose.
-    With observations ``o = g(s) + noise`` of fixed per-pixel variance ``pixel_var`` and
-    the predictive distribution taken as a per-pixel Gaussian over the samples, the
-    mutual information ``H[o | pi] - E_s H[o | s, pi]`` is
-    ``0.5 * sum log(1 + Var_K[o] / pixel_var)``. It is the same quantity as the
-    epistemic value (the expected KL between belief after and before ``o``), without
-    re-encoding the imagined views, so it does not depend on the encoder's calibration.
-    """
-    var = imagined.var(dim=-4, unbiased=True)
-    return 0.5 * torch.log1p(var / pixel_var).flatten(-3).sum(-1)
-
-
 def log_likelihood_uniform(
     imagined: torch.Tensor, preferred: torch.Tensor, pixel_var: float = 1.0
 ) -> torch.Tensor:

@@ -33,6 +33,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from aif.belief import Belief, fuse_many
 from envs.config import SearchConfig
 from envs.scene import view_reach_m
 
@@ -387,3 +388,22 @@ class GenerativeModel(nn.Module):
 def images_to_tensor(images: torch.Tensor) -> torch.Tensor:
     """uint8 (..., H, W, 3) -> float (..., 3, H, W) in [0, 1]."""
     return images.movedim(-1, -3).float() / 255.0
+
+
+def encode_views(
+    model: GenerativeModel, images: torch.Tensor, viewpoints: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-view Gaussians (B, K, D) from (B, K, H, W, 3) uint8 images and (B, K, 7) viewpoints."""
+    b, k = images.shape[:2]
+    mu, var = model.encoder(images_to_tensor(images.flatten(0, 1)), viewpoints.flatten(0, 1))
+    return mu.view(b, k, -1), var.view(b, k, -1)
+
+
+def encode_context(
+    model: GenerativeModel,
+    images: torch.Tensor,
+    viewpoints: torch.Tensor,
+    mask: torch.Tensor | None = None,
+) -> Belief:
+    """Scene beliefs from (B, K, H, W, 3) uint8 images and (B, K, 7) viewpoints."""
+    return fuse_many(*encode_views(model, images, viewpoints), mask)

@@ -21,9 +21,9 @@ import torch  # noqa: E402
 import tyro  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
 
-from aif.checkpoint import DEFAULT_MODEL, load_model  # noqa: E402
+from aif.checkpoint import GQN_MODEL, load_model  # noqa: E402
 from aif.figures import mosaic  # noqa: E402
-from aif.train import encode_context  # noqa: E402
+from aif.model import encode_context  # noqa: E402
 from envs.io import atomic_write  # noqa: E402
 from envs.view_bank import ViewBank  # noqa: E402
 
@@ -34,7 +34,7 @@ class ModelFigureArgs:
 
     out: Path = Path("aif/checkpoints/gqn_default_predictions.png")
     """Output PNG."""
-    model: Path = DEFAULT_MODEL
+    model: Path = GQN_MODEL
     """Model checkpoint stem."""
     bank: Path = Path("data/banks/dev.npz")
     """Held-out dev view bank."""

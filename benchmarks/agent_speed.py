@@ -59,7 +59,7 @@ def main() -> None:
             agent_config = dataclasses.replace(
                 NAMED_AGENTS[name], num_samples=k, threads=args.threads
             )
-            agent = ActiveInferenceAgent(model, config, agent_config)
+            agent = ActiveInferenceAgent(model, config, agent_config, name)
             agent.reset(0, bank.preferred[0], seed=0)
             agent.evaluate()  # warm up
             t0 = time.perf_counter()

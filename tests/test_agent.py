@@ -8,13 +8,11 @@ import pytest
 import torch
 
 from aif.agent import ActiveInferenceAgent, AgentConfig
-from aif.belief import Belief, prior
-from aif.checkpoint import DEFAULT_MODEL, SPATIAL_MODEL, load_model
+from aif.belief import Belief, prior, sample
+from aif.checkpoint import DEFAULT_MODEL, GQN_MODEL, load_model
 from aif.efe import (
     centre_window,
     epistemic_value,
-    epistemic_value_marginal,
-    epistemic_value_predictive,
     expected_free_energy,
     log_likelihood_centred,
     log_likelihood_uniform,
@@ -25,13 +23,13 @@ from envs.policy import run_episode
 
 @pytest.fixture(scope="module")
 def model():
-    model, _ = load_model(DEFAULT_MODEL, expect=SearchConfig())
+    model, _ = load_model(GQN_MODEL, expect=SearchConfig())
     return model
 
 
 @pytest.fixture(scope="module")
 def spatial_model():
-    model, _ = load_model(SPATIAL_MODEL, expect=SearchConfig())
+    model, _ = load_model(DEFAULT_MODEL, expect=SearchConfig())
     return model
 
 
@@ -55,32 +53,6 @@ def test_epistemic_value_is_information_gain() -> None:
     ) == pytest.approx(0.0)
 
 
-def test_predictive_epistemic_value_is_gaussian_mutual_information() -> None:
-    same = torch.full((4, 3, 2, 2), 0.3)
-    assert float(epistemic_value_predictive(same, pixel_var=0.01)) == 0.0
-    spread = torch.zeros(2, 3, 2, 2)
-    spread[1] = 0.2  # two samples: unbiased per-pixel variance 0.02
-    expected = 0.5 * np.log1p(0.02 / 0.01) * 12
-    assert float(epistemic_value_predictive(spread, pixel_var=0.01)) == pytest.approx(expected)
-
-
-def test_marginal_epistemic_value_counts_only_the_spread_between_outcomes() -> None:
-    belief = prior(1)
-    # every imagined view re-encodes to the same offset code: the paper's KL counts the
-    # offset as information, the mutual information does not (all outcomes agree)
-    offset_mu, obs_var = torch.full((4, 1), 3.0), torch.ones(4, 1)
-    assert float(epistemic_value(belief, offset_mu, obs_var, 1e-6).mean()) > 1.0
-    assert float(epistemic_value_marginal(belief, offset_mu, obs_var, 1e-6)) == pytest.approx(0.0)
-    # two outcomes +-a, each fused with N(0, 1): posteriors N(+-a/2, 1/2), marginal
-    # variance 1/2 + a^2/4, so I = 0.5 log(1 + a^2/2)
-    a = 2.0
-    two = torch.tensor([[a], [-a]])
-    expected = 0.5 * np.log(1 + a**2 / 2)
-    assert float(epistemic_value_marginal(belief, two, torch.ones(2, 1), 1e-6)) == pytest.approx(
-        expected, rel=1e-5
-    )
-
-
 def test_uniform_likelihood_is_scaled_sse() -> None:
     a = torch.zeros(3, 8, 8)
     b = torch.full((3, 8, 8), 0.5)
@@ -101,7 +73,7 @@ def _observe(agent: ActiveInferenceAgent, env: gym.Env, seed: int, pose: int) ->
 def test_observed_pose_loses_epistemic_value(model, live_env: gym.Env) -> None:
     """Paper 4.1: after looking somewhere, looking there again is worth less than looking far away."""
     config = AgentConfig(mode="explore", num_samples=32, remember_views=False)
-    agent = ActiveInferenceAgent(model, SearchConfig(), config)
+    agent = ActiveInferenceAgent(model, SearchConfig(), config, "aif-explore")
     for seed in (10_000, 10_001, 10_002):
         _observe(agent, live_env, seed, pose=0)
         terms = agent.evaluate()
@@ -110,24 +82,25 @@ def test_observed_pose_loses_epistemic_value(model, live_env: gym.Env) -> None:
 
 
 def test_remembered_view_replaces_the_prediction_of_a_visited_pose(model, live_env) -> None:
-    agent = ActiveInferenceAgent(model, SearchConfig(), AgentConfig(num_samples=8))
+    agent = ActiveInferenceAgent(model, SearchConfig(), AgentConfig(num_samples=8), "aif-gqn")
     obs = _observe(agent, live_env, 10_002, pose=12)
     terms = agent.evaluate()
     real = torch.from_numpy(obs["image"]).movedim(-1, 0).float() / 255.0
     expected = log_likelihood_centred(real, agent.preferred, agent.window)
     assert terms.epistemic[12] == 0.0 and (np.delete(terms.epistemic, 12) > 0).all()
     assert terms.instrumental[12] == pytest.approx(float(expected), rel=1e-5)
-    forgetful = agent.with_config(remember_views=False)
-    assert forgetful.name == "aif-no-memory" and agent.name == "aif"
+    forgetful = agent.with_config("aif-no-memory", remember_views=False)
+    assert forgetful.name == "aif-no-memory" and agent.name == "aif-gqn"
+    assert not forgetful.config.remember_views and agent.config.remember_views
 
 
 def test_revisit_is_not_fused_twice_with_view_memory(model, live_env) -> None:
-    agent = ActiveInferenceAgent(model, SearchConfig(), AgentConfig(num_samples=8))
+    agent = ActiveInferenceAgent(model, SearchConfig(), AgentConfig(num_samples=8), "aif-gqn")
     obs = _observe(agent, live_env, 10_002, pose=12)
     once = agent.belief
     agent.observe(obs["image"], 12)
     assert torch.equal(agent.belief.var, once.var) and agent.visited == [12, 12]
-    forgetful = agent.with_config(remember_views=False)  # the paper fuses every observation
+    forgetful = agent.with_config("aif-no-memory", remember_views=False)  # fuses every view
     forgetful.reset(int(obs["target"]), obs["preferred"], seed=0)
     forgetful.observe(obs["image"], 12)
     forgetful.observe(obs["image"], 12)
@@ -137,10 +110,9 @@ def test_revisit_is_not_fused_twice_with_view_memory(model, live_env) -> None:
 def test_belief_after_one_view_stays_uncertain_about_unseen_poses(model, live_env: gym.Env) -> None:
     # the shipped stage-2 model failed this (seen 15.6 vs far 3.5); stage 3's re-warm-up
     # left a broader belief (dev scene 10004: far 112.7 vs seen 53.5)
-    agent = ActiveInferenceAgent(model, SearchConfig(), AgentConfig(num_samples=32))
+    agent = ActiveInferenceAgent(model, SearchConfig(), AgentConfig(num_samples=32), "aif-gqn")
     _observe(agent, live_env, 10_004, pose=0)
-    noise = torch.randn(32, agent.belief.mu.shape[-1], generator=torch.Generator().manual_seed(0))
-    z = agent.belief.mu + agent.belief.var.sqrt() * noise
+    z = sample(agent.belief, 32, torch.Generator().manual_seed(0))
     with torch.inference_mode():
         seen = model.decoder(z, agent.viewpoints[0].expand(32, 7))
         far = model.decoder(z, agent.viewpoints[24].expand(32, 7))
@@ -152,7 +124,10 @@ def test_instrumental_term_prefers_goal_once_target_seen(
     which: str, model, spatial_model, live_env: gym.Env
 ) -> None:
     chosen = {"gqn": model, "spatial": spatial_model}[which]
-    agent = ActiveInferenceAgent(chosen, SearchConfig(), AgentConfig(mode="centre", num_samples=16))
+    config = AgentConfig(mode="centre", num_samples=16)
+    agent = ActiveInferenceAgent(
+        chosen, SearchConfig(), config, {"gqn": "aif-gqn", "spatial": "aif"}[which]
+    )
     hits = 0
     seeds = (10_000, 10_001, 10_002, 10_003, 10_005, 10_006)
     for seed in seeds:
@@ -166,14 +141,14 @@ def test_instrumental_term_prefers_goal_once_target_seen(
 
 
 def test_same_seed_same_choices(model, live_env: gym.Env) -> None:
-    agent = ActiveInferenceAgent(model, SearchConfig())
+    agent = ActiveInferenceAgent(model, SearchConfig(), AgentConfig(), "aif-gqn")
     first = run_episode(live_env, agent, 10_007, policy_seed=3)
     second = run_episode(live_env, agent, 10_007, policy_seed=3)
     assert first.poses == second.poses
 
 
 def test_bad_target_or_observation_is_refused(model) -> None:
-    agent = ActiveInferenceAgent(model, SearchConfig())
+    agent = ActiveInferenceAgent(model, SearchConfig(), AgentConfig(), "aif-gqn")
     preferred = np.zeros((64, 64, 3), np.uint8)
     with pytest.raises(ValueError, match="unknown target"):
         agent.reset(5, preferred)
@@ -188,7 +163,7 @@ def test_spatial_epistemic_value_tracks_coverage(spatial_model, live_env: gym.En
     """With the map model a view is worth the unseen cells it shows: 9 inside, 6 on an edge,
     4 in a corner; after the centre view, a diagonal neighbour (5 new cells) beats a
     direct one (3 new cells). The GQN-like model's map is a gradient towards one corner."""
-    agent = ActiveInferenceAgent(spatial_model, SearchConfig(), AgentConfig(num_samples=32))
+    agent = ActiveInferenceAgent(spatial_model, SearchConfig(), AgentConfig(num_samples=32), "aif")
     obs, _ = live_env.reset(seed=10_004)
     agent.reset(int(obs["target"]), obs["preferred"], seed=0)
     value = agent.evaluate().epistemic.reshape(5, 5)

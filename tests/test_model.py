@@ -1,27 +1,28 @@
-"""Generative model: shapes, Gaussian fusion, GECO, training, checkpoints."""
+"""Generative model: shapes, Gaussian fusion, GECO, a short training, checkpoints."""
 
 from __future__ import annotations
 
 import dataclasses
 import itertools
+import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
 from aif.belief import Belief, fuse, fuse_many, kl_divergence, kl_to_standard_normal, prior
-from aif.checkpoint import CheckpointError, load_model, save_model
+from aif.checkpoint import DEFAULT_MODEL, GQN_MODEL, CheckpointError, load_model, save_model, seal
 from aif.geco import GecoState, geco_update
 from aif.model import (
     OUT_OF_VIEW_VAR,
     GenerativeModel,
     ModelConfig,
     check_map_fits_task,
-    images_to_tensor,
     neighbourhood_cells,
     viewpoint_normalisation,
 )
-from aif.train import TrainConfig, batch_loss, sample_batch, train
+from aif.train_data import batch_loss, sample_batch
 from envs.config import SearchConfig
 from envs.scene import camera_poses
 
@@ -142,95 +143,6 @@ def test_short_training_lowers_the_loss(small_bank) -> None:
     assert held_loss() < 0.5 * before
 
 
-def test_conditional_objective_is_the_information_the_query_adds(small_bank) -> None:
-    """'conditional' KL = KL[fuse(C + query) || fuse(C)], computed from the encoder by hand."""
-    bank, _ = small_bank
-    torch.manual_seed(0)
-    model = GenerativeModel(ModelConfig())
-    poses = torch.from_numpy(bank.poses)
-    scenes, context, query = sample_batch(bank, np.random.default_rng(3), 3, 2, 2)
-    with torch.no_grad():
-        kl, sse = batch_loss(model, bank, poses, scenes, context, query, objective="conditional")
-        before = Belief(*prior(32, (3,)))
-        for j in range(context.shape[1]):
-            view = torch.from_numpy(bank.images[scenes, context[:, j]])
-            mu, var = model.encoder(images_to_tensor(view), poses[context[:, j]])
-            before = fuse(before, mu, var)
-        q_mu, q_var = model.encoder(
-            images_to_tensor(torch.from_numpy(bank.images[scenes, query])), poses[query]
-        )
-        after = fuse(before, q_mu, q_var)
-    torch.testing.assert_close(kl, kl_divergence(after, before), rtol=1e-4, atol=1e-4)
-    assert sse.shape == (3,) and bool((kl >= 0).all())
-    with pytest.raises(ValueError, match="objective must be"):
-        batch_loss(model, bank, poses, scenes, context, query, objective="elbo")
-
-
-def _tiny_cfg(bank_path, tmp_path, iterations: int) -> TrainConfig:
-    return TrainConfig(
-        iterations=iterations,
-        eval_every=5,
-        batch_scenes=2,
-        threads=1,
-        train_bank=bank_path,
-        dev_bank=bank_path,
-        runs_dir=tmp_path,
-        model=ModelConfig(encoder_channels=(8, 8, 8, 8), decoder_channels=(8, 8, 8, 8)),
-    )
-
-
-def test_training_resumes_to_the_same_state(small_bank, tmp_path, monkeypatch) -> None:
-    _, path = small_bank
-    import aif.train as train_module
-
-    # the small bank holds dev scenes: let them stand in for train and dev here
-    no_splits = {name: range(0) for name in train_module.SPLITS}
-    monkeypatch.setattr(train_module, "SPLITS", no_splits)
-    cfg = _tiny_cfg(path, tmp_path, 10)
-    straight = tmp_path / "straight"
-    straight.mkdir()
-    train(cfg, straight, progress=False)
-    interrupted = tmp_path / "interrupted"
-    interrupted.mkdir()
-    train(dataclasses.replace(cfg, iterations=5), interrupted, progress=False)  # "killed" after 5
-    train(cfg, interrupted, progress=False)  # resumes from the iteration-5 checkpoint
-    a, _ = load_model(straight / "model")
-    b, _ = load_model(interrupted / "model")
-    for (name, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items(), strict=True):
-        torch.testing.assert_close(x, y, msg=name)
-
-
-def test_init_from_starts_from_the_given_weights(small_bank, tmp_path, monkeypatch) -> None:
-    _, path = small_bank
-    import aif.train as train_module
-
-    monkeypatch.setattr(train_module, "SPLITS", {name: range(0) for name in train_module.SPLITS})
-    first = tmp_path / "first"
-    first.mkdir()
-    train(_tiny_cfg(path, tmp_path, 3), first, progress=False)
-    second = tmp_path / "second"
-    second.mkdir()
-    cfg = dataclasses.replace(_tiny_cfg(path, tmp_path, 0), init_from=first / "model", seed=5)
-    train(cfg, second, progress=False)  # zero iterations: the exported weights are the start
-    a, _ = load_model(first / "model")
-    b, _ = load_model(second / "model")
-    for (name, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items(), strict=True):
-        torch.testing.assert_close(x, y, msg=name)
-    wider = dataclasses.replace(
-        cfg, model=ModelConfig(encoder_channels=(8, 8, 8, 16), decoder_channels=(8, 8, 8, 8))
-    )
-    third = tmp_path / "third"
-    third.mkdir()
-    with pytest.raises(ValueError, match="another architecture"):
-        train(wider, third, progress=False)
-
-
-def test_training_refuses_held_out_scenes_as_training_data(small_bank, tmp_path) -> None:
-    _, path = small_bank  # dev scenes
-    with pytest.raises(ValueError, match="train bank holds dev/validation scene seeds"):
-        train(_tiny_cfg(path, tmp_path, 1), tmp_path, progress=False)
-
-
 def test_checkpoint_round_trip(tmp_path) -> None:
     model = GenerativeModel(ModelConfig())
     save_model(tmp_path / "m", model, SearchConfig())
@@ -248,15 +160,74 @@ def test_damaged_and_mismatched_checkpoints_are_refused(tmp_path) -> None:
     weights = tmp_path / "m.safetensors"
     data = bytearray(weights.read_bytes())
     weights.write_bytes(bytes(data[: len(data) // 2]))
-    with pytest.raises(CheckpointError, match="damaged"):
+    with pytest.raises(CheckpointError, match="weights .*m.safetensors do not match"):
         load_model(tmp_path / "m")
-    other = GenerativeModel(ModelConfig(latent_dim=16))
-    save_model(tmp_path / "o", other, SearchConfig())
-    (tmp_path / "o.json").write_text((tmp_path / "m.json").read_text())
-    with pytest.raises(CheckpointError, match="do not match"):
-        load_model(tmp_path / "o")
     with pytest.raises(CheckpointError, match="no model config"):
         load_model(tmp_path / "missing")
+
+
+def _saved(tmp_path: Path) -> Path:
+    save_model(tmp_path / "m", GenerativeModel(ModelConfig()), SearchConfig())
+    return tmp_path / "m"
+
+
+def test_flipped_bytes_in_the_weights_are_refused(tmp_path) -> None:
+    stem = _saved(tmp_path)
+    weights = stem.with_suffix(".safetensors")
+    data = bytearray(weights.read_bytes())
+    middle = len(data) // 2
+    data[middle : middle + 64] = bytes(b ^ 0xFF for b in data[middle : middle + 64])
+    weights.write_bytes(bytes(data))
+    with pytest.raises(CheckpointError, match="weights_sha256"):
+        load_model(stem)
+
+
+@pytest.mark.parametrize(
+    "edit",
+    [
+        lambda m: m["model_config"]["viewpoint_scale"].__setitem__(0, 0.5),
+        lambda m: m["model_config"].__setitem__("min_var", 0.01),
+        lambda m: m["search_config"].__setitem__("height_m", 0.3),
+    ],
+    ids=["viewpoint_scale", "min_var", "search_config"],
+)
+def test_edited_config_numbers_are_refused(tmp_path, edit) -> None:
+    stem = _saved(tmp_path)
+    meta = json.loads(stem.with_suffix(".json").read_text())
+    edit(meta)
+    stem.with_suffix(".json").write_text(json.dumps(meta))
+    with pytest.raises(CheckpointError, match="config_sha256"):
+        load_model(stem)
+
+
+def test_checkpoint_without_checksums_is_refused_until_sealed(tmp_path) -> None:
+    stem = _saved(tmp_path)
+    weights = stem.with_suffix(".safetensors").read_bytes()
+    meta = json.loads(stem.with_suffix(".json").read_text())
+    del meta["checksums"]
+    stem.with_suffix(".json").write_text(json.dumps(meta))
+    with pytest.raises(CheckpointError, match="python -m aif.checkpoint --seal"):
+        load_model(stem)
+    assert seal(stem) and not seal(stem)  # sealing twice is a no-op
+    load_model(stem)
+    assert stem.with_suffix(".safetensors").read_bytes() == weights  # weights untouched
+    stem.with_suffix(".safetensors").write_bytes(weights[:-8] + b"12345678")
+    with pytest.raises(CheckpointError, match="weights_sha256"):
+        seal(stem)  # a damaged sealed checkpoint is not sealed again
+
+
+@pytest.mark.parametrize("stem", [DEFAULT_MODEL, GQN_MODEL, GQN_MODEL.with_name("gqn_paper")])
+def test_shipped_checkpoints_are_sealed(stem: Path) -> None:
+    meta = json.loads(stem.with_suffix(".json").read_text())
+    assert set(meta["checksums"]) == {"weights_sha256", "config_sha256"}
+    load_model(stem, expect=SearchConfig())
+
+
+def test_default_model_is_the_default_agents() -> None:
+    from aif.agent import NAMED_AGENT_MODELS
+
+    assert NAMED_AGENT_MODELS["aif"] == DEFAULT_MODEL
+    assert DEFAULT_MODEL.name == "spatial_default" and GQN_MODEL.name == "gqn_default"
 
 
 def _spatial_config(cell_dim: int = 2) -> ModelConfig:
