@@ -2,6 +2,12 @@
 
     python -m aif.train                       # default config, new run folder under runs/
     python -m aif.train --resume runs/<run>   # continue a killed run from its last checkpoint
+    python -m aif.train --resume runs/<run> --stop-at N --export STEM   # end early, export
+
+The pieces: ``aif.train_config`` (the configuration and its checks),
+``aif.train_data`` (view banks, batches, the loss, the dev error),
+``aif.train_state`` (model, optimiser, GECO, both generators, iteration and time,
+saved and restored as one file); this module runs the loop and the command line.
 
 Each iteration draws ``batch_scenes`` train scenes, ``3..10`` context views per
 scene (one count per batch, so the batch stays a tensor) and one other query
@@ -33,459 +39,220 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
-import shlex
 import sys
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import torch
 import tyro
 from tqdm import tqdm
 
-from aif.belief import Belief, fuse_many, kl_divergence, kl_to_standard_normal
-from aif.checkpoint import load_tensors, save_model, save_tensors
-from aif.geco import GecoState, geco_update
-from aif.model import (
-    GenerativeModel,
-    ModelConfig,
-    check_map_fits_task,
-    images_to_tensor,
-    viewpoint_normalisation,
+from aif.checkpoint import load_model, save_model
+from aif.geco import geco_update
+from aif.model import ModelConfig, check_map_fits_task, viewpoint_normalisation
+from aif.train_config import (
+    TrainConfig,
+    check_config,
+    config_from_json,
+    config_to_json,
+    tolerance_sse,
 )
+from aif.train_data import Banks, batch_loss, evaluate_dev, load_banks, sample_batch
+from aif.train_state import CHECKPOINT_NAME, TrainingState, saved_iteration
 from envs.active_search import ENV_ID
+from envs.config import SearchConfig
 from envs.io import atomic_write_json, atomic_write_text
-from envs.splits import SPLITS, TRAINING_SPLITS
-from envs.view_bank import ViewBank
+from envs.runs import append_command, exclusive_folder, new_run_dir, run_cli, write_run_files
 
-PAPER_TOLERANCE_SSE_64 = 75.0
-DEFAULT_TOLERANCE_SSE_64 = 75.0
+__all__ = [
+    "TrainConfig",
+    "batch_loss",
+    "evaluate_dev",
+    "main",
+    "sample_batch",
+    "tolerance_sse",
+    "train",
+]
 
-
-@dataclass
-class TrainConfig:
-    """Training of the GQN-like generative model with GECO."""
-
-    seed: int = 0
-    """Seed of the data sampler, initialisation and reparameterisation noise."""
-    iterations: int = 12_000
-    """Number of GECO steps."""
-    batch_scenes: int = 10
-    """Scenes per batch (paper: 10)."""
-    min_context: int = 3
-    """Fewest context observations per scene (paper: 3)."""
-    max_context: int = 10
-    """Most context observations per scene (paper: 10)."""
-    objective: Literal["prior", "conditional"] = "prior"
-    """'prior': the paper's ``KL[Q(s|C) || N(0, I)]``, the query decoded from a sample of the
-    context belief. 'conditional': the GQN bound, ``KL[Q(s|C, o_q) || Q(s|C)]`` with the
-    query decoded from a sample of the belief that has seen it, which trains the belief
-    after C to be uncertain about what C does not show (see module doc)."""
-    learning_rate: float = 1e-3
-    """Adam learning rate (paper: 1e-4, which learns too slowly for a 30-minute CPU budget)."""
-    tolerance_per_value: float = DEFAULT_TOLERANCE_SSE_64 / (64 * 64 * 3)
-    """GECO tolerance per pixel value; x H x W x 3 = 75 at 64 x 64 (paper: 75, see module doc)."""
-    lagrange_init: float = 20.0
-    """Initial Lagrange multiplier (paper: 20)."""
-    lagrange_max: float = 100.0
-    """Largest Lagrange multiplier (paper: 100)."""
-    lagrange_min: float = 1e-2
-    """Smallest Lagrange multiplier."""
-    geco_step: float = 1e-2
-    """Step size of the multiplicative multiplier update, per unit of relative violation."""
-    geco_ma_decay: float = 0.99
-    """Decay of the constraint's moving average."""
-    warmup_iterations: int = 3_000
-    """Autoencoding warm-up: its batches are single-view reconstructions with probability
-    falling from 1 to 0, decoded from the belief mean, with the multiplier held (see module doc)."""
-    max_grad_norm: float | None = None
-    """Clip the gradient's global norm to this (None: no clipping)."""
-    threads: int = 2
-    """torch CPU threads."""
-    eval_every: int = 500
-    """Iterations between held-out dev evaluations (and checkpoints)."""
-    train_bank: Path = Path("data/banks/train.npz")
-    """View bank to train on (rendered from ``train_split`` if missing)."""
-    train_split: str = "train"
-    """Split the train bank holds: ``train`` (the paper's 250 scenes) or ``train-large``."""
-    dev_bank: Path = Path("data/banks/dev.npz")
-    """View bank of the dev split (rendered if missing)."""
-    runs_dir: Path = Path("runs")
-    """Where run folders are created."""
-    model: ModelConfig = field(default_factory=ModelConfig)
-    """Architecture."""
-    normalise_viewpoints: bool = True
-    """Centre and scale viewpoints to about +-1 from the train grid (off: raw metres, as the paper)."""
-    resume: Path | None = None
-    """Run folder to resume from (its config is used; other flags are ignored)."""
-    stop_at: int | None = None
-    """With --resume: end at this iteration instead of the saved budget (e.g. to stop early)."""
-    init_from: Path | None = None
-    """Start from this model's weights (a checkpoint stem) instead of a fresh initialisation:
-    a second training stage with its own optimiser, multiplier and tolerance."""
-    export: Path | None = None
-    """Also write the final model to this stem (e.g. aif/checkpoints/gqn_default)."""
+MODULE = "aif.train"
+LOG_FIELDS = [
+    "iteration",
+    "elapsed_s",
+    "loss",
+    "kl",
+    "sse",
+    "lagrange",
+    "constraint_ma",
+    "dev_sse",
+    "dev_sse_k3",
+    "dev_sse_k10",
+    "dev_latent_var_k3",
+    "dev_latent_var_k10",
+]
 
 
-def tolerance_sse(cfg: TrainConfig) -> float:
-    """Tolerance on one image's summed squared error at the model's resolution."""
-    return cfg.tolerance_per_value * cfg.model.image_size**2 * 3
+def normalised_model_config(
+    model: ModelConfig, task: SearchConfig, poses: np.ndarray
+) -> ModelConfig:
+    """``model`` with viewpoints centred and scaled from the train grid's poses."""
+    check_map_fits_task(model, task)
+    half_width_m = task.height_m * float(np.tan(task.fov_rad / 2))
+    return dataclasses.replace(model, **viewpoint_normalisation(poses, half_width_m))
 
 
-def encode_views(
-    model: GenerativeModel, images: torch.Tensor, viewpoints: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Per-view Gaussians (B, K, D) from (B, K, H, W, 3) uint8 images and (B, K, 7) viewpoints."""
-    b, k = images.shape[:2]
-    mu, var = model.encoder(images_to_tensor(images.flatten(0, 1)), viewpoints.flatten(0, 1))
-    return mu.view(b, k, -1), var.view(b, k, -1)
-
-
-def encode_context(
-    model: GenerativeModel,
-    images: torch.Tensor,
-    viewpoints: torch.Tensor,
-    mask: torch.Tensor | None = None,
-) -> Belief:
-    """Scene beliefs from (B, K, H, W, 3) uint8 images and (B, K, 7) viewpoints."""
-    return fuse_many(*encode_views(model, images, viewpoints), mask)
-
-
-def sample_batch(
-    bank: ViewBank, rng: np.random.Generator, batch: int, min_k: int, max_k: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Scene indices (B,), context poses (B, K), query poses (B,); query not in context."""
-    scenes = rng.choice(len(bank.seeds), size=batch, replace=len(bank.seeds) < batch)
-    k = int(rng.integers(min_k, max_k + 1))
-    perms = np.stack([rng.permutation(bank.images.shape[1]) for _ in range(batch)])
-    return scenes, perms[:, :k], perms[:, k]
-
-
-def batch_loss(
-    model: GenerativeModel,
-    bank: ViewBank,
-    poses: torch.Tensor,
-    scenes: np.ndarray,
-    context: np.ndarray,
-    query: np.ndarray,
-    generator: torch.Generator | None = None,
-    sample: bool = True,
-    objective: str = "prior",
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Per-scene (KL term, summed squared error of the query view).
-
-    ``objective='prior'``: ``KL[Q(s|C) || N(0, I)]``, decoding a sample of ``Q(s|C)``.
-    ``objective='conditional'``: ``KL[Q(s|C, o_q) || Q(s|C)]``, decoding a sample of
-    ``Q(s|C, o_q)``: the information the query view adds beyond the context, which is
-    the agent's epistemic value of that view.
-    """
-    if objective not in ("prior", "conditional"):
-        raise ValueError(f"objective must be 'prior' or 'conditional', got {objective!r}")
-    target_u8 = torch.from_numpy(bank.images[scenes, query])
-    if objective == "conditional":
-        seen = np.concatenate([context, query[:, None]], axis=1)
-        images = torch.from_numpy(bank.images[scenes[:, None], seen])
-        mu, var = encode_views(model, images, poses[torch.from_numpy(seen)])
-        before = fuse_many(mu[:, :-1], var[:, :-1])
-        belief = fuse_many(mu, var)
-        kl = kl_divergence(belief, before)
-    else:
-        images = torch.from_numpy(bank.images[scenes[:, None], context])
-        belief = encode_context(model, images, poses[torch.from_numpy(context)])
-        kl = kl_to_standard_normal(belief)
-    eps = torch.randn(belief.mu.shape, generator=generator)
-    latent = belief.mu + belief.var.sqrt() * eps if sample else belief.mu
-    predicted = model.decoder(latent, poses[torch.from_numpy(query)])
-    sse = ((predicted - images_to_tensor(target_u8)) ** 2).flatten(1).sum(dim=1)
-    return kl, sse
-
-
-@torch.no_grad()
-def evaluate_dev(model: GenerativeModel, bank: ViewBank, seed: int = 1234) -> dict[str, float]:
-    """Held-out error on dev scenes: a fixed draw of contexts and an unseen query pose.
-
-    The belief mean is decoded (no sampling), for a stable number. ``dev_sse`` averages
-    context sizes 3..10 like the training constraint; k=3 and k=10 are reported too.
-    """
-    model.eval()
-    rng = np.random.default_rng(seed)
-    poses = torch.from_numpy(bank.poses)
-    out: dict[str, float] = {}
-    all_sse = []
-    for k in range(3, 11):
-        scenes = np.arange(len(bank.seeds))
-        perms = np.stack([rng.permutation(bank.images.shape[1]) for _ in scenes])
-        context, query = perms[:, :k], perms[:, k]
-        images = torch.from_numpy(bank.images[scenes[:, None], context])
-        belief = encode_context(model, images, poses[torch.from_numpy(context)])
-        predicted = model.decoder(belief.mu, poses[torch.from_numpy(query)])
-        target = images_to_tensor(torch.from_numpy(bank.images[scenes, query]))
-        sse = ((predicted - target) ** 2).flatten(1).sum(dim=1)
-        all_sse.append(sse)
-        if k in (3, 10):
-            out[f"dev_sse_k{k}"] = float(sse.mean())
-            out[f"dev_latent_var_k{k}"] = float(belief.var.mean())
-    out["dev_sse"] = float(torch.cat(all_sse).mean())
-    model.train()
-    return out
-
-
-def _optimizer_tensors(opt: torch.optim.Adam) -> dict[str, torch.Tensor]:
-    tensors: dict[str, torch.Tensor] = {}
-    for i, state in opt.state_dict()["state"].items():
-        for key, value in state.items():
-            tensors[f"optim.{i}.{key}"] = torch.as_tensor(value)
-    return tensors
-
-
-def _load_optimizer(opt: torch.optim.Adam, tensors: dict[str, torch.Tensor]) -> None:
-    sd = opt.state_dict()
-    state: dict[int, dict[str, torch.Tensor]] = {}
-    for name, value in tensors.items():
-        if name.startswith("optim."):
-            _, i, key = name.split(".", 2)
-            state.setdefault(int(i), {})[key] = value
-    sd["state"] = state
-    opt.load_state_dict(sd)
-
-
-def _config_to_json(cfg: TrainConfig) -> dict[str, Any]:
-    data = dataclasses.asdict(cfg)
-    return json.loads(json.dumps(data, default=str))
-
-
-def _config_from_json(data: dict[str, Any]) -> TrainConfig:
-    data = dict(data)
-    data["model"] = ModelConfig.from_dict(data["model"])
-    for key in ("train_bank", "dev_bank", "runs_dir"):
-        data[key] = Path(data[key])
-    for key in ("resume", "export", "init_from"):
-        data[key] = Path(data[key]) if data.get(key) else None
-    return TrainConfig(**data)
-
-
-def _load_or_render(path: Path, split: str) -> ViewBank:
-    if not path.exists():
-        from envs.config import SearchConfig
-        from envs.view_bank import render_bank
-
-        print(f"view bank {path} missing: rendering the {split} split", file=sys.stderr)
-        return render_bank(list(SPLITS[split]), SearchConfig(), path)
-    return ViewBank.load(path)
-
-
-def train(cfg: TrainConfig, run_dir: Path, progress: bool = True) -> dict[str, Any]:
-    """Run (or resume) training in ``run_dir``; returns the final metrics."""
-    torch.set_num_threads(cfg.threads)
-    if cfg.train_split not in TRAINING_SPLITS:
-        raise ValueError(f"train_split must be one of {TRAINING_SPLITS}, got {cfg.train_split!r}")
-    train_bank = _load_or_render(cfg.train_bank, cfg.train_split)
-    dev_bank = _load_or_render(cfg.dev_bank, "dev")
-    if train_bank.config != dev_bank.config:
-        raise ValueError("train and dev view banks were rendered with different configurations")
-    held_out = set(SPLITS["validation"]) | set(SPLITS["dev"])
-    leaked = [s for s in train_bank.seeds.tolist() if s in held_out]
-    if leaked:
+def start_state(cfg: TrainConfig, run_dir: Path, task: SearchConfig) -> TrainingState:
+    """A fresh state (from ``--init-from``'s weights if given), or the run's checkpoint."""
+    start = load_model(cfg.init_from, expect=task)[0] if cfg.init_from is not None else None
+    state = TrainingState.fresh(cfg, cfg.model, start)
+    if saved_iteration(run_dir) > 0:
+        state.restore(run_dir / CHECKPOINT_NAME)
+        print(f"resuming {run_dir} from iteration {state.iteration}", file=sys.stderr)
+    if state.iteration > cfg.iterations:
         raise ValueError(
-            f"train bank holds dev/validation scene seeds {leaked[:5]}: refusing to train on them"
+            f"{run_dir} is already at iteration {state.iteration}, past the budget {cfg.iterations}"
         )
-    training = set().union(*(SPLITS[name] for name in TRAINING_SPLITS)) | set(SPLITS["validation"])
-    bad = [s for s in dev_bank.seeds.tolist() if s in training]
-    if bad:
-        raise ValueError(
-            f"dev bank holds train/validation scene seeds {bad[:5]}: refusing to validate on them"
-        )
-    if train_bank.config.image_size != cfg.model.image_size:
-        raise ValueError(
-            f"model image_size {cfg.model.image_size} != view bank image_size {train_bank.config.image_size}"
-        )
-    check_map_fits_task(cfg.model, train_bank.config)
-    if cfg.model.architecture == "spatial" and not cfg.normalise_viewpoints:
-        raise ValueError("a spatial model finds a view's cells from normalised viewpoints")
-    if cfg.normalise_viewpoints:
-        task = train_bank.config
-        half_width_m = task.height_m * float(np.tan(task.fov_rad / 2))
-        norm = viewpoint_normalisation(train_bank.poses, half_width_m)
-        cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, **norm))
-    torch.manual_seed(cfg.seed)
-    model = GenerativeModel(cfg.model)
-    if cfg.init_from is not None:
-        from aif.checkpoint import load_model
+    return state
 
-        start, _ = load_model(cfg.init_from, expect=train_bank.config)
-        if start.config != cfg.model:
-            raise ValueError(
-                f"--init-from {cfg.init_from} has another architecture than this run's model config"
-            )
-        model.load_state_dict(start.state_dict())
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.learning_rate)
-    rng = np.random.default_rng(cfg.seed)
-    noise = torch.Generator().manual_seed(cfg.seed + 1)
-    geco = GecoState(cfg.lagrange_init)
-    start_iter, elapsed, time_to_tol = 0, 0.0, None
-    ckpt = run_dir / "checkpoint"
-    if ckpt.with_suffix(".json").exists():
-        state = json.loads(ckpt.with_suffix(".json").read_text())
-        tensors = load_tensors(ckpt.with_suffix(".safetensors"))
-        model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
-        _load_optimizer(opt, tensors)
-        noise.set_state(tensors["rng.noise"])
-        rng.bit_generator.state = state["numpy_rng"]
-        geco = GecoState(state["lagrange"], state["constraint_ma"])
-        start_iter, elapsed, time_to_tol = (
-            state["iteration"],
-            state["elapsed_s"],
-            state["time_to_tolerance_s"],
+
+def open_log(path: Path, start_iter: int) -> None:
+    """Start the CSV log, or drop the rows written after the checkpoint resumed from."""
+    kept: list[dict[str, str]] = []
+    if start_iter > 0 and path.exists():
+        with open(path, newline="") as fh:
+            kept = [r for r in csv.DictReader(fh) if int(r["iteration"]) <= start_iter]
+    with open(path, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, LOG_FIELDS)
+        writer.writeheader()
+        writer.writerows(kept)
+
+
+def train_step(
+    cfg: TrainConfig, state: TrainingState, bank: Any, poses: torch.Tensor, tol: float
+) -> dict[str, float]:
+    """One GECO step (or warm-up step) at ``state.iteration``; advances the iteration."""
+    it = state.iteration
+    scenes, context, query = sample_batch(
+        bank, state.rng, cfg.batch_scenes, cfg.min_context, cfg.max_context
+    )
+    warm = it < cfg.warmup_iterations
+    if warm and state.rng.random() < 1.0 - it / cfg.warmup_iterations:
+        context, query = context[:, :1], context[:, 0]  # reconstruct the one view seen
+    kl, sse = batch_loss(
+        state.model, bank, poses, scenes, context, query, state.noise, sample=not warm
+    )
+    constraint = sse.mean() - tol
+    loss = kl.mean() + state.geco.lagrange * constraint
+    state.optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    if cfg.max_grad_norm is not None:
+        torch.nn.utils.clip_grad_norm_(state.model.parameters(), cfg.max_grad_norm)
+    state.optimizer.step()
+    if not warm:  # the multiplier only tracks the paper's objective
+        state.geco = geco_update(
+            state.geco,
+            constraint.item(),
+            tol,
+            cfg.geco_step,
+            cfg.lagrange_min,
+            cfg.lagrange_max,
+            cfg.geco_ma_decay,
         )
-        print(f"resuming {run_dir} from iteration {start_iter}", file=sys.stderr)
+    state.iteration = it + 1
+    return dict(loss=loss.item(), kl=kl.mean().item(), sse=sse.mean().item())
+
+
+def evaluate_and_save(
+    state: TrainingState,
+    banks: Banks,
+    run_dir: Path,
+    tol: float,
+    losses: dict[str, float],
+    writer: Any,
+) -> dict[str, float]:
+    """Dev error, one CSV row and the training checkpoint at ``state.iteration``."""
+    dev = evaluate_dev(state.model, banks.dev)
+    if state.time_to_tolerance_s is None and dev["dev_sse"] <= tol:
+        state.time_to_tolerance_s = state.elapsed_s
+    for k, v in dev.items():
+        writer.add_scalar(f"dev/{k}", v, state.iteration)
+    row = dict(
+        iteration=state.iteration,
+        elapsed_s=round(state.elapsed_s, 2),
+        lagrange=state.geco.lagrange,
+        constraint_ma=state.geco.constraint_ma,
+        **losses,
+        **dev,
+    )
+    with open(run_dir / "train_log.csv", "a", newline="") as fh:
+        csv.DictWriter(fh, LOG_FIELDS).writerow(row)
+    state.save(run_dir / CHECKPOINT_NAME)
+    return dev
+
+
+def run_loop(
+    cfg: TrainConfig, state: TrainingState, banks: Banks, run_dir: Path, progress: bool
+) -> dict[str, float]:
+    """Train from ``state.iteration`` to ``cfg.iterations``; returns the last dev error."""
     from torch.utils.tensorboard import SummaryWriter
 
-    writer = SummaryWriter(str(run_dir / "tensorboard"), purge_step=start_iter)
-    log_path = run_dir / "train_log.csv"
-    fields = [
-        "iteration",
-        "elapsed_s",
-        "loss",
-        "kl",
-        "sse",
-        "lagrange",
-        "constraint_ma",
-        "dev_sse",
-        "dev_sse_k3",
-        "dev_sse_k10",
-        "dev_latent_var_k3",
-        "dev_latent_var_k10",
-    ]
-    if start_iter == 0 or not log_path.exists():
-        with open(log_path, "w", newline="") as fh:
-            csv.writer(fh).writerow(fields)
-    else:  # drop log rows written after the checkpoint we resume from
-        rows = list(csv.DictReader(open(log_path)))
-        kept = [r for r in rows if int(r["iteration"]) <= start_iter]
-        with open(log_path, "w", newline="") as fh:
-            w = csv.DictWriter(fh, fields)
-            w.writeheader()
-            w.writerows(kept)
-    poses = torch.from_numpy(train_bank.poses)
+    writer = SummaryWriter(str(run_dir / "tensorboard"), purge_step=state.iteration)
+    poses = torch.from_numpy(banks.train.poses)
     tol = tolerance_sse(cfg)
     dev: dict[str, float] = {}
     bar = tqdm(
-        range(start_iter, cfg.iterations),
-        initial=start_iter,
         total=cfg.iterations,
+        initial=state.iteration,
         disable=not progress,
-        desc="gqn",
+        desc=cfg.model.architecture,
     )
-    t0 = time.perf_counter() - elapsed
-    model.train()
-    for it in bar:
-        scenes, context, query = sample_batch(
-            train_bank, rng, cfg.batch_scenes, cfg.min_context, cfg.max_context
-        )
-        warm = it < cfg.warmup_iterations
-        if warm and rng.random() < 1.0 - it / cfg.warmup_iterations:
-            context, query = context[:, :1], context[:, 0]  # reconstruct the one view seen
-        kl, sse = batch_loss(
-            model,
-            train_bank,
-            poses,
-            scenes,
-            context,
-            query,
-            noise,
-            sample=not warm,
-            objective="prior" if warm else cfg.objective,
-        )
-        constraint = sse.mean() - tol
-        loss = kl.mean() + geco.lagrange * constraint
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        if cfg.max_grad_norm is not None:
-            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.max_grad_norm)
-        opt.step()
-        if not warm:  # the multiplier only tracks the paper's objective
-            geco = geco_update(
-                geco,
-                constraint.item(),
-                tol,
-                cfg.geco_step,
-                cfg.lagrange_min,
-                cfg.lagrange_max,
-                cfg.geco_ma_decay,
-            )
-        step = it + 1
+    t0 = time.perf_counter() - state.elapsed_s
+    state.model.train()
+    while state.iteration < cfg.iterations:
+        losses = train_step(cfg, state, banks.train, poses, tol)
+        step = state.iteration
+        bar.update(1)
         if step % 50 == 0:
             bar.set_postfix(
-                sse=f"{float(sse.mean()):.1f}",
-                kl=f"{float(kl.mean()):.1f}",
-                lam=f"{geco.lagrange:.2f}",
+                sse=f"{losses['sse']:.1f}",
+                kl=f"{losses['kl']:.1f}",
+                lam=f"{state.geco.lagrange:.2f}",
             )
-            writer.add_scalar("train/sse", float(sse.mean()), step)
-            writer.add_scalar("train/kl", float(kl.mean()), step)
-            writer.add_scalar("train/lagrange", geco.lagrange, step)
+            writer.add_scalar("train/sse", losses["sse"], step)
+            writer.add_scalar("train/kl", losses["kl"], step)
+            writer.add_scalar("train/lagrange", state.geco.lagrange, step)
         if step % cfg.eval_every == 0 or step == cfg.iterations:
-            dev = evaluate_dev(model, dev_bank)
-            elapsed = time.perf_counter() - t0
-            if time_to_tol is None and dev["dev_sse"] <= tol:
-                time_to_tol = elapsed
-            for k, v in dev.items():
-                writer.add_scalar(f"dev/{k}", v, step)
-            row = dict(
-                iteration=step,
-                elapsed_s=round(elapsed, 2),
-                loss=float(loss),
-                kl=float(kl.mean()),
-                sse=float(sse.mean()),
-                lagrange=geco.lagrange,
-                constraint_ma=geco.constraint_ma,
-                **dev,
-            )
-            with open(log_path, "a", newline="") as fh:
-                csv.DictWriter(fh, fields).writerow(row)
-            tensors = {f"model.{k}": v for k, v in model.state_dict().items()}
-            tensors.update(_optimizer_tensors(opt))
-            tensors["rng.noise"] = noise.get_state()
-            save_tensors(ckpt.with_suffix(".safetensors"), tensors)
-            atomic_write_json(
-                ckpt.with_suffix(".json"),
-                dict(
-                    iteration=step,
-                    elapsed_s=elapsed,
-                    lagrange=geco.lagrange,
-                    constraint_ma=geco.constraint_ma,
-                    numpy_rng=rng.bit_generator.state,
-                    time_to_tolerance_s=time_to_tol,
-                ),
-            )
+            state.elapsed_s = time.perf_counter() - t0
+            dev = evaluate_and_save(state, banks, run_dir, tol, losses, writer)
+    bar.close()
     writer.close()
-    if not dev:  # resumed at (or past) the end: still report the held-out error
-        dev = evaluate_dev(model, dev_bank)
-    elapsed = time.perf_counter() - t0
+    state.elapsed_s = time.perf_counter() - t0
+    return dev
+
+
+def finish(
+    cfg: TrainConfig, state: TrainingState, banks: Banks, run_dir: Path, dev: dict[str, float]
+) -> dict[str, Any]:
+    """Write the run's model and metrics, and the exported copy with ``--export``."""
+    if state.iteration < 1:
+        raise ValueError("refusing to write an untrained model (0 iterations)")
+    if not dev:  # resumed at the end: still report the held-out error
+        dev = evaluate_dev(state.model, banks.dev)
     metrics = dict(
         iterations=cfg.iterations,
-        train_time_s=round(elapsed, 1),
-        iterations_per_s=round(cfg.iterations / max(elapsed, 1e-9), 2),
-        tolerance_sse=tol,
-        time_to_tolerance_s=time_to_tol,
-        final_lagrange=geco.lagrange,
+        train_time_s=round(state.elapsed_s, 1),
+        iterations_per_s=round(cfg.iterations / max(state.elapsed_s, 1e-9), 2),
+        tolerance_sse=tolerance_sse(cfg),
+        time_to_tolerance_s=state.time_to_tolerance_s,
+        final_lagrange=state.geco.lagrange,
         **dev,
     )
-    save_model(
-        run_dir / "model",
-        model,
-        train_bank.config,
-        dict(train_config=_config_to_json(cfg), metrics=metrics),
-    )
+    extra = dict(train_config=config_to_json(cfg), metrics=metrics)
+    save_model(run_dir / "model", state.model, banks.train.config, extra)
     atomic_write_json(run_dir / "metrics.json", metrics)
     if cfg.export is not None:
-        save_model(
-            cfg.export,
-            model,
-            train_bank.config,
-            dict(train_config=_config_to_json(cfg), metrics=metrics),
-        )
+        save_model(cfg.export, state.model, banks.train.config, extra)
         stem = Path(cfg.export)
         for name in ("train_log.csv", "command.txt"):
             if (run_dir / name).exists():
@@ -495,33 +262,56 @@ def train(cfg: TrainConfig, run_dir: Path, progress: bool = True) -> dict[str, A
     return metrics
 
 
-def main(argv: list[str] | None = None) -> None:
+def train(cfg: TrainConfig, run_dir: Path, progress: bool = True) -> dict[str, Any]:
+    """Run (or resume) training in ``run_dir``; returns the final metrics."""
+    check_config(cfg)
+    torch.set_num_threads(cfg.threads)
+    banks = load_banks(cfg.train_bank, cfg.train_split, cfg.dev_bank, cfg.model)
+    model = normalised_model_config(cfg.model, banks.train.config, banks.train.poses)
+    cfg = dataclasses.replace(cfg, model=model)
+    state = start_state(cfg, run_dir, banks.train.config)
+    open_log(run_dir / "train_log.csv", state.iteration)
+    dev = run_loop(cfg, state, banks, run_dir, progress)
+    return finish(cfg, state, banks, run_dir, dev)
+
+
+def resumed_config(cli: TrainConfig, run_dir: Path) -> TrainConfig:
+    """The run folder's config with ``--stop-at`` and ``--export`` from the command line."""
+    if not (run_dir / "config.json").exists():
+        raise FileNotFoundError(f"{run_dir} is not a run folder (no config.json)")
+    saved = config_from_json(json.loads((run_dir / "config.json").read_text()))
+    done = saved_iteration(run_dir)
+    if cli.stop_at is not None and cli.stop_at < done:
+        raise ValueError(
+            f"--stop-at {cli.stop_at} is below the iteration {done} that {run_dir} was saved at"
+        )
+    return dataclasses.replace(
+        saved, resume=run_dir, export=cli.export, iterations=cli.stop_at or saved.iterations
+    )
+
+
+def main(argv: list[str]) -> None:
+    """``python -m aif.train``: a new run folder, or ``--resume`` one."""
     cli = tyro.cli(TrainConfig, args=argv)
+    check_config(cli)
     if cli.resume is not None:
         run_dir = cli.resume
-        if not (run_dir / "config.json").exists():
-            raise FileNotFoundError(f"{run_dir} is not a run folder (no config.json)")
-        saved = _config_from_json(json.loads((run_dir / "config.json").read_text()))
-        cfg = dataclasses.replace(
-            saved, resume=run_dir, export=cli.export, iterations=cli.stop_at or saved.iterations
-        )
-        command = shlex.join([sys.executable, "-m", "aif.train", *(argv or sys.argv[1:])])
-        with open(run_dir / "command.txt", "a") as fh:  # provenance of every resumption
-            fh.write(f"# resumed at iteration budget {cfg.iterations}:\n{command}\n")
+        cfg = resumed_config(cli, run_dir)
+        check_config(cfg)
     else:
+        if cli.stop_at is not None:
+            raise ValueError("--stop-at ends a resumed run early; use --iterations for a new run")
         cfg = cli
-        name = f"{ENV_ID}__{cfg.model.architecture}__{cfg.seed}__{int(time.time())}"
-        run_dir = cfg.runs_dir / name
-        run_dir.mkdir(parents=True, exist_ok=False)
-        atomic_write_json(run_dir / "config.json", _config_to_json(cfg))
-        command = shlex.join(
-            [sys.executable, "-m", "aif.train", *(argv if argv is not None else sys.argv[1:])]
-        )
-        atomic_write_text(run_dir / "command.txt", command + "\n")
-    metrics = train(cfg, run_dir)
+        run_dir = new_run_dir(cfg.runs_dir, ENV_ID, cfg.model.architecture, cfg.seed)
+    with exclusive_folder(run_dir, "run folder"):
+        if cli.resume is not None:
+            append_command(run_dir, f"resumed at iteration budget {cfg.iterations}", MODULE, argv)
+        else:
+            write_run_files(run_dir, config_to_json(cfg), MODULE, argv)
+        metrics = train(cfg, run_dir)
     print(json.dumps(metrics, indent=2))
     print(f"run folder: {run_dir}", file=sys.stderr)
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -1,0 +1,115 @@
+"""The training configuration of ``python -m aif.train``, its checks and its JSON form."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from aif.model import ModelConfig
+from envs.runs import from_json, to_json
+
+DEFAULT_TOLERANCE_SSE_64 = 75.0
+
+RETIRED_FIELDS: dict[str, Any] = {"normalise_viewpoints": True, "objective": "prior"}
+"""Fields older run folders and checkpoints record, with the one value still trained:
+a config that records it loads, one that records another value is refused."""
+
+
+@dataclass
+class TrainConfig:
+    """Training of the generative model with GECO."""
+
+    seed: int = 0
+    """Seed of the data sampler, initialisation and reparameterisation noise."""
+    iterations: int = 12_000
+    """Number of GECO steps (at least 1)."""
+    batch_scenes: int = 10
+    """Scenes per batch (paper: 10)."""
+    min_context: int = 3
+    """Fewest context observations per scene (paper: 3)."""
+    max_context: int = 10
+    """Most context observations per scene (paper: 10)."""
+    learning_rate: float = 1e-3
+    """Adam learning rate (paper: 1e-4, which learns too slowly for a 30-minute CPU budget)."""
+    tolerance_per_value: float = DEFAULT_TOLERANCE_SSE_64 / (64 * 64 * 3)
+    """GECO tolerance per pixel value; x H x W x 3 = 75 at 64 x 64 (paper: 75, see module doc)."""
+    lagrange_init: float = 20.0
+    """Initial Lagrange multiplier (paper: 20)."""
+    lagrange_max: float = 100.0
+    """Largest Lagrange multiplier (paper: 100)."""
+    lagrange_min: float = 1e-2
+    """Smallest Lagrange multiplier."""
+    geco_step: float = 1e-2
+    """Step size of the multiplicative multiplier update, per unit of relative violation."""
+    geco_ma_decay: float = 0.99
+    """Decay of the constraint's moving average."""
+    warmup_iterations: int = 3_000
+    """Autoencoding warm-up: its batches are single-view reconstructions with probability
+    falling from 1 to 0, decoded from the belief mean, with the multiplier held (see module doc)."""
+    max_grad_norm: float | None = None
+    """Clip the gradient's global norm to this (None: no clipping)."""
+    threads: int = 2
+    """torch CPU threads."""
+    eval_every: int = 500
+    """Iterations between held-out dev evaluations (and checkpoints)."""
+    train_bank: Path = Path("data/banks/train.npz")
+    """View bank to train on (rendered from ``train_split`` if missing)."""
+    train_split: str = "train"
+    """Split the train bank holds: ``train`` (the paper's 250 scenes) or ``train-large``."""
+    dev_bank: Path = Path("data/banks/dev.npz")
+    """View bank of the dev split (rendered if missing)."""
+    runs_dir: Path = Path("runs")
+    """Where run folders are created."""
+    model: ModelConfig = field(default_factory=ModelConfig)
+    """Architecture (viewpoints are always normalised from the train grid)."""
+    resume: Path | None = None
+    """Run folder to resume from (its config is used; other flags are ignored)."""
+    stop_at: int | None = None
+    """With --resume: end at this iteration instead of the saved budget (not below the
+    saved iteration)."""
+    init_from: Path | None = None
+    """Start from this model's weights (a checkpoint stem) instead of a fresh initialisation:
+    a second training stage with its own optimiser, multiplier and tolerance."""
+    export: Path | None = None
+    """Also write the final model to this stem (e.g. aif/checkpoints/spatial_default)."""
+
+
+def tolerance_sse(cfg: TrainConfig) -> float:
+    """Tolerance on one image's summed squared error at the model's resolution."""
+    return cfg.tolerance_per_value * cfg.model.image_size**2 * 3
+
+
+def check_config(cfg: TrainConfig) -> None:
+    """Refuse budgets and batch shapes that cannot train (e.g. 0 iterations)."""
+    if cfg.iterations < 1:
+        raise ValueError(f"--iterations must be at least 1, got {cfg.iterations}")
+    if cfg.eval_every < 1:
+        raise ValueError(f"--eval-every must be at least 1, got {cfg.eval_every}")
+    if cfg.batch_scenes < 1:
+        raise ValueError(f"--batch-scenes must be at least 1, got {cfg.batch_scenes}")
+    if not 1 <= cfg.min_context <= cfg.max_context:
+        raise ValueError(
+            f"need 1 <= --min-context <= --max-context, got {cfg.min_context} and {cfg.max_context}"
+        )
+    if cfg.warmup_iterations < 0:
+        raise ValueError(f"--warmup-iterations must be >= 0, got {cfg.warmup_iterations}")
+    if cfg.stop_at is not None and cfg.stop_at < 1:
+        raise ValueError(f"--stop-at must be at least 1, got {cfg.stop_at}")
+
+
+def config_to_json(cfg: TrainConfig) -> dict[str, Any]:
+    return to_json(cfg)
+
+
+def config_from_json(data: dict[str, Any]) -> TrainConfig:
+    """A ``TrainConfig`` from ``config_to_json`` output, including older runs' JSON."""
+    data = dict(data)
+    for name, kept in RETIRED_FIELDS.items():
+        value = data.pop(name, kept)
+        if value != kept:
+            raise ValueError(
+                f"the saved training config asks for {name}={value!r}, which was retired "
+                f"(only {name}={kept!r} is trained now)"
+            )
+    return from_json(TrainConfig, data)

@@ -1,0 +1,137 @@
+"""Training data of the generative model: view banks, their checks, batches and losses.
+
+The train bank must hold only training-split scenes and the dev bank only dev scenes
+(validation scenes are never touched); both must be rendered with one task
+configuration, at the model's resolution.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+import torch
+
+from aif.belief import kl_to_standard_normal
+from aif.belief import sample as sample_belief
+from aif.model import GenerativeModel, ModelConfig, encode_context, images_to_tensor
+from envs.splits import SPLITS, TRAINING_SPLITS
+from envs.view_bank import ViewBank
+
+
+class Banks(NamedTuple):
+    train: ViewBank
+    dev: ViewBank
+
+
+def load_or_render(path: Path, split: str) -> ViewBank:
+    """The view bank at ``path``, rendered from ``split`` first if it is missing."""
+    if not path.exists():
+        from envs.config import SearchConfig
+        from envs.view_bank import render_bank
+
+        print(f"view bank {path} missing: rendering the {split} split", file=sys.stderr)
+        return render_bank(list(SPLITS[split]), SearchConfig(), path)
+    return ViewBank.load(path)
+
+
+def check_banks(banks: Banks, model: ModelConfig) -> None:
+    """Refuse held-out scenes in the train bank, training scenes in the dev bank, and
+    banks rendered differently from each other or at another resolution than ``model``."""
+    train, dev = banks
+    if train.config != dev.config:
+        raise ValueError("train and dev view banks were rendered with different configurations")
+    held_out = set(SPLITS["validation"]) | set(SPLITS["dev"])
+    leaked = [s for s in train.seeds.tolist() if s in held_out]
+    if leaked:
+        raise ValueError(
+            f"train bank holds dev/validation scene seeds {leaked[:5]}: refusing to train on them"
+        )
+    training = set().union(*(SPLITS[name] for name in TRAINING_SPLITS)) | set(SPLITS["validation"])
+    bad = [s for s in dev.seeds.tolist() if s in training]
+    if bad:
+        raise ValueError(
+            f"dev bank holds train/validation scene seeds {bad[:5]}: refusing to validate on them"
+        )
+    if train.config.image_size != model.image_size:
+        raise ValueError(
+            f"model image_size {model.image_size} != view bank image_size {train.config.image_size}"
+        )
+
+
+def load_banks(train_bank: Path, train_split: str, dev_bank: Path, model: ModelConfig) -> Banks:
+    """Load (or render) and check the train and dev banks."""
+    if train_split not in TRAINING_SPLITS:
+        raise ValueError(f"train_split must be one of {TRAINING_SPLITS}, got {train_split!r}")
+    banks = Banks(load_or_render(train_bank, train_split), load_or_render(dev_bank, "dev"))
+    check_banks(banks, model)
+    return banks
+
+
+def sample_batch(
+    bank: ViewBank, rng: np.random.Generator, batch: int, min_k: int, max_k: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Scene indices (B,), context poses (B, K), query poses (B,); query not in context."""
+    scenes = rng.choice(len(bank.seeds), size=batch, replace=len(bank.seeds) < batch)
+    k = int(rng.integers(min_k, max_k + 1))
+    perms = np.stack([rng.permutation(bank.images.shape[1]) for _ in range(batch)])
+    return scenes, perms[:, :k], perms[:, k]
+
+
+def batch_loss(
+    model: GenerativeModel,
+    bank: ViewBank,
+    poses: torch.Tensor,
+    scenes: np.ndarray,
+    context: np.ndarray,
+    query: np.ndarray,
+    generator: torch.Generator | None = None,
+    sample: bool = True,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-scene (``KL[Q(s|C) || N(0, I)]``, summed squared error of the query view).
+
+    The query is decoded from a sample of ``Q(s|C)`` (the paper's objective), or from
+    its mean with ``sample=False`` (the warm-up). The noise is drawn either way, so a
+    run's noise stream does not depend on which batches were warm-up ones.
+    """
+    target_u8 = torch.from_numpy(bank.images[scenes, query])
+    images = torch.from_numpy(bank.images[scenes[:, None], context])
+    belief = encode_context(model, images, poses[torch.from_numpy(context)])
+    kl = kl_to_standard_normal(belief)
+    drawn = sample_belief(belief, 1, generator)[0]
+    latent = drawn if sample else belief.mu
+    predicted = model.decoder(latent, poses[torch.from_numpy(query)])
+    sse = ((predicted - images_to_tensor(target_u8)) ** 2).flatten(1).sum(dim=1)
+    return kl, sse
+
+
+@torch.no_grad()
+def evaluate_dev(model: GenerativeModel, bank: ViewBank, seed: int = 1234) -> dict[str, float]:
+    """Held-out error on dev scenes: a fixed draw of contexts and an unseen query pose.
+
+    The belief mean is decoded (no sampling), for a stable number. ``dev_sse`` averages
+    context sizes 3..10 like the training constraint; k=3 and k=10 are reported too.
+    """
+    model.eval()
+    rng = np.random.default_rng(seed)
+    poses = torch.from_numpy(bank.poses)
+    out: dict[str, float] = {}
+    all_sse = []
+    for k in range(3, 11):
+        scenes = np.arange(len(bank.seeds))
+        perms = np.stack([rng.permutation(bank.images.shape[1]) for _ in scenes])
+        context, query = perms[:, :k], perms[:, k]
+        images = torch.from_numpy(bank.images[scenes[:, None], context])
+        belief = encode_context(model, images, poses[torch.from_numpy(context)])
+        predicted = model.decoder(belief.mu, poses[torch.from_numpy(query)])
+        target = images_to_tensor(torch.from_numpy(bank.images[scenes, query]))
+        sse = ((predicted - target) ** 2).flatten(1).sum(dim=1)
+        all_sse.append(sse)
+        if k in (3, 10):
+            out[f"dev_sse_k{k}"] = float(sse.mean())
+            out[f"dev_latent_var_k{k}"] = float(belief.var.mean())
+    out["dev_sse"] = float(torch.cat(all_sse).mean())
+    model.train()
+    return out
