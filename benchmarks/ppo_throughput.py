@@ -24,13 +24,8 @@ import torch
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from baselines.ppo import (
-    RandomSceneTarget,
-    ScaleReward,
-    SearchMemory,
-    TrainConfig,
-    build_ppo,
-)
+from baselines.ppo.memory import SearchMemory
+from baselines.ppo.train import RandomSceneTarget, ScaleReward, TrainConfig, build_ppo
 from envs.view_bank import ViewBank, ViewBankSearchEnv
 
 

@@ -2,6 +2,12 @@
 
 from __future__ import annotations
 
+import json
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -21,6 +27,7 @@ from baselines.ppo import (
 )
 from envs.config import SearchConfig
 from envs.policy import run_episode
+from envs.splits import split_of
 from envs.view_bank import ViewBankSearchEnv
 
 torch.set_num_threads(1)
@@ -114,6 +121,14 @@ def test_short_training_run_writes_a_complete_run_folder(tiny_run) -> None:
     summary = tiny_run.summary
     assert summary["timesteps"] >= 256 and summary["env_steps_per_s"] > 0
     assert summary["dev_eval"]["scenes"] == [10_002, 10_003]
+    # called from Python: the command is the explicit one, never the test runner's arguments
+    command = (run / "command.txt").read_text()
+    assert command.splitlines()[0].split()[1:5] == ["-m", "baselines.ppo", "train", "--seed"]
+    assert "test_ppo.py" not in command and "-m pytest" not in command
+    assert shlex.split(command.splitlines()[0])[-1] == "--no-progress-bar"  # every option
+    assert summary["command"] == command.splitlines()[0]
+    config = json.loads((run / "config.json").read_text())
+    assert config["task"] == "PandaActiveSearch-v1" and config["train"]["total_timesteps"] == 256
 
 
 def test_saved_model_loads_and_acts_the_same(tiny_run, small_bank) -> None:
@@ -196,3 +211,112 @@ def test_training_env_is_a_valid_gym_env(small_bank) -> None:
     env = SearchMemory(RandomSceneTarget(ViewBankSearchEnv(small_bank[0]), [0, 1, 2, 3]))
     check_env(env, skip_render_check=True)
     assert isinstance(env.observation_space, gym.spaces.Dict)
+
+
+# --------------------------------------------------------------------------- command line
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+CLI_TRAIN_SEEDS = [0, 1, 2]
+CLI_DEV_SEEDS = [10_000, 10_001]
+
+
+def _cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
+    """``python -m baselines.ppo ARGS`` in a fresh process, from the repository root."""
+    return subprocess.run(
+        [sys.executable, "-m", "baselines.ppo", *args],
+        cwd=REPO_ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+@pytest.fixture(scope="module")
+def cli_bank(tmp_path_factory, config) -> Path:
+    """One tiny bank holding three train scenes and two dev scenes (real rendering)."""
+    from envs.view_bank import render_bank
+
+    assert {split_of(s) for s in CLI_TRAIN_SEEDS} == {"train"}
+    assert {split_of(s) for s in CLI_DEV_SEEDS} == {"dev"}
+    path = tmp_path_factory.mktemp("cli_bank") / "tiny.npz"
+    render_bank(CLI_TRAIN_SEEDS + CLI_DEV_SEEDS, config, path, chunk_size=5, progress=False)
+    return path
+
+
+@pytest.fixture(scope="module")
+def cli_run(cli_bank, tmp_path_factory) -> tuple[Path, list[str]]:
+    """``python -m baselines.ppo train`` on a tiny budget; returns its run folder and argv."""
+    out = tmp_path_factory.mktemp("cli_runs")
+    args = (
+        "train --seed 2 --total-timesteps 256 --n-envs 2 --n-steps 64 --batch-size 64 "
+        "--eval-freq 256 --eval-scenes 10000-10001 --train-scenes 0-2 --no-progress-bar"
+    ).split()
+    args += ["--train-bank", str(cli_bank), "--dev-bank", str(cli_bank), "--output-dir", str(out)]
+    done = _cli(*args)
+    assert done.returncode == 0, done.stderr
+    (run_dir,) = out.iterdir()
+    assert f"run folder {run_dir}" in done.stdout
+    return run_dir, args
+
+
+@pytest.mark.slow
+def test_cli_train_writes_config_command_and_model(cli_run) -> None:
+    run_dir, args = cli_run
+    assert run_dir.name.startswith("PandaActiveSearch-v1__ppo__2__")
+    for name in ("eval.csv", "train_log.csv", "learning_curve.png", "model.zip"):
+        assert (run_dir / name).is_file(), name
+    lines = (run_dir / "command.txt").read_text().splitlines()
+    real = shlex.join([Path(sys.executable).name, "-m", "baselines.ppo", *args])
+    assert lines[0] == real and lines[0].startswith("python")
+    assert lines[1] == "# the same run with every option explicit:"
+    assert "--n-epochs 4" in lines[2] and "--no-progress-bar" in lines[2]
+    config = json.loads((run_dir / "config.json").read_text())
+    assert config["task"] == "PandaActiveSearch-v1"
+    assert config["train"]["total_timesteps"] == 256 and config["train"]["train_scenes"] == "0-2"
+    assert config["train"]["train_bank"] == args[args.index("--train-bank") + 1]
+    summary = json.loads((run_dir / "model.json").read_text())
+    assert summary["command"] == real and summary["timesteps"] >= 256
+    assert summary["dev_eval"]["scenes"] == CLI_DEV_SEEDS
+    assert set(summary["dev_eval"]) == {"scenes", "ppo", "random", "grid", "heuristic"}
+
+
+@pytest.mark.slow
+def test_cli_eval_scores_the_trained_model(cli_run, cli_bank) -> None:
+    run_dir, _ = cli_run
+    done = _cli(
+        "eval",
+        "--checkpoint",
+        str(run_dir / "model.zip"),
+        "--bank",
+        str(cli_bank),
+        "--scenes",
+        "10000-10001",
+    )
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.splitlines()
+    assert [line.split(":")[0] for line in lines] == ["ppo", "random"]
+    assert all(line.endswith("over 2 scenes") for line in lines)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["train", "--total-timesteps", "many"], "--total-timesteps"),
+        (["train", "--n-envs", "0"], "--n-envs 0"),
+        (["train", "--eval-scenes", "5"], "'train' split"),
+        (["eval", "--scenes", "20000"], "'validation' split"),
+    ],
+)
+def test_cli_user_error_is_one_line_and_exit_2(args, message, tmp_path) -> None:
+    extra = ["--output-dir", str(tmp_path)] if args[0] == "train" else []
+    done = _cli(*args, *extra, timeout=60)
+    assert done.returncode == 2
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], done.stderr
+    assert done.stdout == "" and not list(tmp_path.iterdir())  # nothing written
+
+
+def test_cli_debug_shows_the_traceback() -> None:
+    done = _cli("train", "--eval-scenes", "5", "--debug", timeout=60)
+    assert done.returncode != 0
+    assert "Traceback" in done.stderr and "'train' split" in done.stderr

@@ -1,0 +1,90 @@
+"""The Stable-Baselines3 PPO baseline: a memory observation, training, and a ``Policy``.
+
+PPO sees the task through ``SearchMemory``, which turns the raw per-step
+observation into what the active-inference agent keeps in its belief: every view
+seen so far, where it was seen, and which colour to find. Training replays the
+``train`` view bank (memory speed), evaluates on ``dev`` scenes only, and writes a
+run folder; ``PPOPolicy`` runs a saved model through the common ``envs.policy``
+interface on the live task or on any view bank.
+
+Command line (``tyro``; every option has ``--help``)::
+
+    python -m baselines.ppo train                      # default config: 1 M steps, ~7 min on 1 thread
+    python -m baselines.ppo train --seed 1 --total-timesteps 200000
+    python -m baselines.ppo eval --checkpoint baselines/checkpoints/ppo_default.zip
+
+A training run writes ``runs/PandaActiveSearch-v1__ppo__<seed>__<unix time>/``
+with ``config.json``, ``command.txt``, ``eval.csv`` (dev evaluations),
+``train_log.csv`` (one row per rollout), ``learning_curve.png``, TensorBoard
+logs under ``tb/``, and ``model.zip`` with ``model.json`` beside it (what
+``load_ppo`` reads).
+
+Modules: ``memory`` (the observation), ``network`` (the SB3 policy class),
+``policy`` (``PPOPolicy``, ``load_ppo``), ``evaluation`` (``evaluate_on_bank``),
+``callbacks`` and ``train`` (``TrainConfig``, ``train``), ``cli`` (the command
+line). The names below are re-exported here: other modules import them from
+``baselines.ppo``, and checkpoints trained in-process before the split pickled
+``baselines.ppo.GridActorCriticPolicy`` and ``baselines.ppo.GridMemoryExtractor``.
+"""
+
+from baselines.ppo.cli import main
+from baselines.ppo.evaluation import (
+    EvalConfig,
+    EvalSummary,
+    check_eval_seeds,
+    evaluate_checkpoint,
+    evaluate_on_bank,
+    policy_seed_for,
+)
+from baselines.ppo.memory import MemoryCanvas, SearchMemory, downsample
+from baselines.ppo.network import (
+    CellLogits,
+    GridActorCriticPolicy,
+    GridMemoryExtractor,
+    policy_kwargs,
+)
+from baselines.ppo.policy import (
+    CHECKPOINT_FORMAT,
+    DEFAULT_CHECKPOINT,
+    PPOCheckpointError,
+    PPOPolicy,
+    load_ppo,
+)
+from baselines.ppo.train import (
+    RandomSceneTarget,
+    ScaleReward,
+    TrainConfig,
+    TrainResult,
+    build_ppo,
+    plot_learning_curve,
+    train,
+)
+
+__all__ = [
+    "CHECKPOINT_FORMAT",
+    "DEFAULT_CHECKPOINT",
+    "CellLogits",
+    "EvalConfig",
+    "EvalSummary",
+    "GridActorCriticPolicy",
+    "GridMemoryExtractor",
+    "MemoryCanvas",
+    "PPOCheckpointError",
+    "PPOPolicy",
+    "RandomSceneTarget",
+    "ScaleReward",
+    "SearchMemory",
+    "TrainConfig",
+    "TrainResult",
+    "build_ppo",
+    "check_eval_seeds",
+    "downsample",
+    "evaluate_checkpoint",
+    "evaluate_on_bank",
+    "load_ppo",
+    "main",
+    "plot_learning_curve",
+    "policy_kwargs",
+    "policy_seed_for",
+    "train",
+]

@@ -1,0 +1,140 @@
+"""PPO's observation: a memory canvas of every view seen so far, where, and what to find.
+
+``MemoryCanvas`` builds the observation from the raw task observations;
+``SearchMemory`` wraps any env with the task's spaces (live task or view bank) so
+that it emits that observation. Both are functions of the raw observations only,
+so one scene and action history give one observation everywhere.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from envs.config import COLOURS, SearchConfig
+
+__all__ = ["MemoryCanvas", "SearchMemory", "downsample"]
+
+
+def downsample(image: np.ndarray, cell_px: int) -> np.ndarray:
+    """Block-mean an (H, H, 3) uint8 view to (cell_px, cell_px, 3) uint8.
+
+    Integer arithmetic with round-half-up, so the same view always gives the
+    same bytes (no float rounding differences between platforms).
+    """
+    size = image.shape[0]
+    if image.shape != (size, size, 3) or size % cell_px:
+        raise ValueError(
+            f"view of shape {image.shape} cannot be block-averaged to {cell_px} px: "
+            f"need a square RGB image whose side is a multiple of {cell_px}"
+        )
+    k = size // cell_px
+    # two one-axis sums on a contiguous array: ~3x faster than one sum over (1, 3)
+    rows = image.astype(np.uint16).reshape(cell_px, k, size * 3).sum(axis=1)
+    blocks = rows.reshape(cell_px, cell_px, k, 3).sum(axis=2)
+    return ((blocks + (k * k) // 2) // (k * k)).astype(np.uint8)
+
+
+class MemoryCanvas:
+    """Everything seen so far, where it was seen, and what to look for.
+
+    - ``canvas``: (3, rows * cell_px, cols * cell_px) uint8, channels first; the
+      latest view from pose ``i`` block-averaged to ``cell_px`` and pasted at pose
+      ``i``'s grid cell (row ``i // cols``, column ``i % cols``). ``envs.scene.grid_xy``
+      lays the grid out so that image-up is world +x in both the grid and each
+      view, so spatial relations inside a view and between cells agree.
+    - ``visited``: (N,) float32, 1 where a view was taken.
+    - ``target``: (3,) float32 one-hot colour.
+
+    Why this representation: a memory-less PPO policy sees one image and must
+    infer the whole history from it, which is impossible here (the optimum
+    depends on which cells were already ruled out). The active-inference agent
+    keeps a belief built from all (view, viewpoint) pairs and the preferred
+    observation; this canvas is that information, lossless in *where* and
+    colour, lossy only in resolution: at the default 8 px per view a cube
+    (0.05 m, ~14 px of a 64 px view; 0.04 m cubes, ~10 px, still >= 40 %) covers at
+    least ~70 % of one canvas pixel against the grey table, and its position
+    inside the view is kept to ~0.03 m, finer than the 0.1 m grid spacing. A fixed-size image keeps the policy a plain CNN
+    (no recurrent PPO), and the one-hot target carries what the preferred image
+    carries (it is fully determined by the colour).
+    """
+
+    def __init__(self, config: SearchConfig, cell_px: int = 8) -> None:
+        if cell_px < 4 or config.image_size % cell_px:
+            raise ValueError(
+                f"cell_px must be >= 4 and divide image_size {config.image_size}, got {cell_px}"
+            )
+        self.config = config
+        self.cell_px = cell_px
+        self.num_poses = config.num_poses
+        self._canvas = np.zeros(
+            (3, config.grid_rows * cell_px, config.grid_cols * cell_px), dtype=np.uint8
+        )
+        self._visited = np.zeros(self.num_poses, dtype=np.float32)
+        self._target = np.zeros(len(COLOURS), dtype=np.float32)
+
+    @property
+    def space(self) -> gym.spaces.Dict:
+        """The observation space of ``observation()`` (what PPO's policy is built for)."""
+        return gym.spaces.Dict(
+            canvas=gym.spaces.Box(0, 255, self._canvas.shape, dtype=np.uint8),
+            visited=gym.spaces.Box(0.0, 1.0, (self.num_poses,), dtype=np.float32),
+            target=gym.spaces.Box(0.0, 1.0, (len(COLOURS),), dtype=np.float32),
+        )
+
+    def reset(self, target: int) -> None:
+        """Forget everything; remember which colour to find."""
+        if not 0 <= int(target) < len(COLOURS):
+            raise ValueError(f"target must be a colour index 0..{len(COLOURS) - 1}, got {target}")
+        self._canvas.fill(0)
+        self._visited.fill(0.0)
+        self._target.fill(0.0)
+        self._target[int(target)] = 1.0
+
+    def update(self, obs: dict[str, Any]) -> None:
+        """Add the view of a task observation (the reset observation adds nothing)."""
+        index = int(obs["pose_index"])
+        if index == self.num_poses:  # "no view yet": the all-zero reset image
+            return
+        if not 0 <= index < self.num_poses:
+            raise ValueError(f"pose_index {index} is outside 0..{self.num_poses}")
+        px = self.cell_px
+        r, c = divmod(index, self.config.grid_cols)
+        small = downsample(np.asarray(obs["image"]), px)
+        self._canvas[:, r * px : (r + 1) * px, c * px : (c + 1) * px] = small.transpose(2, 0, 1)
+        self._visited[index] = 1.0
+
+    def observation(self) -> dict[str, np.ndarray]:
+        """A copy of the memory, as a ``space`` sample."""
+        return dict(
+            canvas=self._canvas.copy(), visited=self._visited.copy(), target=self._target.copy()
+        )
+
+
+class SearchMemory(gym.Wrapper):
+    """Gives any env with the task's spaces (live or view bank) the ``MemoryCanvas`` observation.
+
+    The memory is a function of the raw observations only, so the same scene and
+    action history give the same observation on the live task and on a view bank.
+    """
+
+    def __init__(self, env: gym.Env, cell_px: int = 8) -> None:
+        super().__init__(env)
+        base: Any = env.unwrapped
+        self.memory = MemoryCanvas(base.search_config, cell_px)
+        self.observation_space = self.memory.space
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        obs, info = self.env.reset(seed=seed, options=options)
+        self.memory.reset(int(obs["target"]))
+        self.memory.update(obs)
+        return self.memory.observation(), info
+
+    def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.memory.update(obs)
+        return self.memory.observation(), float(reward), terminated, truncated, info

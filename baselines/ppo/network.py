@@ -1,0 +1,136 @@
+"""PPO's network: a per-cell CNN over the memory canvas and a per-cell action head.
+
+``GridActorCriticPolicy`` is SB3's multi-input actor-critic with
+``GridMemoryExtractor`` features and ``CellLogits`` as its action head;
+``policy_kwargs`` gives its settings for a training configuration.
+
+Checkpoints pickle these classes (SB3 uses cloudpickle): one trained in-process
+refers to them by module path, so ``baselines.ppo`` re-exports them under the
+names that older checkpoints use.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import TYPE_CHECKING, Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from stable_baselines3.common.policies import MultiInputActorCriticPolicy
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from stable_baselines3.common.type_aliases import Schedule
+from torch import nn
+
+if TYPE_CHECKING:
+    from baselines.ppo.train import TrainConfig
+
+__all__ = ["CellLogits", "GridActorCriticPolicy", "GridMemoryExtractor", "policy_kwargs"]
+
+
+class GridMemoryExtractor(BaseFeaturesExtractor):
+    """A small CNN that encodes each canvas cell, then mixes neighbouring cells.
+
+    Two strided convolutions whose strides multiply to ``cell_px`` reduce each
+    cell's view to one feature vector on the grid (the same weights for every
+    cell, so a cube is recognised alike from any pose). The visited mask and the
+    target colour join as extra grid channels, and two 3 x 3 convolutions let a
+    cube seen near a view's edge point at the neighbouring cell (one view covers
+    about 3 x 3 cells). The output is one ``channels``-vector per grid cell,
+    flattened channel-major, for ``GridActorCriticPolicy``'s per-cell logits.
+    About 23 k parameters (74 k with both heads) and 0.5 M multiply-adds per
+    observation at 8 px cells, so PPO's update costs ~60 us per sample and epoch
+    on one CPU thread; a 16 px canvas through the same design cost ~110 us for the
+    cell encoder alone, and SB3's NatureCNN (~7 M multiply-adds) far more.
+    """
+
+    def __init__(
+        self, observation_space: gym.spaces.Dict, cell_px: int = 8, channels: int = 32
+    ) -> None:
+        canvas_shape = tuple(observation_space["canvas"].shape or ())
+        n_poses = int(np.prod(observation_space["visited"].shape or ()))
+        n_colours = int(np.prod(observation_space["target"].shape or ()))
+        super().__init__(observation_space, channels * n_poses)
+        if len(canvas_shape) != 3 or canvas_shape[1] % cell_px or canvas_shape[2] % cell_px:
+            raise ValueError(f"canvas shape {canvas_shape} is not a grid of {cell_px} px cells")
+        self.rows, self.cols = canvas_shape[1] // cell_px, canvas_shape[2] // cell_px
+        if self.rows * self.cols != n_poses:
+            raise ValueError(f"canvas grid {self.rows}x{self.cols} does not match {n_poses} poses")
+        self.channels = channels
+        first = 4 if cell_px % 4 == 0 else 2  # MemoryCanvas guarantees cell_px >= 4
+        second = cell_px // first
+        self.cells = nn.Sequential(
+            nn.Conv2d(3, channels // 2, kernel_size=first, stride=first),
+            nn.ReLU(),
+            nn.Conv2d(channels // 2, channels, kernel_size=second, stride=second),
+            nn.ReLU(),
+        )
+        self.grid = nn.Sequential(
+            nn.Conv2d(channels + 1 + n_colours, channels, kernel_size=3, padding=1),
+            nn.ReLU(),
+            nn.Conv2d(channels, channels, kernel_size=3, padding=1),
+            nn.ReLU(),
+            nn.Flatten(),
+        )
+
+    def forward(self, observations: dict[str, torch.Tensor]) -> torch.Tensor:
+        cells = self.cells(observations["canvas"])  # SB3 already scaled uint8 to [0, 1]
+        batch = cells.shape[0]
+        visited = observations["visited"].reshape(batch, 1, self.rows, self.cols)
+        target = observations["target"][:, :, None, None].expand(-1, -1, self.rows, self.cols)
+        return self.grid(torch.cat([cells, visited, target], dim=1))
+
+
+class CellLogits(nn.Module):
+    """One logit per grid cell from that cell's feature vector (a 1 x 1 convolution)."""
+
+    def __init__(self, channels: int, rows: int, cols: int) -> None:
+        super().__init__()
+        self.channels, self.rows, self.cols = channels, rows, cols
+        self.score = nn.Conv2d(channels, 1, kernel_size=1)
+
+    def forward(self, latent: torch.Tensor) -> torch.Tensor:
+        grid = latent.reshape(-1, self.channels, self.rows, self.cols)
+        return self.score(grid).flatten(1)
+
+
+class GridActorCriticPolicy(MultiInputActorCriticPolicy):
+    """SB3's actor-critic with the action head replaced by per-cell logits.
+
+    Pose ``i``'s logit depends on the features of cell ``i`` (which already see
+    their 5 x 5-cell neighbourhood), not on a dense layer over the whole grid, so
+    "the cube is in the top of this view, look one cell up" is learnt once for
+    every cell. Measured (4 cm cubes, same settings otherwise): with this head
+    the dev mean reached ~4 steps by 300 k env steps; with SB3's dense MLP head
+    the policy was still near uniform (entropy 3.11 of ln 25 = 3.22, dev mean
+    ~39 steps) at 400 k. The value head is SB3's MLP.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("features_extractor_class", GridMemoryExtractor)
+        kwargs.setdefault("net_arch", dict(pi=[], vf=[64]))
+        super().__init__(*args, **kwargs)
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        super()._build(lr_schedule)
+        extractor = self.features_extractor
+        if not isinstance(extractor, GridMemoryExtractor) or self.mlp_extractor.policy_net:
+            raise ValueError(
+                "GridActorCriticPolicy needs GridMemoryExtractor features and net_arch pi=[]"
+            )
+        self.action_net = CellLogits(extractor.channels, extractor.rows, extractor.cols)
+        if self.ortho_init:  # SB3's small output gain: a near-uniform policy at start
+            self.action_net.apply(partial(self.init_weights, gain=0.01))
+        # rebuilt because the optimizer was created over the replaced head
+        self.optimizer = self.optimizer_class(  # type: ignore[call-arg]
+            self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
+        )
+
+
+def policy_kwargs(config: TrainConfig) -> dict[str, Any]:
+    """Network settings of ``GridActorCriticPolicy`` for a training config."""
+    return dict(
+        features_extractor_class=GridMemoryExtractor,
+        features_extractor_kwargs=dict(cell_px=config.cell_px, channels=config.channels),
+        net_arch=dict(pi=[], vf=[config.value_hidden]),
+    )

@@ -1,0 +1,117 @@
+"""A trained PPO model as an ``envs.policy.Policy``, and loading one from disk.
+
+A checkpoint is ``<name>.zip`` (SB3's ``PPO.save``) with ``<name>.json`` beside it
+(the task configuration, its fingerprint, the canvas cell size and
+``CHECKPOINT_FORMAT``); ``load_ppo`` refuses one that is missing, damaged or made
+for another task configuration.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+from stable_baselines3 import PPO
+
+from baselines.ppo.memory import MemoryCanvas
+from envs.config import SearchConfig
+from envs.scene import validate_action
+
+__all__ = ["CHECKPOINT_FORMAT", "DEFAULT_CHECKPOINT", "PPOCheckpointError", "PPOPolicy", "load_ppo"]
+
+CHECKPOINT_FORMAT = 1
+"""Bumped when the memory observation or the JSON beside a checkpoint changes meaning."""
+
+DEFAULT_CHECKPOINT = Path(__file__).resolve().parent.parent / "checkpoints" / "ppo_default.zip"
+"""The shipped checkpoint (``baselines/checkpoints/ppo_default.zip``)."""
+
+
+class PPOCheckpointError(ValueError):
+    """A PPO checkpoint that is missing, damaged, or made for another configuration."""
+
+
+class PPOPolicy:
+    """A trained SB3 PPO model as an ``envs.policy.Policy`` (deterministic actions).
+
+    It keeps its own ``MemoryCanvas``, built from the raw observations given to
+    ``act``, so it runs on the unwrapped live task or view bank exactly as the
+    hand-written baselines do.
+    """
+
+    name = "ppo"
+
+    def __init__(self, model: PPO, config: SearchConfig, cell_px: int = 8) -> None:
+        self.model = model
+        self.config = config
+        self.memory = MemoryCanvas(config, cell_px)
+        if model.observation_space != self.memory.space:
+            raise PPOCheckpointError(
+                f"the model was built for observations {model.observation_space}, but "
+                f"this task configuration gives {self.memory.space}"
+            )
+        self._target = 0
+
+    def reset(self, target: int, preferred: np.ndarray, seed: int = 0) -> None:
+        """Start an episode; ``preferred`` is implied by ``target``, ``seed`` unused (greedy)."""
+        self._target = int(target)
+        self.memory.reset(self._target)
+
+    def act(self, obs: dict[str, np.ndarray]) -> int:
+        if int(obs["target"]) != self._target:
+            raise ValueError(
+                f"observation asks for colour {int(obs['target'])} but reset() was given "
+                f"{self._target}: call reset() at the start of every episode"
+            )
+        self.memory.update(obs)
+        action, _ = self.model.predict(self.memory.observation(), deterministic=True)
+        # Discrete(N) makes an off-grid action impossible; still, never hand the env
+        # anything but a valid int (validate_action raises a clear error otherwise).
+        return validate_action(np.asarray(action), self.config.num_poses)
+
+
+def load_ppo(
+    path: str | Path = DEFAULT_CHECKPOINT, expect: SearchConfig | None = None
+) -> PPOPolicy:
+    """Load ``<name>.zip`` and the ``<name>.json`` beside it into a ``PPOPolicy``.
+
+    With ``expect``, refuse a checkpoint trained for another task configuration
+    (the memory's shape alone cannot tell, e.g., 4 cm from 5 cm cubes). SB3's
+    loader unpickles the saved policy class and its keyword arguments
+    (cloudpickle), so load only checkpoints you trust.
+    """
+    path = Path(path)
+    meta_path = path.with_suffix(".json")
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"no PPO checkpoint at {path}; train one with `python -m baselines.ppo train`"
+        )
+    if not meta_path.is_file():
+        raise FileNotFoundError(f"PPO checkpoint {path} has no {meta_path.name} beside it")
+    try:
+        meta = json.loads(meta_path.read_text())
+        config = SearchConfig.from_dict(meta["search_config"])
+        cell_px = int(meta["cell_px"])
+        fmt = meta["format"]
+    except Exception as exc:  # bad JSON, missing keys, bad config: one message for the user
+        raise PPOCheckpointError(f"{meta_path} is damaged or not a PPO checkpoint: {exc}") from exc
+    if fmt != CHECKPOINT_FORMAT:
+        raise PPOCheckpointError(
+            f"{meta_path} has checkpoint format {fmt}; this code reads {CHECKPOINT_FORMAT}"
+        )
+    if meta.get("fingerprint") != config.fingerprint():
+        raise PPOCheckpointError(
+            f"{meta_path}: configuration fingerprint {meta.get('fingerprint')} does not match "
+            f"its configuration ({config.fingerprint()}); the task version changed: retrain"
+        )
+    if expect is not None and config != expect:
+        raise PPOCheckpointError(
+            f"PPO checkpoint {path} was trained for another task configuration: "
+            + "; ".join(expect.differences(config))
+            + ": retrain with `python -m baselines.ppo train`"
+        )
+    try:
+        model = PPO.load(path, device="cpu", print_system_info=False)
+    except Exception as exc:  # zip, pickle or tensor damage all mean the same to a user
+        raise PPOCheckpointError(f"PPO checkpoint {path} is damaged or unreadable: {exc}") from exc
+    return PPOPolicy(model, config, cell_px)

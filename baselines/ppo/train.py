@@ -1,0 +1,437 @@
+"""PPO's ``TrainConfig`` and ``train()``: the SB3 model, its training envs, the run folder.
+
+Training replays the ``train`` view bank (memory speed) through ``RandomSceneTarget``
+(random scene and colour per episode), ``SearchMemory`` and ``ScaleReward``,
+evaluates on ``dev`` scenes along the way, and writes a run folder
+``<output_dir>/PandaActiveSearch-v1__ppo__<seed>__<unix time>/`` (``envs.runs``)
+with ``config.json``, ``command.txt``, ``eval.csv``, ``train_log.csv``,
+``learning_curve.png``, TensorBoard logs under ``tb/``, and ``model.zip`` with
+``model.json`` beside it (what ``load_ppo`` reads).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, NamedTuple, SupportsFloat
+
+import gymnasium as gym
+import numpy as np
+import torch
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from baselines.ppo.callbacks import DevEvalCallback, ProgressBar, TrainClock, TrainLogCallback
+from baselines.ppo.evaluation import EvalSummary, check_eval_seeds, evaluate_on_bank
+from baselines.ppo.memory import SearchMemory
+from baselines.ppo.network import GridActorCriticPolicy, policy_kwargs
+from baselines.ppo.policy import CHECKPOINT_FORMAT
+from envs.active_search import ENV_ID
+from envs.config import COLOURS, SearchConfig
+from envs.io import atomic_write_json
+from envs.runs import command_line, new_run_dir, to_json, write_run_files
+from envs.splits import parse_seeds, refuse_split
+from envs.view_bank import ViewBank, ViewBankSearchEnv
+
+__all__ = [
+    "CLI_MODULE",
+    "RandomSceneTarget",
+    "ScaleReward",
+    "TrainConfig",
+    "TrainResult",
+    "build_ppo",
+    "plot_learning_curve",
+    "train",
+]
+
+CLI_MODULE = "baselines.ppo"
+"""``python -m`` module of the command line, as recorded in ``command.txt``."""
+
+
+@dataclass
+class TrainConfig:
+    """Train PPO on the train view bank, evaluating on dev scenes along the way."""
+
+    seed: int = 0
+    """Seed of PPO (torch, action sampling) and of each env's scene/target draws (seed + rank)."""
+    total_timesteps: int = 1_000_000
+    """Environment steps to train for, over all vectorised envs."""
+    n_envs: int = 32
+    """Vectorised view-bank envs (DummyVecEnv, one process)."""
+    n_steps: int = 64
+    """Steps per env per rollout; a rollout holds n_envs * n_steps transitions."""
+    batch_size: int = 512
+    """Minibatch size of each PPO gradient step."""
+    n_epochs: int = 4
+    """Passes over each rollout."""
+    learning_rate: float = 3e-4
+    """Adam learning rate (constant)."""
+    gamma: float = 0.99
+    """Discount factor."""
+    gae_lambda: float = 0.95
+    """GAE lambda."""
+    clip_range: float = 0.2
+    """PPO clipping of the probability ratio."""
+    ent_coef: float = 0.01
+    """Entropy bonus coefficient (keeps exploring cells early in training)."""
+    vf_coef: float = 0.5
+    """Value loss coefficient."""
+    reward_scale: float = 0.1
+    """Training reward = task reward (-1 per step) times this (keeps the value loss near 1)."""
+    max_grad_norm: float = 0.5
+    """Gradient norm clipping."""
+    cell_px: int = 8
+    """Side of each view in the memory canvas, pixels (must divide the 64 px image; >= 4)."""
+    channels: int = 32
+    """Feature channels per grid cell in the CNN."""
+    value_hidden: int = 64
+    """Hidden units of the value head's MLP."""
+    eval_freq: int = 50_000
+    """Environment steps between dev evaluations (also evaluated at start and end)."""
+    eval_scenes: str = "dev"
+    """Scenes of the dev bank to evaluate on: 'dev', a range 'a-b' or a list 'a,b,c'."""
+    train_scenes: str = "train"
+    """Scenes of the train bank to train on: 'train', a range 'a-b' or a list 'a,b,c'."""
+    train_bank: Path = Path("data/banks/train.npz")
+    """View bank of the training scenes."""
+    dev_bank: Path = Path("data/banks/dev.npz")
+    """View bank of the evaluation scenes."""
+    output_dir: Path = Path("runs")
+    """Parent folder of the run folder <task>__ppo__<seed>__<unix time>."""
+    torch_threads: int = 1
+    """torch.set_num_threads for training (the small CNN gains little from more)."""
+    progress_bar: bool = True
+    """Show a tqdm progress bar."""
+
+    def check(self) -> None:
+        """Refuse settings that cannot train (before any file is written)."""
+        positive = (
+            "total_timesteps",
+            "n_envs",
+            "n_steps",
+            "batch_size",
+            "n_epochs",
+            "channels",
+            "value_hidden",
+            "eval_freq",
+            "torch_threads",
+        )
+        bad = [
+            f"--{name.replace('_', '-')} {getattr(self, name)}"
+            for name in positive
+            if getattr(self, name) < 1
+        ]
+        if bad:
+            raise ValueError(f"these options must be at least 1: {', '.join(bad)}")
+        if self.learning_rate <= 0 or not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
+            raise ValueError(
+                f"need --learning-rate > 0, 0 < --gamma <= 1 and 0 <= --gae-lambda <= 1, got "
+                f"{self.learning_rate}, {self.gamma} and {self.gae_lambda}"
+            )
+
+
+class TrainResult(NamedTuple):
+    run_dir: Path
+    model_path: Path
+    model: PPO
+    summary: dict[str, Any]
+
+
+class ScaleReward(gym.RewardWrapper):
+    """Multiplies the reward by a constant, for training only.
+
+    Returns of -1 per step reach -50; SB3 clips the joint gradient norm, so an
+    unscaled value loss in the hundreds crowds out the policy gradient. Scaling
+    changes no optimum: the best policy still minimises steps.
+    """
+
+    def __init__(self, env: gym.Env, scale: float) -> None:
+        super().__init__(env)
+        self.scale = scale
+
+    def reward(self, reward: SupportsFloat) -> float:
+        return float(reward) * self.scale
+
+
+class RandomSceneTarget(gym.Wrapper):
+    """Each reset draws a scene from a list and a target colour, from a seeded generator.
+
+    ``ViewBankSearchEnv.reset(seed=s)`` means "scene seed s", but SB3 seeds every
+    vectorised env with ``seed + rank``; this wrapper turns that seed into the seed
+    of its own generator instead, and passes the drawn scene and colour as options.
+    Every bank scene holds all three cubes, so any colour is a valid episode.
+    """
+
+    def __init__(self, env: ViewBankSearchEnv, scene_indices: Sequence[int]) -> None:
+        super().__init__(env)
+        if len(scene_indices) == 0:
+            raise ValueError("RandomSceneTarget needs at least one scene")
+        self.scene_indices = np.asarray(scene_indices, dtype=np.int64)
+        self._rng = np.random.default_rng(0)
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        scene = int(self.scene_indices[self._rng.integers(len(self.scene_indices))])
+        target = int(self._rng.integers(len(COLOURS)))
+        # the seed also seeds the bank env's np_random (unused there once a scene is given)
+        return self.env.reset(
+            seed=seed, options={**(options or {}), "scene_index": scene, "target": target}
+        )
+
+
+def plot_learning_curve(
+    eval_rows: list[dict[str, Any]],
+    train_rows: list[dict[str, Any]],
+    references: dict[str, float],
+    out: Path,
+    title: str,
+) -> Path:
+    """Dev mean steps-to-goal and training episode length against env steps, as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), constrained_layout=True)
+    ax = axes[0]
+    ax.plot(
+        [r["timesteps"] for r in eval_rows],
+        [r["mean_steps"] for r in eval_rows],
+        "o-",
+        label="PPO (deterministic)",
+    )
+    for (name, value), style in zip(references.items(), ("--", ":", "-."), strict=False):
+        ax.axhline(value, color="grey", linestyle=style, label=f"{name} ({value:.2f})")
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("dev mean steps to goal")
+    ax.set_ylim(bottom=0)
+    ax.legend(fontsize=8)
+    ax.set_title("dev scenes (fixed targets)")
+    ax = axes[1]
+    ax.plot([r["timesteps"] for r in train_rows], [r["ep_len_mean"] for r in train_rows])
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("training episode length (last 100)")
+    ax.set_ylim(bottom=0)
+    ax.set_title("train scenes (random targets, sampled actions)")
+    fig.suptitle(title, fontsize=9)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def build_ppo(config: TrainConfig, venv: Any, seed: int, tensorboard_log: str | None = None) -> PPO:
+    """The SB3 PPO model of ``config`` on ``venv`` (shared by training and the benchmark)."""
+    return PPO(
+        GridActorCriticPolicy,
+        venv,
+        learning_rate=config.learning_rate,
+        n_steps=config.n_steps,
+        batch_size=config.batch_size,
+        n_epochs=config.n_epochs,
+        gamma=config.gamma,
+        gae_lambda=config.gae_lambda,
+        clip_range=config.clip_range,
+        ent_coef=config.ent_coef,
+        vf_coef=config.vf_coef,
+        max_grad_norm=config.max_grad_norm,
+        policy_kwargs=policy_kwargs(config),
+        tensorboard_log=tensorboard_log,
+        seed=seed,
+        device="cpu",
+        verbose=0,
+    )
+
+
+def explicit_argv(config: TrainConfig) -> list[str]:
+    """``train`` and every option of ``config`` spelled out (reproduces the run exactly)."""
+    args = ["train"]
+    for field in dataclasses.fields(config):
+        value = getattr(config, field.name)
+        flag = field.name.replace("_", "-")
+        if isinstance(value, bool):
+            args.append(f"--{flag}" if value else f"--no-{flag}")
+        else:
+            args += [f"--{flag}", str(value)]
+    return args
+
+
+class _Scenes(NamedTuple):
+    train_bank: ViewBank
+    dev_bank: ViewBank
+    train_indices: list[int]
+    eval_seeds: list[int]
+
+
+def _load_scenes(config: TrainConfig) -> _Scenes:
+    """The two banks and scene lists of ``config``, refused now if any scene is not allowed."""
+    eval_seeds = parse_seeds(config.eval_scenes)
+    check_eval_seeds(eval_seeds)
+    train_seeds = parse_seeds(config.train_scenes)
+    refuse_split(train_seeds, "validation", "PPO training")
+    overlap = sorted(set(train_seeds) & set(eval_seeds))
+    if overlap:
+        raise ValueError(
+            f"{len(overlap)} scene(s) are both training and evaluation scenes (first: {overlap[:5]})"
+        )
+    train_bank = ViewBank.load(config.train_bank)
+    dev_bank = ViewBank.load(config.dev_bank, expect=train_bank.config)
+    train_indices = [train_bank.index_of(s) for s in train_seeds]
+    for s in eval_seeds:
+        dev_bank.index_of(s)  # fail now, not at the first evaluation
+    return _Scenes(train_bank, dev_bank, train_indices, eval_seeds)
+
+
+def _start_run(
+    config: TrainConfig, search_config: SearchConfig, argv: Sequence[str] | None
+) -> tuple[Path, str]:
+    """Create the run folder with ``config.json`` and ``command.txt``; returns it and the command.
+
+    ``argv`` is what the command line's ``main`` got; a ``train()`` called from Python
+    records the explicit command instead (never the calling process's arguments).
+    """
+    run_dir = new_run_dir(config.output_dir, ENV_ID, "ppo", config.seed)
+    explicit = explicit_argv(config)
+    command = write_run_files(
+        run_dir,
+        dict(train=to_json(config), search_config=search_config.to_dict(), task=ENV_ID),
+        CLI_MODULE,
+        explicit if argv is None else list(argv),
+    )
+    if argv is not None:
+        with open(run_dir / "command.txt", "a") as fh:
+            fh.write("# the same run with every option explicit:\n")
+            fh.write(command_line(CLI_MODULE, explicit) + "\n")
+    return run_dir, command
+
+
+def _training_envs(config: TrainConfig, bank: ViewBank, indices: list[int]) -> DummyVecEnv:
+    def make_env() -> gym.Env:
+        env: gym.Env = RandomSceneTarget(ViewBankSearchEnv(bank), indices)
+        env = SearchMemory(env, config.cell_px)
+        env = Monitor(env)  # inside the scaling: episode returns logged in task units
+        return ScaleReward(env, config.reward_scale)
+
+    return DummyVecEnv([make_env for _ in range(config.n_envs)])
+
+
+class _Learned(NamedTuple):
+    clock: TrainClock
+    dev_eval: DevEvalCallback
+    train_log: TrainLogCallback
+    train_s: float
+    """Wall time of ``learn`` less the dev evaluations in it."""
+    wall_s: float
+    """Wall time of ``learn``."""
+
+
+def _learn(config: TrainConfig, model: PPO, scenes: _Scenes, run_dir: Path) -> _Learned:
+    """``model.learn`` with the clock, dev evaluation and training log; evaluates at the end."""
+    clock = TrainClock()
+    dev_eval = DevEvalCallback(
+        scenes.dev_bank,
+        scenes.eval_seeds,
+        config.cell_px,
+        config.eval_freq,
+        run_dir / "eval.csv",
+        clock,
+    )
+    train_log = TrainLogCallback(run_dir / "train_log.csv", clock)
+    callbacks: list[BaseCallback] = [clock, dev_eval, train_log]
+    if config.progress_bar:
+        callbacks.append(ProgressBar(config.total_timesteps))
+    model.learn(config.total_timesteps, callback=CallbackList(callbacks), tb_log_name="ppo")
+    train_s, wall_s = clock.train_s(), clock.wall_s()
+    if dev_eval.last is None or dev_eval.last_eval_step != model.num_timesteps:
+        dev_eval.evaluate_now()
+    return _Learned(clock, dev_eval, train_log, train_s, wall_s)
+
+
+def _references(scenes: _Scenes) -> dict[str, EvalSummary]:
+    """The hand-written baselines on the same dev scenes, for the summary and the plot."""
+    from baselines.search import ColourHeuristic, GridSearch, RandomSearch
+
+    config = scenes.dev_bank.config
+    return {
+        name: evaluate_on_bank(policy, scenes.dev_bank, scenes.eval_seeds)
+        for name, policy in (
+            ("random", RandomSearch(config)),
+            ("grid", GridSearch(config)),
+            ("heuristic", ColourHeuristic(config)),
+        )
+    }
+
+
+def _summary(
+    config: TrainConfig,
+    model: PPO,
+    scenes: _Scenes,
+    learned: _Learned,
+    final: EvalSummary,
+    references: dict[str, EvalSummary],
+    command: str,
+) -> dict[str, Any]:
+    """What ``model.json`` holds beside the model (``load_ppo`` reads its first keys)."""
+    search_config = scenes.train_bank.config
+    return dict(
+        format=CHECKPOINT_FORMAT,
+        task=ENV_ID,
+        algorithm="ppo (stable-baselines3)",
+        search_config=search_config.to_dict(),
+        fingerprint=search_config.fingerprint(),
+        cell_px=config.cell_px,
+        train_config=to_json(config),
+        command=command,
+        timesteps=int(model.num_timesteps),
+        training_wall_s=round(learned.wall_s, 1),
+        eval_wall_s=round(learned.clock.eval_s, 1),
+        env_steps_per_s=round(model.num_timesteps / learned.train_s, 1),
+        torch_threads=config.torch_threads,
+        train_bank_checksum=scenes.train_bank.checksum(),
+        dev_eval=dict(
+            scenes=scenes.eval_seeds,
+            ppo=final.as_dict(),
+            **{name: ref.as_dict() for name, ref in references.items()},
+        ),
+    )
+
+
+def train(config: TrainConfig, argv: Sequence[str] | None = None) -> TrainResult:
+    """Train PPO per ``config``; write and return the run folder and the model.
+
+    ``argv``: the command line's arguments (``train ...``), recorded in ``command.txt``.
+    """
+    config.check()
+    torch.set_num_threads(config.torch_threads)
+    scenes = _load_scenes(config)
+    run_dir, command = _start_run(config, scenes.train_bank.config, argv)
+    venv = _training_envs(config, scenes.train_bank, scenes.train_indices)
+    model = build_ppo(config, venv, seed=config.seed, tensorboard_log=str(run_dir / "tb"))
+    learned = _learn(config, model, scenes, run_dir)
+    venv.close()
+    final = learned.dev_eval.last
+    assert final is not None
+    references = _references(scenes)
+    summary = _summary(config, model, scenes, learned, final, references, command)
+    model_path = run_dir / "model.zip"
+    model.save(model_path)
+    atomic_write_json(model_path.with_suffix(".json"), summary)
+    plot_learning_curve(
+        learned.dev_eval.history,
+        learned.train_log.rows,
+        {
+            "random": references["random"].mean_steps,
+            "grid": references["grid"].mean_steps,
+            "colour heuristic": references["heuristic"].mean_steps,
+        },
+        run_dir / "learning_curve.png",
+        title=f"PPO on {ENV_ID}, seed {config.seed}: dev mean steps "
+        f"{final.mean_steps:.2f} (random {references['random'].mean_steps:.2f})",
+    )
+    return TrainResult(run_dir, model_path, model, summary)
