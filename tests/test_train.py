@@ -18,9 +18,10 @@ import numpy as np
 import pytest
 import torch
 
+import aif.train as train_module
 from aif.checkpoint import CheckpointError, load_model
 from aif.model import ModelConfig
-from aif.train import main, normalised_model_config, start_state, train
+from aif.train import main, normalised_model_config, start_state, train, train_step
 from aif.train_config import TrainConfig, config_from_json, config_to_json
 from aif.train_state import CHECKPOINT_NAME, TrainingState, read_checkpoint
 from envs.runs import run_cli
@@ -84,11 +85,19 @@ def _interrupted(cfg: TrainConfig, tmp_path: Path) -> Path:
     return run_dir
 
 
-def test_training_resumes_to_the_same_state(straight, tmp_path) -> None:
+def test_training_resumes_to_the_same_state(straight, tmp_path, monkeypatch) -> None:
     cfg, straight_dir, metrics = straight
     assert metrics["final_lagrange"] != cfg.lagrange_init  # GECO did run (no warm-up)
     run_dir = _interrupted(cfg, tmp_path)
+    steps: list[int] = []
+
+    def counted(cfg, state, *args):  # type: ignore[no-untyped-def]
+        steps.append(state.iteration)
+        return train_step(cfg, state, *args)
+
+    monkeypatch.setattr(train_module, "train_step", counted)
     resumed = _run(cfg, run_dir)
+    assert steps == [5, 6, 7, 8, 9]  # went on from the checkpoint, not from the start
     assert _same_weights(straight_dir, run_dir)
     assert resumed["final_lagrange"] == metrics["final_lagrange"]
     with open(run_dir / "train_log.csv") as fh:
