@@ -29,7 +29,6 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-import tyro
 from tqdm import tqdm
 
 from analysis.agents import AGENTS, build_policy, check_agent_names
@@ -37,7 +36,7 @@ from analysis.stats import markdown_table, paired_against, summarise
 from envs.config import SearchConfig
 from envs.io import atomic_write, atomic_write_text, sha256_bytes
 from envs.policy import episode_seed, run_episode
-from envs.runs import command_line, exclusive_folder, file_sha256, run_cli
+from envs.runs import command_line, exclusive_folder, file_sha256, parse_args, run_cli
 from envs.splits import TRAINING_SPLITS, parse_seeds, refuse_split, target_for, unique_in_order
 
 EPISODE_COLUMNS = [
@@ -125,7 +124,9 @@ POLICY_SOURCES: tuple[str, ...] = (
     "aif/efe.py",
     "aif/model.py",
     "baselines/search.py",
-    "baselines/ppo.py",
+    "baselines/ppo/memory.py",
+    "baselines/ppo/network.py",
+    "baselines/ppo/policy.py",
 )
 """Source files that decide an episode's poses (task, agent registry, agents, models);
 not training code."""
@@ -325,7 +326,7 @@ def _compare(
 
 
 def main(argv: list[str] | None = None) -> None:
-    args = tyro.cli(CompareArgs, args=argv)
+    args = parse_args(CompareArgs, argv, "analysis.compare")
     t0 = time.perf_counter()
     _, table = compare(args, argv)
     print(table)

@@ -1,6 +1,7 @@
 """The shared active-search task: live ManiSkill task, scene splits and view banks.
 
-Importing this package registers ``PandaActiveSearch-v1`` with ManiSkill and gymnasium.
+Importing this package registers ``PandaActiveSearch-v1`` with ManiSkill and gymnasium,
+and ``PandaActiveSearchBank-v1`` (the same task replayed from a view bank) with gymnasium.
 ``gymnasium.make("PandaActiveSearch-v1")`` gives one environment in NumPy form with
 ``Discrete`` actions; ``gymnasium.make("PandaActiveSearch-v1", batched=True)`` gives
 ManiSkill's raw batched torch form, made through ManiSkill's own registration (its
@@ -50,7 +51,17 @@ gym.register(
     order_enforce=False,
 )
 
+BANK_ENV_ID = "PandaActiveSearchBank-v1"
+"""The task replayed from a view bank: ``gym.make(BANK_ENV_ID, bank="data/banks/train.npz")``."""
+gym.register(
+    BANK_ENV_ID,
+    entry_point="envs.view_bank:make_bank_env",
+    max_episode_steps=None,
+    order_enforce=False,
+)
+
 __all__ = [
+    "BANK_ENV_ID",
     "COLOURS",
     "ENV_ID",
     "SPLITS",

@@ -11,10 +11,13 @@ traceback behind ``--debug``).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import fcntl
+import io
 import json
 import os
+import re
 import shlex
 import sys
 import time
@@ -151,6 +154,44 @@ def exclusive_folder(folder: str | Path, what: str = "output folder") -> Iterato
         yield folder
     finally:
         os.close(fd)
+
+
+_BOX = re.compile(r"[\u2500-\u257f]+")  # the box-drawing characters of tyro's error panel
+
+
+def _one_line(panel: str) -> str:
+    """The message of tyro's error panel, on one line (the help text under it left out)."""
+    words: list[str] = []
+    for line in panel.splitlines():
+        if line.lstrip().startswith("\u256d"):  # the panel's top edge, with its title
+            continue
+        if "\u2500\u2500\u2500" in line and words:  # the rule between message and help text
+            break
+        text = _BOX.sub(" ", line).strip()
+        if text:
+            words.append(text)
+    return " ".join(" ".join(words).split()) or "could not parse the command line"
+
+
+def parse_args(spec: Any, argv: Sequence[str] | None, module: str) -> Any:
+    """``tyro.cli(spec)`` on ``argv``, with a bad option raised as a one-line ``ValueError``.
+
+    tyro reports parse errors (and a config's own ``ValueError``) as a multi-line panel
+    and exits 2; ``run_cli`` turns the ``ValueError`` into the suite's one-line error.
+    ``--help`` still prints tyro's help and exits 0.
+    """
+    import tyro
+
+    panel = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(panel):
+            return tyro.cli(
+                spec, args=None if argv is None else list(argv), prog=f"python -m {module}"
+            )
+    except SystemExit as exc:
+        if exc.code in (0, None):
+            raise
+        raise ValueError(_one_line(panel.getvalue())) from None
 
 
 def run_cli(main: Callable[[list[str]], Any], argv: Sequence[str] | None = None) -> None:

@@ -24,13 +24,12 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-import tyro
 from tqdm import tqdm
 
 from envs.active_search import observation_space
 from envs.config import COLOURS, TASK_VERSION, SearchConfig, colour_index
 from envs.io import atomic_write, sha256_bytes
-from envs.runs import exclusive_folder, run_cli
+from envs.runs import exclusive_folder, parse_args, run_cli
 from envs.scene import camera_poses, validate_action
 from envs.splits import parse_seeds, target_for
 
@@ -333,6 +332,15 @@ class ViewBankSearchEnv(gym.Env):
         )
 
 
+def make_bank_env(bank: str | Path = "data/banks/train.npz") -> ViewBankSearchEnv:
+    """``gymnasium.make("PandaActiveSearchBank-v1", bank=PATH)``: the task replayed from a bank.
+
+    The entry point of the bank env's gymnasium id, so SB3 scripts and rl-zoo
+    (``--env-kwargs bank:"'data/banks/train.npz'"``) train on it at memory speed.
+    """
+    return ViewBankSearchEnv(ViewBank.load(bank))
+
+
 @dataclass
 class RenderBankArgs:
     """Render every grid view of a list of scenes into one compressed view bank."""
@@ -348,7 +356,7 @@ class RenderBankArgs:
 
 
 def main(argv: list[str] | None = None) -> None:
-    args = tyro.cli(RenderBankArgs, args=argv)
+    args = parse_args(RenderBankArgs, argv, "envs.view_bank")
     seeds = parse_seeds(args.split)
     bank = render_bank(seeds, args.config, args.out, chunk_size=args.chunk_size)
     print(

@@ -153,11 +153,22 @@ def test_command_line_errors_are_one_line(command: tuple[str, ...], message: str
     assert "Traceback" not in result.stderr
 
 
-def test_bad_flag_values_name_the_field_without_a_traceback() -> None:
-    # tyro parses the flags and reports its own errors (a short box naming the problem)
-    result = _run("envs.view_bank", "--split", "dev", "--out", "x.npz", "--config.spacing-m", "0")
-    assert result.returncode == 2 and "spacing_m" in result.stderr
-    assert "Traceback" not in result.stderr
+@pytest.mark.parametrize(
+    ("command", "message"),
+    [
+        (
+            ("envs.view_bank", "--split", "dev", "--out", "x.npz", "--config.spacing-m", "0"),
+            "spacing_m",
+        ),
+        (("analysis.compare", "--policy-seed", "abc"), "policy-seed"),
+        (("analysis.compare", "--no-such-flag"), "no-such-flag"),
+    ],
+)
+def test_bad_flags_are_one_line_errors(command: tuple[str, ...], message: str) -> None:
+    result = _run(*command)
+    assert result.returncode == 2, result.stderr
+    lines = [line for line in result.stderr.strip().splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], lines
 
 
 def test_debug_flag_shows_the_traceback() -> None:

@@ -98,10 +98,12 @@ def test_bank_env_passes_gymnasium_and_sb3_checkers_on_its_own(bank_env) -> None
 
 def test_sb3_dqn_with_seed_zero_trains_on_the_bank_env(small_bank) -> None:
     from stable_baselines3 import DQN
+    from stable_baselines3.common.env_util import make_vec_env
 
+    venv = make_vec_env(envs.BANK_ENV_ID, n_envs=1, seed=0, env_kwargs=dict(bank=small_bank[1]))
     model = DQN(
         "MultiInputPolicy",
-        ViewBankSearchEnv(small_bank[0]),
+        venv,
         seed=0,
         buffer_size=200,
         learning_starts=50,

@@ -7,9 +7,6 @@ exits with status 2; ``--debug`` shows the traceback instead (``envs.runs.run_cl
 
 from __future__ import annotations
 
-import contextlib
-import io
-import re
 import sys
 from collections.abc import Sequence
 from typing import Annotated
@@ -19,41 +16,18 @@ import tyro
 
 from baselines.ppo.evaluation import EvalConfig, evaluate_checkpoint
 from baselines.ppo.train import CLI_MODULE, TrainConfig, TrainResult, train
+from envs.runs import parse_args
 
 __all__ = ["main", "parse_command"]
-
-_BOX = re.compile(r"[\u2500-\u257f]+")  # the box-drawing characters of tyro's error panel
-
-
-def _one_line(panel: str) -> str:
-    """The message of tyro's error panel, on one line (the help text under it left out)."""
-    words: list[str] = []
-    for line in panel.splitlines():
-        if line.lstrip().startswith("\u256d"):  # the panel's top edge, with its title
-            continue
-        if "\u2500\u2500\u2500" in line and words:  # the rule between message and help text
-            break
-        text = _BOX.sub(" ", line).strip()
-        if text:
-            words.append(text)
-    return " ".join(" ".join(words).split()) or "could not parse the command line"
 
 
 def parse_command(args: Sequence[str]) -> TrainConfig | EvalConfig:
     """The ``train`` or ``eval`` configuration of a command line; ``ValueError`` if it is bad."""
-    panel = io.StringIO()
-    try:
-        with contextlib.redirect_stderr(panel):
-            return tyro.cli(
-                Annotated[TrainConfig, tyro.conf.subcommand("train")]  # type: ignore[arg-type]
-                | Annotated[EvalConfig, tyro.conf.subcommand("eval")],
-                args=list(args),
-                prog=f"python -m {CLI_MODULE}",
-            )
-    except SystemExit as exc:
-        if exc.code in (0, None):  # --help, printed on stdout
-            raise
-        raise ValueError(_one_line(panel.getvalue())) from None
+    spec = (
+        Annotated[TrainConfig, tyro.conf.subcommand("train")]  # type: ignore[arg-type]
+        | Annotated[EvalConfig, tyro.conf.subcommand("eval")]
+    )
+    return parse_args(spec, args, CLI_MODULE)
 
 
 def _print_training(result: TrainResult) -> None:
