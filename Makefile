@@ -66,5 +66,5 @@ train-ppo:
 	$(SETUP) && $(PY) -m baselines.ppo train
 
 figures:
-	$(SETUP) && $(PY) -m aif.figures --agent aif-explore --out results/fig3
-	$(PY) -m aif.figures --agent aif --out results/fig4
+	$(SETUP) && $(PY) -m analysis.figures --agent aif-explore --out results/fig3
+	$(PY) -m analysis.figures --agent aif --out results/fig4

@@ -15,14 +15,12 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, Literal, NamedTuple
 
 import numpy as np
 import torch
 
 from aif.belief import Belief, fuse, prior, sample
-from aif.checkpoint import DEFAULT_MODEL, GQN_MODEL
 from aif.efe import (
     centre_window,
     epistemic_value,
@@ -61,29 +59,6 @@ class AgentConfig:
     """torch CPU threads."""
 
 
-NAMED_AGENTS: dict[str, AgentConfig] = {
-    # default: centred likelihood, and a visited pose predicts the view recorded there;
-    # the paper's clamp 0.25 (dev, GQN model: 4.88 steps; 0.05: 5.08; 0.01: 4.93)
-    "aif": AgentConfig(mode="centre", remember_views=True),
-    "aif-gqn": AgentConfig(mode="centre", remember_views=True),  # aif with the paper's model
-    "aif-no-memory": AgentConfig(mode="centre", remember_views=False),
-    "aif-paper": AgentConfig(mode="paper", remember_views=False),  # Eq. 2, Appendix A
-    "aif-explore": AgentConfig(mode="explore", remember_views=False),  # Section 4.1
-}
-"""The active-inference agents of the comparison, by name."""
-
-NAMED_AGENT_MODELS: dict[str, Path] = {
-    "aif": DEFAULT_MODEL,
-    "aif-gqn": GQN_MODEL,
-    "aif-no-memory": DEFAULT_MODEL,
-    "aif-paper": GQN_MODEL,
-    "aif-explore": GQN_MODEL,
-}
-"""The generative model each named agent uses: the paper's agents the paper's GQN-like
-model, the suite's default ``aif`` (and its memory ablation) the spatial-map model,
-and ``aif-gqn`` the default's scoring with the GQN-like model, to separate the two."""
-
-
 class DecisionTerms(NamedTuple):
     """What one decision computed, per candidate pose (for figures and tests)."""
 
@@ -117,7 +92,7 @@ class ActiveInferenceAgent:
             )
         check_map_fits_task(model.config, search_config)
         self.name = name
-        """Given by whoever builds the agent (e.g. a name of ``NAMED_AGENTS``)."""
+        """Given by whoever builds the agent (e.g. a name of ``analysis.agents.AGENTS``)."""
         self.viewpoints = torch.from_numpy(camera_poses(search_config))
         self.num_poses = search_config.num_poses
         scale = search_config.image_size / 64

@@ -22,7 +22,6 @@ import tyro  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
 
 from aif.checkpoint import GQN_MODEL, load_model  # noqa: E402
-from aif.figures import mosaic  # noqa: E402
 from aif.model import encode_context  # noqa: E402
 from envs.io import atomic_write  # noqa: E402
 from envs.view_bank import ViewBank  # noqa: E402
@@ -42,6 +41,19 @@ class ModelFigureArgs:
     """Number of dev scenes shown."""
     seed: int = 0
     """Seed of the context draw."""
+
+
+def mosaic(images: np.ndarray, rows: int, cols: int, pad: int = 2) -> np.ndarray:
+    """(N, H, W, 3) -> one image with the views laid out as the grid."""
+    h, w = images.shape[1:3]
+    out = np.full((rows * (h + pad) + pad, cols * (w + pad) + pad, 3), 255, np.uint8)
+    for i, img in enumerate(images):
+        r, c = divmod(i, cols)
+        out[
+            pad + r * (h + pad) : pad + r * (h + pad) + h,
+            pad + c * (w + pad) : pad + c * (w + pad) + w,
+        ] = img
+    return out
 
 
 def main(argv: list[str] | None = None) -> None:

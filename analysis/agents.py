@@ -1,30 +1,188 @@
-"""Build any agent of the comparison by name, through the shared ``Policy`` interface."""
+"""The one agent registry: every agent of the comparison, how to build it, what it is told.
+
+Adding an agent is one ``AgentSpec`` entry in ``AGENTS``; the command-line choices,
+the table's order and paper column, the golden set, the figures and the provenance
+of a comparison all derive from it.
+"""
 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from aif.agent import AgentConfig
+from aif.checkpoint import DEFAULT_MODEL, GQN_MODEL
+from baselines.ppo.policy import DEFAULT_CHECKPOINT as PPO_CHECKPOINT
 from envs.config import SearchConfig
 from envs.policy import Policy
 
-AGENTS: tuple[str, ...] = (
-    "aif",
-    "aif-gqn",
-    "aif-no-memory",
-    "aif-paper",
-    "aif-explore",
-    "ppo",
-    "random",
-    "grid",
-    "heuristic",
-    "oracle",
-)
-"""Every agent name ``python -m analysis.compare --agents`` accepts."""
 
-PAPER_STEPS: dict[str, float] = {"aif-paper": 3.7, "aif": 3.7, "aif-gqn": 3.7, "grid": 12.5}
-"""Steps-to-goal the paper reports (Section 4.2): active inference 3.7, grid search 12.5."""
+@dataclass(frozen=True)
+class BuildOptions:
+    """What a caller may override when building an agent (None: the agent's own)."""
+
+    model: Path | None = None
+    """Generative model checkpoint stem for every active-inference agent."""
+    ppo: Path | None = None
+    """PPO checkpoint zip."""
+    num_samples: int | None = None
+    """Belief samples per candidate pose of the active-inference agents."""
+
+
+@dataclass(frozen=True)
+class AgentSpec:
+    """One agent of the comparison."""
+
+    name: str
+    """The name ``--agents`` takes and the tables show."""
+    summary: str
+    """What it is, in a line."""
+    told: str
+    """What it is told besides the observations (kept equal across comparable agents)."""
+    build: Callable[[AgentSpec, Any, SearchConfig, BuildOptions], Policy]
+    """Builds the policy from (spec, env, task configuration, overrides)."""
+    checkpoint: Path | None = None
+    """The shipped checkpoint it uses (stem for models, zip for PPO), if any."""
+    aif: AgentConfig | None = None
+    """Scoring of an active-inference agent (None for the others)."""
+    paper_steps: float | None = None
+    """Steps-to-goal the paper reports for it (Section 4.2), if any."""
+    golden: bool = False
+    """Whether its validation step counts are pinned in tests/golden (deterministic given
+    its seed, and cheap enough to rerun in every CI)."""
+
+
+def _grid(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOptions) -> Policy:
+    from baselines.search import GridSearch
+
+    return GridSearch(config)
+
+
+def _random(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOptions) -> Policy:
+    from baselines.search import RandomSearch
+
+    return RandomSearch(config)
+
+
+def _oracle(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOptions) -> Policy:
+    from baselines.search import Oracle, privileged_goal
+
+    return Oracle(privileged_goal(env))
+
+
+def _heuristic(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOptions) -> Policy:
+    from baselines.search import ColourHeuristic
+
+    return ColourHeuristic(config)
+
+
+def _ppo(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOptions) -> Policy:
+    from baselines.ppo.policy import load_ppo
+
+    assert spec.checkpoint is not None
+    return load_ppo(opts.ppo or spec.checkpoint, expect=config)
+
+
+def _aif(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOptions) -> Policy:
+    from aif.agent import ActiveInferenceAgent
+    from aif.checkpoint import load_model
+
+    assert spec.checkpoint is not None and spec.aif is not None
+    model, _ = load_model(opts.model or spec.checkpoint, expect=config)
+    scoring = spec.aif
+    if opts.num_samples is not None:
+        scoring = dataclasses.replace(scoring, num_samples=opts.num_samples)
+    return ActiveInferenceAgent(model, config, scoring, spec.name)
+
+
+_SPECS = (
+    AgentSpec(
+        "aif",
+        "active inference, Eq. 2 with a centre-weighted pixel likelihood and view memory",
+        "target colour, preferred image",
+        _aif,
+        DEFAULT_MODEL,
+        # the paper's clamp 0.25 (dev, GQN model: 4.88 steps; 0.05: 5.08; 0.01: 4.93)
+        AgentConfig(mode="centre", remember_views=True),
+        paper_steps=3.7,
+        golden=True,
+    ),
+    AgentSpec(
+        "aif-gqn",
+        "aif's scoring on the paper's GQN-like model (separates model from scoring)",
+        "target colour, preferred image",
+        _aif,
+        GQN_MODEL,
+        AgentConfig(mode="centre", remember_views=True),
+        paper_steps=3.7,
+    ),
+    AgentSpec(
+        "aif-no-memory",
+        "aif without view memory: every pose predicted from the belief alone, as the paper",
+        "target colour, preferred image",
+        _aif,
+        DEFAULT_MODEL,
+        AgentConfig(mode="centre", remember_views=False),
+    ),
+    AgentSpec(
+        "aif-paper",
+        "faithful to the paper: Eq. 2 with its uniform pixel likelihood (Appendix A)",
+        "target colour, preferred image",
+        _aif,
+        GQN_MODEL,
+        AgentConfig(mode="paper", remember_views=False),
+        paper_steps=3.7,
+    ),
+    AgentSpec(
+        "aif-explore",
+        "epistemic term only (the paper's Section 4.1)",
+        "nothing",
+        _aif,
+        GQN_MODEL,
+        AgentConfig(mode="explore", remember_views=False),
+    ),
+    AgentSpec(
+        "ppo",
+        "Stable-Baselines3 PPO on a memory canvas of everything seen",
+        "target colour",
+        _ppo,
+        PPO_CHECKPOINT,
+        golden=True,
+    ),
+    AgentSpec("random", "uniform over unvisited poses, seeded", "nothing", _random, golden=True),
+    AgentSpec(
+        "grid",
+        "the paper's systematic grid search, serpentine order",
+        "nothing",
+        _grid,
+        paper_steps=12.5,
+        golden=True,
+    ),
+    AgentSpec(
+        "heuristic",
+        "sweeps the poses that reveal most unseen cells; goes to the target once its colour shows",
+        "target colour",
+        _heuristic,
+        golden=True,
+    ),
+    AgentSpec(
+        "oracle", "knows the goal pose: 1 step", "the goal pose (privileged)", _oracle, golden=True
+    ),
+)
+
+AGENTS: dict[str, AgentSpec] = {spec.name: spec for spec in _SPECS}
+"""Every agent ``python -m analysis.compare --agents`` accepts, in the tables' order."""
+
+AGENT_NAMES: tuple[str, ...] = tuple(AGENTS)
+GOLDEN_AGENTS: tuple[str, ...] = tuple(name for name, spec in AGENTS.items() if spec.golden)
+PAPER_STEPS: dict[str, float] = {
+    name: spec.paper_steps for name, spec in AGENTS.items() if spec.paper_steps is not None
+}
+"""Steps-to-goal the paper reports (Section 4.2): active inference 3.7, grid search 12.5.
+The paper's agent is our ``aif-paper``; ``aif`` and ``aif-gqn`` show it for comparison."""
 
 
 def check_agent_names(names: list[str]) -> list[str]:
@@ -35,38 +193,22 @@ def check_agent_names(names: list[str]) -> list[str]:
 
 
 def build_policy(
-    name: str,
-    env: Any,
-    config: SearchConfig,
-    model_path: Path | None = None,
-    ppo_path: Path | None = None,
-    num_samples: int | None = None,
+    name: str, env: Any, config: SearchConfig, options: BuildOptions | None = None
 ) -> Policy:
-    """The named agent, using the shipped checkpoints unless paths are given.
-
-    ``model_path`` replaces the generative model of every active-inference agent
-    (by default each uses its own, ``aif.agent.NAMED_AGENT_MODELS``).
-    """
+    """The named agent, using its shipped checkpoint unless ``options`` names another."""
     check_agent_names([name])
-    from baselines.search import ColourHeuristic, GridSearch, Oracle, RandomSearch, privileged_goal
+    spec = AGENTS[name]
+    return spec.build(spec, env, config, options or BuildOptions())
 
-    if name == "grid":
-        return GridSearch(config)
-    if name == "random":
-        return RandomSearch(config)
-    if name == "oracle":
-        return Oracle(privileged_goal(env))
-    if name == "heuristic":
-        return ColourHeuristic(config)
-    if name == "ppo":
-        from baselines.ppo import DEFAULT_CHECKPOINT, load_ppo
 
-        return load_ppo(ppo_path or DEFAULT_CHECKPOINT, expect=config)
-    from aif.agent import NAMED_AGENT_MODELS, NAMED_AGENTS, ActiveInferenceAgent
-    from aif.checkpoint import load_model
-
-    model, _ = load_model(model_path or NAMED_AGENT_MODELS[name], expect=config)
-    agent_config = NAMED_AGENTS[name]
-    if num_samples is not None:
-        agent_config = dataclasses.replace(agent_config, num_samples=num_samples)
-    return ActiveInferenceAgent(model, config, agent_config, name)
+def checkpoint_files(spec: AgentSpec, options: BuildOptions | None = None) -> list[Path]:
+    """The files of the checkpoint an agent would load (what decides its episodes)."""
+    options = options or BuildOptions()
+    if spec.aif is not None:
+        stem = Path(options.model or spec.checkpoint or "")
+        stem = stem.with_suffix("") if stem.suffix in (".json", ".safetensors") else stem
+        return [stem.with_suffix(".safetensors"), stem.with_suffix(".json")]
+    if spec.checkpoint is not None:
+        zip_path = Path(options.ppo or spec.checkpoint)
+        return [zip_path, zip_path.with_suffix(".json")]
+    return []

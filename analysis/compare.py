@@ -31,7 +31,13 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from analysis.agents import AGENTS, build_policy, check_agent_names
+from analysis.agents import (
+    AGENTS,
+    BuildOptions,
+    build_policy,
+    check_agent_names,
+    checkpoint_files,
+)
 from analysis.stats import markdown_table, paired_against, summarise
 from envs.config import SearchConfig
 from envs.io import atomic_write, atomic_write_text, sha256_bytes
@@ -71,7 +77,7 @@ class CompareArgs:
     ``envs.policy.episode_seed(scene_seed, policy_seed)``, whatever the scene list."""
     model: Path | None = None
     """Generative model checkpoint stem for every aif agent (default: each agent's shipped
-    model, ``aif.agent.NAMED_AGENT_MODELS``)."""
+    model, ``analysis.agents.AGENTS``)."""
     ppo: Path | None = None
     """PPO checkpoint zip (default: the shipped baselines/checkpoints/ppo_default.zip)."""
     num_samples: int | None = None
@@ -89,30 +95,26 @@ def provenance(args: CompareArgs) -> dict[str, Any]:
     settings or task configuration, so this is stored beside ``episodes.csv`` and
     checked on every resume.
     """
-    from aif.agent import NAMED_AGENT_MODELS, NAMED_AGENTS
-    from baselines.ppo import DEFAULT_CHECKPOINT
-
-    def checkpoint_sha(stem: Path) -> dict[str, str]:
-        stem = stem.with_suffix("") if stem.suffix in (".json", ".safetensors") else stem
-        return {
-            "weights": file_sha256(stem.with_suffix(".safetensors")),
-            "config": file_sha256(stem.with_suffix(".json")),
-        }
-
-    ppo = Path(args.ppo or DEFAULT_CHECKPOINT)
+    options = build_options(args)
     return dict(
         search_fingerprint=args.search.fingerprint(),
         backend=args.backend,
         policy_seed=args.policy_seed,
         num_samples=args.num_samples,
-        model_sha256={
-            name: checkpoint_sha(Path(args.model or stem))
-            for name, stem in NAMED_AGENT_MODELS.items()
+        checkpoint_sha256={
+            name: {path.suffix.lstrip("."): file_sha256(path) for path in files}
+            for name, spec in AGENTS.items()
+            if (files := checkpoint_files(spec, options))
         },
-        ppo_sha256={"weights": file_sha256(ppo), "config": file_sha256(ppo.with_suffix(".json"))},
-        aif_agents={name: dataclasses.asdict(c) for name, c in NAMED_AGENTS.items()},
+        aif_agents={
+            name: dataclasses.asdict(spec.aif) for name, spec in AGENTS.items() if spec.aif
+        },
         policy_code_sha256=policy_code_sha256(),
     )
+
+
+def build_options(args: CompareArgs) -> BuildOptions:
+    return BuildOptions(model=args.model, ppo=args.ppo, num_samples=args.num_samples)
 
 
 POLICY_SOURCES: tuple[str, ...] = (
@@ -264,9 +266,7 @@ def _compare(
             if (agent, seed) in done:
                 continue
             if agent not in policies:
-                policies[agent] = build_policy(
-                    agent, env, args.search, args.model, args.ppo, args.num_samples
-                )
+                policies[agent] = build_policy(agent, env, args.search, build_options(args))
             t0 = time.perf_counter()
             result = run_episode(
                 env,

@@ -18,33 +18,29 @@ import gymnasium as gym
 import numpy as np
 
 import envs  # noqa: F401
-from analysis.agents import build_policy
+from analysis.agents import AGENTS, GOLDEN_AGENTS, build_policy, checkpoint_files
 from envs.config import SearchConfig
-from envs.io import atomic_write_json, sha256_bytes
-from envs.policy import run_episode
+from envs.io import atomic_write_json
+from envs.policy import episode_seed, run_episode
+from envs.runs import file_sha256
 from envs.splits import SPLITS, target_for
 
 GOLDEN = Path(__file__).resolve().parents[1] / "tests" / "golden" / "validation_steps.json"
-GOLDEN_AGENTS = ("aif", "ppo", "random")
 
 
 def checkpoint_fingerprints() -> dict[str, str]:
-    from aif.checkpoint import DEFAULT_MODEL, SPATIAL_MODEL
-    from baselines.ppo import DEFAULT_CHECKPOINT
-
-    return {
-        **{
-            stem.name + ".safetensors": sha256_bytes(stem.with_suffix(".safetensors").read_bytes())[
-                :16
-            ]
-            for stem in (DEFAULT_MODEL, SPATIAL_MODEL)
-        },
-        "ppo_default.zip": sha256_bytes(DEFAULT_CHECKPOINT.read_bytes())[:16],
+    """SHA-256 (16 hex) of the weights of every shipped checkpoint the agents use."""
+    weights = {
+        path
+        for spec in AGENTS.values()
+        for path in checkpoint_files(spec)
+        if path.suffix in (".safetensors", ".zip")
     }
+    return {path.name: file_sha256(path) for path in sorted(weights)}
 
 
 def measure(agents: tuple[str, ...] = GOLDEN_AGENTS, env: gym.Env | None = None) -> dict[str, Any]:
-    """Steps per validation scene for each agent (policy seed = scene index, as in compare)."""
+    """Steps per validation scene for each agent (episode seeds as in compare)."""
     config = SearchConfig()
     own = env is None
     env = env or gym.make("PandaActiveSearch-v1")
@@ -52,8 +48,10 @@ def measure(agents: tuple[str, ...] = GOLDEN_AGENTS, env: gym.Env | None = None)
     for name in agents:
         policy = build_policy(name, env, config)
         steps = {
-            str(seed): run_episode(env, policy, seed, target=target_for(seed), policy_seed=i).steps
-            for i, seed in enumerate(SPLITS["validation"])
+            str(seed): run_episode(
+                env, policy, seed, target=target_for(seed), policy_seed=episode_seed(seed)
+            ).steps
+            for seed in SPLITS["validation"]
         }
         out[name] = dict(steps=steps, mean=float(np.mean(list(steps.values()))))
     if own:

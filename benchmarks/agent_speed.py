@@ -19,10 +19,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from aif.agent import NAMED_AGENT_MODELS, NAMED_AGENTS, ActiveInferenceAgent
+from aif.agent import ActiveInferenceAgent
 from aif.checkpoint import load_model
+from analysis.agents import AGENTS
 from envs.config import SearchConfig
-from envs.policy import run_episode
+from envs.policy import episode_seed, run_episode
 from envs.splits import parse_seeds, refuse_split
 from envs.view_bank import ViewBank, ViewBankSearchEnv
 
@@ -37,7 +38,10 @@ def main() -> None:
     )
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument(
-        "--agents", nargs="+", default=["aif", "aif-paper"], choices=list(NAMED_AGENTS)
+        "--agents",
+        nargs="+",
+        default=["aif", "aif-paper"],
+        choices=[n for n, spec in AGENTS.items() if spec.aif],
     )
     parser.add_argument("--max-scenes", type=int, default=20, help="first N scenes of --scenes")
     args = parser.parse_args()
@@ -52,13 +56,13 @@ def main() -> None:
         f"{'agent':>13} {'samples':>7} {'decision_s':>10} {'mean_steps':>10} {'success':>7} {'revisits/ep':>11}"
     )
     for name in args.agents:
-        stem = args.model or NAMED_AGENT_MODELS[name]
+        spec = AGENTS[name]
+        assert spec.aif is not None and spec.checkpoint is not None
+        stem = args.model or spec.checkpoint
         model, _ = load_model(stem, expect=config)
         print(f"{name}: model {stem}")
         for k in args.samples:
-            agent_config = dataclasses.replace(
-                NAMED_AGENTS[name], num_samples=k, threads=args.threads
-            )
+            agent_config = dataclasses.replace(spec.aif, num_samples=k, threads=args.threads)
             agent = ActiveInferenceAgent(model, config, agent_config, name)
             agent.reset(0, bank.preferred[0], seed=0)
             agent.evaluate()  # warm up
@@ -67,7 +71,7 @@ def main() -> None:
             for _ in range(reps):
                 agent.evaluate()
             latency = (time.perf_counter() - t0) / reps
-            results = [run_episode(env, agent, s, policy_seed=i) for i, s in enumerate(seeds)]
+            results = [run_episode(env, agent, s, policy_seed=episode_seed(s)) for s in seeds]
             steps = np.array([r.steps for r in results])
             revisits = np.mean([len(r.poses) - len(set(r.poses)) for r in results])
             success = np.mean([r.success for r in results])

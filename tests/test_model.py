@@ -224,9 +224,9 @@ def test_shipped_checkpoints_are_sealed(stem: Path) -> None:
 
 
 def test_default_model_is_the_default_agents() -> None:
-    from aif.agent import NAMED_AGENT_MODELS
+    from analysis.agents import AGENTS
 
-    assert NAMED_AGENT_MODELS["aif"] == DEFAULT_MODEL
+    assert AGENTS["aif"].checkpoint == DEFAULT_MODEL
     assert DEFAULT_MODEL.name == "spatial_default" and GQN_MODEL.name == "gqn_default"
 
 

@@ -8,6 +8,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
+from analysis.agents import GOLDEN_AGENTS
 from analysis.golden import GOLDEN, checkpoint_fingerprints, measure
 from baselines.search import GridSearch, Oracle, privileged_goal
 from envs.config import SearchConfig
@@ -38,7 +39,7 @@ def test_golden_file_matches_shipped_checkpoints(golden: dict) -> None:
     )
 
 
-@pytest.mark.parametrize("agent", ["random", "aif", "ppo"])
+@pytest.mark.parametrize("agent", GOLDEN_AGENTS)
 def test_steps_equal_golden(agent: str, golden: dict, live_env: gym.Env) -> None:
     now = measure((agent,), env=live_env)[agent]
     assert now["steps"] == golden["agents"][agent]["steps"]

@@ -34,7 +34,6 @@ from baselines.ppo.evaluation import (
     check_eval_seeds,
     evaluate_checkpoint,
     evaluate_on_bank,
-    policy_seed_for,
 )
 from baselines.ppo.memory import MemoryCanvas, SearchMemory, downsample
 from baselines.ppo.network import (
@@ -85,6 +84,5 @@ __all__ = [
     "main",
     "plot_learning_curve",
     "policy_kwargs",
-    "policy_seed_for",
     "train",
 ]

@@ -17,7 +17,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from baselines.ppo.policy import DEFAULT_CHECKPOINT, load_ppo
-from envs.policy import EpisodeResult, Policy, run_episode
+from envs.policy import EpisodeResult, Policy, episode_seed, run_episode
 from envs.splits import TRAINING_SPLITS, parse_seeds, refuse_split
 from envs.view_bank import ViewBank, ViewBankSearchEnv
 
@@ -27,7 +27,6 @@ __all__ = [
     "check_eval_seeds",
     "evaluate_checkpoint",
     "evaluate_on_bank",
-    "policy_seed_for",
 ]
 
 
@@ -44,18 +43,6 @@ class EvalSummary(NamedTuple):
         return self._asdict()
 
 
-def policy_seed_for(scene_seed: int) -> int:
-    """A policy RNG seed for a scene, independent of the scene's own RNG stream.
-
-    ``envs.scene.sample_scene`` draws the cube cells from ``default_rng(scene_seed)``;
-    a random searcher seeded with the scene seed itself would replay that stream
-    and find the cubes far too soon (7.2 instead of ~12 mean steps on dev).
-
-    To be replaced by the suite-wide rule ``envs.policy.episode_seed``.
-    """
-    return int(np.random.SeedSequence([int(scene_seed), 0x5EED]).generate_state(1)[0])
-
-
 def evaluate_on_bank(policy: Policy, bank: ViewBank, seeds: Sequence[int]) -> EvalSummary:
     """Run ``policy`` once on each scene of ``bank`` with the scene's fixed target.
 
@@ -63,7 +50,7 @@ def evaluate_on_bank(policy: Policy, bank: ViewBank, seeds: Sequence[int]) -> Ev
     """
     env = ViewBankSearchEnv(bank)
     results: list[EpisodeResult] = [
-        run_episode(env, policy, int(s), target=None, policy_seed=policy_seed_for(int(s)))
+        run_episode(env, policy, int(s), target=None, policy_seed=episode_seed(int(s)))
         for s in seeds
     ]
     steps = [r.steps for r in results]

@@ -1,7 +1,7 @@
 """The paper's Fig. 3 / Fig. 4: imagined views and free-energy terms over the grid, per step.
 
-    python -m aif.figures --scene-seed 10003 --agent aif-explore --out results/fig3
-    python -m aif.figures --scene-seed 10003 --agent aif --out results/fig4
+    python -m analysis.figures --scene-seed 10003 --agent aif-explore --out results/fig3
+    python -m analysis.figures --scene-seed 10003 --agent aif --out results/fig4
 
 For each step: the imagined observation of every candidate pose laid out as the
 grid (top), and heat maps over the grid of the epistemic value (and, when goal
@@ -11,40 +11,21 @@ observed poses, red hatching the goal pose, a black frame the chosen pose.
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import tyro  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
 
-from aif.agent import (  # noqa: E402
-    NAMED_AGENT_MODELS,
-    NAMED_AGENTS,
-    ActiveInferenceAgent,
-    DecisionTerms,
-)
-from aif.checkpoint import load_model  # noqa: E402
+from aif.agent import ActiveInferenceAgent, DecisionTerms  # noqa: E402
+from aif.model_figure import mosaic  # noqa: E402
+from analysis.agents import AGENTS, BuildOptions, build_policy  # noqa: E402
 from envs.config import COLOURS, SearchConfig  # noqa: E402
-
-
-def mosaic(images: np.ndarray, rows: int, cols: int, pad: int = 2) -> np.ndarray:
-    """(N, H, W, 3) -> one image with the views laid out as the grid."""
-    h, w = images.shape[1:3]
-    out = np.full((rows * (h + pad) + pad, cols * (w + pad) + pad, 3), 255, np.uint8)
-    for i, img in enumerate(images):
-        r, c = divmod(i, cols)
-        out[
-            pad + r * (h + pad) : pad + r * (h + pad) + h,
-            pad + c * (w + pad) : pad + c * (w + pad) + w,
-        ] = img
-    return out
+from envs.runs import parse_args, run_cli  # noqa: E402
 
 
 def _mark(ax: Any, index: int, cols: int, **style: Any) -> None:
@@ -138,10 +119,11 @@ class FigureArgs:
     """Folder for step_XX.png."""
     scene_seed: int = 10_003
     """Scene to show (a dev scene by default)."""
-    agent: Literal["aif", "aif-gqn", "aif-no-memory", "aif-paper", "aif-explore"] = "aif"
-    """Which active-inference agent: aif-explore for Fig. 3, the others for Fig. 4."""
+    agent: str = "aif"
+    """Which active-inference agent of ``analysis.agents.AGENTS``: aif-explore for Fig. 3,
+    the others for Fig. 4."""
     model: Path | None = None
-    """Generative model checkpoint stem (default: the agent's own, ``NAMED_AGENT_MODELS``)."""
+    """Generative model checkpoint stem (default: the agent's own)."""
     steps: int = 6
     """Most steps to draw."""
     samples: int = 32
@@ -155,10 +137,13 @@ class FigureArgs:
 
 
 def main(argv: list[str] | None = None) -> None:
-    args = tyro.cli(FigureArgs, args=argv)
-    model, _ = load_model(args.model or NAMED_AGENT_MODELS[args.agent], expect=args.search)
-    agent_config = dataclasses.replace(NAMED_AGENTS[args.agent], num_samples=args.samples)
-    agent = ActiveInferenceAgent(model, args.search, agent_config, args.agent)
+    args = parse_args(FigureArgs, argv, "analysis.figures")
+    aif_agents = [name for name, spec in AGENTS.items() if spec.aif is not None]
+    if args.agent not in aif_agents:
+        raise ValueError(f"--agent must be an active-inference agent, one of {aif_agents}")
+    options = BuildOptions(model=args.model, num_samples=args.samples)
+    agent = build_policy(args.agent, None, args.search, options)
+    assert isinstance(agent, ActiveInferenceAgent)
     if args.backend == "bank":
         from envs.view_bank import ViewBank, ViewBankSearchEnv
 
@@ -174,4 +159,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)
