@@ -59,52 +59,16 @@ from mani_skill.utils.structs.pose import Pose
 from mani_skill.utils.structs.types import SimConfig
 
 from envs.config import COLOUR_RGBA, COLOURS, SearchConfig, colour_index
+from envs.robot import ROBOT_BASE_XYZ, solve_grid_ik
 from envs.scene import SceneSpec, camera_poses, sample_scene, validate_action
 from envs.splits import SPLITS, UNSEEDED_RESET_SPLIT, target_for
 
 ENV_ID = "PandaActiveSearch-v1"
 SUPPORTED_OBS_MODES = ("rgb",)
 """The task's observation is its own dict (image, pose, target, preferred), rendered in RGB."""
-ROBOT_BASE_XYZ = (-0.615, 0.0, 0.0)
 HAND_CAMERA = "hand_camera"
 PARKED_XYZ = (0.0, 0.0, -5.0)
 """Where cubes go when they must be out of every view (below the floor)."""
-
-
-def _solve_grid_ik(robot: Any, camera_link_name: str, poses: np.ndarray) -> np.ndarray:
-    """Joint positions that put the camera link at every grid pose, (N, dof)."""
-    articulation = robot._objs[0]
-    model = articulation.create_pinocchio_model()
-    names = [link.name for link in articulation.links]
-    link_index = next(
-        i for i, n in enumerate(names) if n.split("_", 1)[-1].endswith(camera_link_name)
-    )
-    dof = articulation.dof
-    home = np.asarray(PandaWristCam.keyframes["rest"].qpos, dtype=np.float64)
-    base = sapien.Pose(p=list(ROBOT_BASE_XYZ))
-    mask = np.ones(dof, dtype=np.int32)
-    mask[-2:] = 0  # fingers stay closed: they do not move the camera
-    solutions = []
-    q0 = home.copy()
-    for pose in poses:
-        target = base.inv() * sapien.Pose(p=pose[:3].tolist(), q=pose[3:].tolist())
-        best = None
-        for start in (q0, home):
-            qpos, ok, err = model.compute_inverse_kinematics(
-                link_index, target, initial_qpos=start, active_qmask=mask, max_iterations=500
-            )
-            if ok:
-                best = np.asarray(qpos)
-                break
-        if best is None:
-            raise RuntimeError(
-                f"inverse kinematics failed for camera pose {pose[:3].round(3).tolist()}: "
-                "the grid is out of the Panda's reach; move workspace_center_xy or change height_m"
-            )
-        best[-2:] = 0.0
-        solutions.append(best)
-        q0 = best
-    return np.stack(solutions).astype(np.float32)
 
 
 @register_env(ENV_ID, max_episode_steps=SearchConfig().max_steps)
@@ -206,7 +170,7 @@ class PandaActiveSearchEnv(BaseEnv):
 
     def _after_reconfigure(self, options: dict) -> None:
         self.grid_qpos = torch.as_tensor(
-            _solve_grid_ik(self.agent.robot, "camera_link", self.grid_poses), device=self.device
+            solve_grid_ik(self.agent.robot, "camera_link", self.grid_poses), device=self.device
         )
         self._camera: Camera = self.scene.sensors[HAND_CAMERA]
         self._robot_render_bodies = [
