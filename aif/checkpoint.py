@@ -32,7 +32,7 @@ from safetensors.torch import save as save_safetensors
 from aif.model import GenerativeModel, ModelConfig
 from envs.config import SearchConfig
 from envs.io import atomic_write, atomic_write_json, sha256_bytes
-from envs.runs import json_sha256, run_cli
+from envs.runs import check_format, json_sha256, run_cli
 
 CHECKPOINT_FORMAT = 1
 CHECKPOINTS = Path(__file__).resolve().parent / "checkpoints"
@@ -129,11 +129,8 @@ def _read_meta(stem: Path) -> dict[str, Any]:
         meta = json.loads(meta_path.read_text())
     except json.JSONDecodeError as exc:
         raise CheckpointError(f"model config {meta_path} is damaged: {exc}") from exc
-    if not isinstance(meta, dict) or meta.get("format") != CHECKPOINT_FORMAT:
-        found = meta.get("format") if isinstance(meta, dict) else None
-        raise CheckpointError(
-            f"{meta_path} has checkpoint format {found}, expected {CHECKPOINT_FORMAT}"
-        )
+    found = meta.get("format") if isinstance(meta, dict) else None
+    check_format(found, CHECKPOINT_FORMAT, str(meta_path), "retrain it", CheckpointError)
     return meta
 
 
@@ -189,11 +186,9 @@ def load_model(
     weights = _read_weights(stem)
     _verify_checksums(stem, meta, weights)
     trained_for = SearchConfig.from_dict(meta["search_config"])
-    if expect is not None and trained_for != expect:
-        raise CheckpointError(
-            f"model {stem} was trained for another task configuration: "
-            + "; ".join(expect.differences(trained_for))
-        )
+    if expect is not None:
+        remedy = "train one for it with `python -m aif.train`"
+        expect.require_same(trained_for, f"model {stem}", remedy, CheckpointError)
     return _build(stem, meta, weights), meta
 
 

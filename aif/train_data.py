@@ -17,7 +17,7 @@ import torch
 from aif.belief import kl_to_standard_normal
 from aif.belief import sample as sample_belief
 from aif.model import GenerativeModel, ModelConfig, encode_context, images_to_tensor
-from envs.splits import SPLITS, TRAINING_SPLITS
+from envs.splits import SPLITS, TRAINING_SPLITS, refuse_splits
 from envs.view_bank import ViewBank
 
 
@@ -43,18 +43,8 @@ def check_banks(banks: Banks, model: ModelConfig) -> None:
     train, dev = banks
     if train.config != dev.config:
         raise ValueError("train and dev view banks were rendered with different configurations")
-    held_out = set(SPLITS["validation"]) | set(SPLITS["dev"])
-    leaked = [s for s in train.seeds.tolist() if s in held_out]
-    if leaked:
-        raise ValueError(
-            f"train bank holds dev/validation scene seeds {leaked[:5]}: refusing to train on them"
-        )
-    training = set().union(*(SPLITS[name] for name in TRAINING_SPLITS)) | set(SPLITS["validation"])
-    bad = [s for s in dev.seeds.tolist() if s in training]
-    if bad:
-        raise ValueError(
-            f"dev bank holds train/validation scene seeds {bad[:5]}: refusing to validate on them"
-        )
+    refuse_splits(train.seeds.tolist(), ["validation", "dev"], "training (train bank)")
+    refuse_splits(dev.seeds.tolist(), [*TRAINING_SPLITS, "validation"], "dev evaluation (dev bank)")
     if train.config.image_size != model.image_size:
         raise ValueError(
             f"model image_size {model.image_size} != view bank image_size {train.config.image_size}"

@@ -23,6 +23,7 @@ from aif.checkpoint import CheckpointError, tensors_from_bytes, tensors_to_bytes
 from aif.geco import GecoState
 from aif.model import GenerativeModel, ModelConfig
 from aif.train_config import TrainConfig
+from envs.runs import check_format
 
 STATE_FORMAT = 2
 """Format 1 was a ``checkpoint.json`` beside ``checkpoint.safetensors`` (two halves)."""
@@ -138,10 +139,8 @@ def _scalars(path: Path, data: bytes) -> dict[str, Any]:
         scalars = json.loads(json.loads(data[8 : 8 + size])["__metadata__"]["state"])
     except (KeyError, TypeError, ValueError) as exc:
         raise CheckpointError(f"training checkpoint {path} holds no training state") from exc
-    if scalars.get("format") != STATE_FORMAT:
-        raise CheckpointError(
-            f"training checkpoint {path} has format {scalars.get('format')}, expected {STATE_FORMAT}"
-        )
+    what = f"training checkpoint {path}"
+    check_format(scalars.get("format"), STATE_FORMAT, what, "start a new run", CheckpointError)
     return scalars
 
 

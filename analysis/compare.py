@@ -43,7 +43,7 @@ from envs.config import SearchConfig
 from envs.io import atomic_write, atomic_write_text, sha256_bytes
 from envs.policy import episode_seed, run_episode
 from envs.runs import command_line, exclusive_folder, file_sha256, parse_args, run_cli
-from envs.splits import TRAINING_SPLITS, parse_seeds, refuse_split, target_for, unique_in_order
+from envs.splits import TRAINING_SPLITS, parse_seeds, refuse_splits, target_for, unique_in_order
 
 EPISODE_COLUMNS = [
     "agent",
@@ -241,8 +241,7 @@ def compare(args: CompareArgs, argv: list[str] | None = None) -> tuple[pd.DataFr
     """
     agents = unique_in_order(check_agent_names(args.agents), "--agents")
     seeds = parse_seeds(args.scene_seeds)
-    for split in TRAINING_SPLITS:
-        refuse_split(seeds, split, "evaluation")
+    refuse_splits(seeds, TRAINING_SPLITS, "evaluation")
     with exclusive_folder(args.out, "comparison folder"):
         return _compare(dataclasses.replace(args, agents=agents), seeds, argv)
 

@@ -132,6 +132,17 @@ class SearchConfig:
         payload = json.dumps({"task_version": TASK_VERSION, **self.to_dict()}, sort_keys=True)
         return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
+    def require_same(
+        self, found: SearchConfig, what: str, remedy: str, error: type[Exception] = ValueError
+    ) -> None:
+        """Refuse ``what`` (a model, bank, checkpoint) made for another configuration."""
+        if found != self:
+            raise error(
+                f"{what} was made for another task configuration: "
+                + "; ".join(self.differences(found))
+                + f": {remedy}"
+            )
+
     def differences(self, other: SearchConfig) -> list[str]:
         """Human-readable list of fields that differ, for error messages."""
         mine, theirs = self.to_dict(), other.to_dict()

@@ -126,6 +126,14 @@ def json_sha256(data: Any, length: int = 16) -> str:
     return sha256_bytes(json.dumps(data, sort_keys=True).encode())[:length]
 
 
+def check_format(
+    found: Any, expected: int, what: str, remedy: str, error: type[Exception] = ValueError
+) -> None:
+    """Refuse a file whose format number is not the one this code reads."""
+    if found != expected:
+        raise error(f"{what} has format {found}; this code reads {expected}: {remedy}")
+
+
 class FolderBusyError(RuntimeError):
     """Another process is writing the same output folder."""
 

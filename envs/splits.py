@@ -103,6 +103,12 @@ def parse_seeds(spec: str) -> list[int]:
     return unique_in_order(seeds, f"scene seed spec {spec!r}")
 
 
+def refuse_splits(seeds: Sequence[int], forbidden: Sequence[str], purpose: str) -> None:
+    """Raise if any seed belongs to one of the ``forbidden`` splits."""
+    for name in forbidden:
+        refuse_split(list(seeds), name, purpose)
+
+
 def refuse_split(seeds: list[int], forbidden: str, purpose: str) -> None:
     """Raise if any seed belongs to the ``forbidden`` split (e.g. train seeds for evaluation)."""
     bad = [s for s in seeds if s in SPLITS[forbidden]]

@@ -29,7 +29,7 @@ from tqdm import tqdm
 from envs.active_search import observation_space
 from envs.config import COLOURS, TASK_VERSION, SearchConfig, colour_index
 from envs.io import atomic_write, sha256_bytes
-from envs.runs import exclusive_folder, parse_args, run_cli
+from envs.runs import check_format, exclusive_folder, parse_args, run_cli
 from envs.scene import camera_poses, validate_action
 from envs.splits import parse_seeds, target_for
 
@@ -125,17 +125,13 @@ class ViewBank:
             manifest = json.loads(arrays.pop("manifest").tobytes().decode())
         except Exception as exc:  # zip, npy or JSON damage all mean the same to a user
             raise ViewBankError(f"view bank {path} is damaged or not a view bank: {exc}") from exc
-        if manifest.get("format") != BANK_FORMAT or manifest.get("task_version") != TASK_VERSION:
-            raise ViewBankError(
-                f"view bank {path} has format {manifest.get('format')} / task version "
-                f"{manifest.get('task_version')}; this code needs {BANK_FORMAT} / {TASK_VERSION}: re-render it"
-            )
+        what = f"view bank {path}"
+        check_format(manifest.get("format"), BANK_FORMAT, what, "re-render it", ViewBankError)
+        task_version = manifest.get("task_version")
+        check_format(task_version, TASK_VERSION, f"{what} (task)", "re-render it", ViewBankError)
         config = SearchConfig.from_dict(manifest["config"])
-        if expect is not None and config != expect:
-            raise ViewBankError(
-                f"view bank {path} was rendered with another configuration: "
-                + "; ".join(expect.differences(config))
-            )
+        if expect is not None:
+            expect.require_same(config, what, "render one for it", ViewBankError)
         bank = cls(config=config, **arrays)
         if bank.checksum() != manifest["checksum"]:
             raise ViewBankError(f"view bank {path} is damaged: checksum mismatch")

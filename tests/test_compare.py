@@ -74,6 +74,20 @@ def test_compare_refuses_unknown_agent_and_train_seeds(small_bank, tmp_path) -> 
         compare(args)
 
 
+def test_comparison_with_aif_reports_the_paired_test(small_bank, tmp_path) -> None:
+    _, path = small_bank
+    summary, table = compare(_args(tmp_path, path, ["aif", "random", "oracle"]))
+    assert list(summary["agent"]) == ["aif", "random", "oracle"]
+    assert summary.set_index("agent").loc["aif", "success_rate"] == 1.0
+    header, _, *rows = [line for line in table.splitlines() if line.startswith("|")]
+    assert "Wilcoxon p" in header
+    by_agent = {row.split("|")[1].strip(): row.split("|") for row in rows}
+    p_index = [c.strip() for c in header.split("|")].index("Wilcoxon p")
+    assert by_agent["aif"][p_index].strip() == ""  # the reference itself
+    assert 0 < float(by_agent["random"][p_index]) <= 1
+    assert 0 < float(by_agent["oracle"][p_index]) <= 1
+
+
 def test_bootstrap_interval_brackets_the_mean() -> None:
     values = [1, 2, 3, 4, 10]
     low, high = bootstrap_ci(values, seed=0)

@@ -84,38 +84,25 @@ def test_kl_closed_form_matches_monte_carlo() -> None:
 
 
 def test_geco_multiplier_rises_when_violated_falls_when_met_and_stays_bounded() -> None:
-    state = GecoState(20.0)
-    for _ in range(50):
-        state = geco_update(
-            state,
-            constraint=30.0,
-            tolerance=75.0,
-            step_size=0.01,
-            lagrange_min=0.01,
-            lagrange_max=100,
-        )
+    def run(state: GecoState, constraint: float, steps: int, step_size: float) -> GecoState:
+        for _ in range(steps):
+            state = geco_update(
+                state,
+                constraint=constraint,
+                tolerance=75.0,
+                step_size=step_size,
+                lagrange_min=0.01,
+                lagrange_max=100,
+            )
+        return state
+
+    state = run(GecoState(20.0), constraint=30.0, steps=50, step_size=0.01)
     assert state.lagrange > 20.0
     high = state.lagrange
-    for _ in range(2000):
-        state = geco_update(
-            state,
-            constraint=-40.0,
-            tolerance=75.0,
-            step_size=0.01,
-            lagrange_min=0.01,
-            lagrange_max=100,
-        )
+    state = run(state, constraint=-40.0, steps=2000, step_size=0.01)
     assert state.lagrange < high
     assert state.lagrange == pytest.approx(0.01)
-    for _ in range(5000):
-        state = geco_update(
-            state,
-            constraint=500.0,
-            tolerance=75.0,
-            step_size=0.05,
-            lagrange_min=0.01,
-            lagrange_max=100,
-        )
+    state = run(state, constraint=500.0, steps=5000, step_size=0.05)
     assert state.lagrange == pytest.approx(100.0)
 
 

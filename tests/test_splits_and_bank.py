@@ -130,12 +130,13 @@ def test_render_bank_resumes_from_finished_chunks(tmp_path, config) -> None:
     )
     parts = tmp_path / "resume.npz.parts"
     parts.mkdir()
-    # a finished chunk from an interrupted run, and a torn one
+    # a finished chunk from an interrupted run (its images marked, so reading it shows),
+    # and a torn one
     ViewBank(
         **{
             **first.__dict__,
             "seeds": first.seeds[:1],
-            "images": first.images[:1],
+            "images": np.full_like(first.images[:1], 7),
             "cube_xyz": first.cube_xyz[:1],
             "goal_index": first.goal_index[:1],
             "targets": first.targets[:1],
@@ -143,5 +144,6 @@ def test_render_bank_resumes_from_finished_chunks(tmp_path, config) -> None:
     ).save(parts / "chunk_00000.npz")
     (parts / "chunk_00001.npz").write_bytes(b"torn")
     bank = render_bank([10_020, 10_021], config, out, chunk_size=1, progress=False)
-    np.testing.assert_array_equal(bank.images, first.images)
+    assert (bank.images[0] == 7).all(), "the finished chunk was rendered again, not read"
+    np.testing.assert_array_equal(bank.images[1], first.images[1])  # the torn one re-rendered
     assert not parts.exists()

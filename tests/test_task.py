@@ -167,3 +167,32 @@ def test_uniform_placement_is_available() -> None:
         for i, j in ((0, 1), (0, 2), (1, 2))
     ]
     assert min(gaps) > 2 * config.cube_half_size_m
+
+
+def test_heuristic_pinhole_locates_the_target_cube(live_env: gym.Env, config) -> None:
+    from baselines.search import ColourHeuristic
+
+    heuristic = ColourHeuristic(config)
+    errors_m = {"goal": [], "neighbour": []}
+    for seed in range(10_000, 10_008):
+        obs, info = live_env.reset(seed=seed)
+        target = int(obs["target"])
+        heuristic.reset(target, obs["preferred"])
+        cube_xy = info["cube_xyz"][target, :2]
+        goal = info["goal_index"]
+        row, col = divmod(goal, config.grid_cols)
+        neighbours = [
+            r * config.grid_cols + c
+            for r, c in ((row - 1, col), (row + 1, col), (row, col - 1), (row, col + 1))
+            if 0 <= r < config.grid_rows and 0 <= c < config.grid_cols
+        ]
+        for kind, poses in (("goal", [goal]), ("neighbour", neighbours)):
+            for pose in poses:
+                image = live_env.step(pose)[0]["image"]
+                found = heuristic.locate(image, pose)
+                assert found is not None, (seed, pose)
+                errors_m[kind].append(float(np.linalg.norm(found - cube_xy)))
+    # under the camera the centroid is the cube's centre; off-centre the cube's side
+    # shows too and pulls it outwards, but never by half a cell
+    assert max(errors_m["goal"]) < 0.005, errors_m["goal"]
+    assert max(errors_m["neighbour"]) < 0.03, errors_m["neighbour"]

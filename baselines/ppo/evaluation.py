@@ -18,7 +18,7 @@ import numpy as np
 
 from baselines.ppo.policy import DEFAULT_CHECKPOINT, load_ppo
 from envs.policy import EpisodeResult, Policy, episode_seed, run_episode
-from envs.splits import TRAINING_SPLITS, parse_seeds, refuse_split
+from envs.splits import TRAINING_SPLITS, parse_seeds, refuse_splits
 from envs.view_bank import ViewBank, ViewBankSearchEnv
 
 __all__ = [
@@ -65,9 +65,11 @@ def evaluate_on_bank(policy: Policy, bank: ViewBank, seeds: Sequence[int]) -> Ev
 
 def check_eval_seeds(seeds: Sequence[int]) -> None:
     """Refuse evaluation scenes from the train split or the held-out validation split."""
-    for split in TRAINING_SPLITS:
-        refuse_split(list(seeds), split, "PPO evaluation")
-    refuse_split(list(seeds), "validation", "PPO evaluation (validation is for the final table)")
+    refuse_splits(
+        seeds,
+        [*TRAINING_SPLITS, "validation"],
+        "PPO evaluation (validation is for the final table)",
+    )
 
 
 @dataclass

@@ -16,6 +16,7 @@ from stable_baselines3 import PPO
 
 from baselines.ppo.memory import MemoryCanvas
 from envs.config import SearchConfig
+from envs.runs import check_format
 from envs.scene import validate_action
 
 __all__ = ["CHECKPOINT_FORMAT", "DEFAULT_CHECKPOINT", "PPOCheckpointError", "PPOPolicy", "load_ppo"]
@@ -95,21 +96,15 @@ def load_ppo(
         fmt = meta["format"]
     except Exception as exc:  # bad JSON, missing keys, bad config: one message for the user
         raise PPOCheckpointError(f"{meta_path} is damaged or not a PPO checkpoint: {exc}") from exc
-    if fmt != CHECKPOINT_FORMAT:
-        raise PPOCheckpointError(
-            f"{meta_path} has checkpoint format {fmt}; this code reads {CHECKPOINT_FORMAT}"
-        )
+    check_format(fmt, CHECKPOINT_FORMAT, str(meta_path), "retrain", PPOCheckpointError)
     if meta.get("fingerprint") != config.fingerprint():
         raise PPOCheckpointError(
             f"{meta_path}: configuration fingerprint {meta.get('fingerprint')} does not match "
             f"its configuration ({config.fingerprint()}); the task version changed: retrain"
         )
-    if expect is not None and config != expect:
-        raise PPOCheckpointError(
-            f"PPO checkpoint {path} was trained for another task configuration: "
-            + "; ".join(expect.differences(config))
-            + ": retrain with `python -m baselines.ppo train`"
-        )
+    if expect is not None:
+        remedy = "retrain with `python -m baselines.ppo train`"
+        expect.require_same(config, f"PPO checkpoint {path}", remedy, PPOCheckpointError)
     try:
         model = PPO.load(path, device="cpu", print_system_info=False)
     except Exception as exc:  # zip, pickle or tensor damage all mean the same to a user

@@ -1,0 +1,52 @@
+"""The commands as users run them: subprocesses on tiny inputs (real rendering)."""
+
+from __future__ import annotations
+
+import shlex
+import subprocess
+import sys
+
+import pandas as pd
+
+from envs.view_bank import ViewBank
+from tests.conftest import REPO_ROOT
+
+
+def _run(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", *args], cwd=REPO_ROOT, capture_output=True, text=True, timeout=300
+    )
+
+
+def test_view_bank_command_renders_a_bank(tmp_path, config) -> None:
+    out = tmp_path / "bank.npz"
+    command = ("envs.view_bank", "--split", "10010-10011", "--out", str(out), "--chunk-size", "1")
+    result = _run(*command)
+    assert result.returncode == 0, result.stderr
+    bank = ViewBank.load(out, expect=config)
+    assert bank.seeds.tolist() == [10_010, 10_011] and bank.images.shape[1] == 25
+    assert "wrote" in result.stderr and not (tmp_path / "bank.npz.parts").exists()
+
+
+def test_compare_command_writes_its_folder_and_resumes(small_bank, tmp_path) -> None:
+    _, path = small_bank
+    out = tmp_path / "cmp"
+    args = ["analysis.compare", "--out", str(out), "--backend", "bank", "--bank", str(path)]
+    args += ["--scene-seeds", "10000-10003", "--no-figures", "--agents", "grid", "heuristic"]
+    result = _run(*args)
+    assert result.returncode == 0, result.stderr
+    for name in ("episodes.csv", "summary.csv", "table.md", "provenance.json", "args.json"):
+        assert (out / name).exists(), name
+    assert shlex.split((out / "command.txt").read_text())[1:] == ["-m", *args]
+    assert "| heuristic |" in result.stdout
+    episodes = pd.read_csv(out / "episodes.csv")
+    episodes.iloc[:-3].to_csv(out / "episodes.csv", index=False)  # as if killed
+    result = _run(*args)
+    assert result.returncode == 0, result.stderr
+    resumed = pd.read_csv(out / "episodes.csv")
+    assert len(resumed) == 8 and not resumed.duplicated(["agent", "scene_seed"]).any()
+    key = ["agent", "scene_seed", "steps", "poses"]
+    pd.testing.assert_frame_equal(
+        resumed.sort_values(key[:2]).reset_index(drop=True)[key],
+        episodes.sort_values(key[:2]).reset_index(drop=True)[key],
+    )
