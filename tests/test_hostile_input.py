@@ -101,7 +101,7 @@ def test_resume_is_refused_when_a_checkpoint_config_changed(small_bank, tmp_path
     compare(args)
     meta = stem.with_suffix(".json")
     meta.write_text(meta.read_text().replace("{", '{"edited": 1, ', 1))  # weights untouched
-    with pytest.raises(ValueError, match="model_sha256"):
+    with pytest.raises(ValueError, match="checkpoint_sha256"):
         compare(args)
 
 

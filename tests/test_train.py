@@ -180,7 +180,7 @@ def test_init_from_starts_from_the_given_weights(straight, tmp_path) -> None:
 
 def test_training_refuses_held_out_scenes_as_training_data(straight, tmp_path) -> None:
     cfg, _, _ = straight
-    with pytest.raises(ValueError, match="train bank holds dev/validation scene seeds"):
+    with pytest.raises(ValueError, match=r"cannot be used for training \(train bank\)"):
         _run(dataclasses.replace(cfg, train_bank=cfg.dev_bank), tmp_path / "r")
 
 
