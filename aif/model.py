@@ -302,6 +302,11 @@ def check_map_fits_task(config: ModelConfig, task: SearchConfig) -> None:
             f"spatial model map is {config.map_rows} x {config.map_cols} cells but the task's "
             f"grid is {task.grid_rows} x {task.grid_cols}"
         )
+    if task.high_grid:
+        raise ValueError(
+            "a spatial model reads low views of 3 x 3 cells only; this task has high poses "
+            "(the zoom level), whose views show more cells at a lower resolution"
+        )
     reach_m = view_reach_m(task)
     if not task.spacing_m <= reach_m < 2 * task.spacing_m:
         raise ValueError(

@@ -46,7 +46,6 @@ from typing import Any
 
 import numpy as np
 import torch
-import tyro
 from tqdm import tqdm
 
 from aif.checkpoint import load_model, save_model
@@ -64,7 +63,16 @@ from aif.train_state import CHECKPOINT_NAME, TrainingState, saved_iteration
 from envs.active_search import ENV_ID
 from envs.config import SearchConfig
 from envs.io import atomic_write_json, atomic_write_text
-from envs.runs import append_command, exclusive_folder, new_run_dir, run_cli, write_run_files
+from envs.levels import task_id
+from envs.runs import (
+    append_command,
+    exclusive_folder,
+    new_run_dir,
+    parse_args,
+    run_cli,
+    write_run_files,
+)
+from envs.view_bank import ViewBank
 
 __all__ = [
     "TrainConfig",
@@ -292,7 +300,7 @@ def resumed_config(cli: TrainConfig, run_dir: Path) -> TrainConfig:
 
 def main(argv: list[str]) -> None:
     """``python -m aif.train``: a new run folder, or ``--resume`` one."""
-    cli = tyro.cli(TrainConfig, args=argv)
+    cli = parse_args(TrainConfig, argv, MODULE)
     check_config(cli)
     if cli.resume is not None:
         run_dir = cli.resume
@@ -302,7 +310,8 @@ def main(argv: list[str]) -> None:
         if cli.stop_at is not None:
             raise ValueError("--stop-at ends a resumed run early; use --iterations for a new run")
         cfg = cli
-        run_dir = new_run_dir(cfg.runs_dir, ENV_ID, cfg.model.architecture, cfg.seed)
+        task = task_id(ViewBank.read_config(cfg.train_bank)) if cfg.train_bank.exists() else ENV_ID
+        run_dir = new_run_dir(cfg.runs_dir, task, cfg.model.architecture, cfg.seed)
     with exclusive_folder(run_dir, "run folder"):
         if cli.resume is not None:
             append_command(run_dir, f"resumed at iteration budget {cfg.iterations}", MODULE, argv)

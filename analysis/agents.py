@@ -17,12 +17,16 @@ from aif.agent import AgentConfig
 from aif.checkpoint import DEFAULT_MODEL, GQN_MODEL
 from baselines.ppo.policy import DEFAULT_CHECKPOINT as PPO_CHECKPOINT
 from envs.config import SearchConfig
+from envs.levels import LEVELS, get_level
 from envs.policy import Policy
 
 
 @dataclass(frozen=True)
 class BuildOptions:
     """What a caller may override when building an agent (None: the agent's own)."""
+
+    level: str = "paper"
+    """The task level it runs on (chooses its shipped checkpoint)."""
 
     model: Path | None = None
     """Generative model checkpoint stem for every active-inference agent."""
@@ -45,7 +49,7 @@ class AgentSpec:
     build: Callable[[AgentSpec, Any, SearchConfig, BuildOptions], Policy]
     """Builds the policy from (spec, env, task configuration, overrides)."""
     checkpoint: Path | None = None
-    """The shipped checkpoint it uses (stem for models, zip for PPO), if any."""
+    """The shipped checkpoint it uses on the paper level (stem for models, zip for PPO)."""
     aif: AgentConfig | None = None
     """Scoring of an active-inference agent (None for the others)."""
     paper_steps: float | None = None
@@ -53,6 +57,28 @@ class AgentSpec:
     golden: bool = False
     """Whether its validation step counts are pinned in tests/golden (deterministic given
     its seed, and cheap enough to rerun in every CI)."""
+    only_levels: tuple[str, ...] | None = None
+    """Levels it is limited to (None: every level; a learned agent also needs its
+    checkpoint there, ``runs_on``)."""
+
+    def runs_on(self, level: str) -> bool:
+        """Whether it can run on ``level`` (allowed, and its checkpoint is shipped there)."""
+        if self.only_levels is not None and level not in self.only_levels:
+            return False
+        path = self.checkpoint_for(level)
+        return path is None or path.exists() or path.with_suffix(".json").exists()
+
+    @property
+    def levels(self) -> list[str]:
+        """Every level it runs on."""
+        return [name for name in LEVELS if self.runs_on(name)]
+
+    def checkpoint_for(self, level: str) -> Path | None:
+        """Its shipped checkpoint on ``level``: ``checkpoint`` on the paper level, the same
+        name under ``<checkpoint folder>/<level>/`` on the others."""
+        if self.checkpoint is None or level == "paper":
+            return self.checkpoint
+        return self.checkpoint.parent / level / self.checkpoint.name
 
 
 def _grid(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOptions) -> Policy:
@@ -79,19 +105,39 @@ def _heuristic(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOptio
     return ColourHeuristic(config)
 
 
+def _template(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOptions) -> Policy:
+    from baselines.template import TemplateHeuristic
+
+    return TemplateHeuristic(config)
+
+
 def _ppo(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOptions) -> Policy:
     from baselines.ppo.policy import load_ppo
 
-    assert spec.checkpoint is not None
-    return load_ppo(opts.ppo or spec.checkpoint, expect=config)
+    return load_ppo(opts.ppo or _shipped(spec, opts.level), expect=config)
+
+
+def _shipped(spec: AgentSpec, level: str) -> Path:
+    path = spec.checkpoint_for(level)
+    if path is None or not spec.runs_on(level):
+        raise ValueError(
+            f"{spec.name} has no checkpoint for level {level!r} (it runs on {list(spec.levels)})"
+        )
+    return path
+
+
+def _bayes(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOptions) -> Policy:
+    from baselines.bayes import BayesSearch, privileged_scene
+
+    return BayesSearch(config, privileged_scene(env), get_level(opts.level).bayes_horizon)
 
 
 def _aif(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOptions) -> Policy:
     from aif.agent import ActiveInferenceAgent
     from aif.checkpoint import load_model
 
-    assert spec.checkpoint is not None and spec.aif is not None
-    model, _ = load_model(opts.model or spec.checkpoint, expect=config)
+    assert spec.aif is not None
+    model, _ = load_model(opts.model or _shipped(spec, opts.level), expect=config)
     scoring = spec.aif
     if opts.num_samples is not None:
         scoring = dataclasses.replace(scoring, num_samples=opts.num_samples)
@@ -118,6 +164,7 @@ _SPECS = (
         GQN_MODEL,
         AgentConfig(mode="centre", remember_views=True),
         paper_steps=3.7,
+        only_levels=("paper",),
     ),
     AgentSpec(
         "aif-no-memory",
@@ -135,6 +182,7 @@ _SPECS = (
         GQN_MODEL,
         AgentConfig(mode="paper", remember_views=False),
         paper_steps=3.7,
+        only_levels=("paper",),
     ),
     AgentSpec(
         "aif-explore",
@@ -143,6 +191,7 @@ _SPECS = (
         _aif,
         GQN_MODEL,
         AgentConfig(mode="explore", remember_views=False),
+        only_levels=("paper",),
     ),
     AgentSpec(
         "ppo",
@@ -166,6 +215,20 @@ _SPECS = (
         "sweeps the poses that reveal most unseen cells; goes to the target once its colour shows",
         "target colour",
         _heuristic,
+        golden=True,
+    ),
+    AgentSpec(
+        "heuristic-template",
+        "colour and shape templates from the preferred image; looks from above first where it can",
+        "target colour, preferred image",
+        _template,
+        golden=True,
+    ),
+    AgentSpec(
+        "bayes",
+        "the level's limit: perfect perception of each footprint, Bayes-optimal plan",
+        "target colour, the scene (privileged)",
+        _bayes,
         golden=True,
     ),
     AgentSpec(
@@ -198,17 +261,31 @@ def build_policy(
     """The named agent, using its shipped checkpoint unless ``options`` names another."""
     check_agent_names([name])
     spec = AGENTS[name]
-    return spec.build(spec, env, config, options or BuildOptions())
+    options = options or BuildOptions()
+    if not spec.runs_on(options.level):
+        raise ValueError(
+            f"{name} does not run on level {options.level!r} (only {list(spec.levels)})"
+        )
+    return spec.build(spec, env, config, options)
+
+
+def agents_for(level: str) -> list[str]:
+    """The agents that run on ``level``, in the tables' order."""
+    get_level(level)
+    return [name for name, spec in AGENTS.items() if spec.runs_on(level)]
 
 
 def checkpoint_files(spec: AgentSpec, options: BuildOptions | None = None) -> list[Path]:
     """The files of the checkpoint an agent would load (what decides its episodes)."""
     options = options or BuildOptions()
+    if not spec.runs_on(options.level):
+        return []
+    shipped = spec.checkpoint_for(options.level)
     if spec.aif is not None:
-        stem = Path(options.model or spec.checkpoint or "")
+        stem = Path(options.model or shipped or "")
         stem = stem.with_suffix("") if stem.suffix in (".json", ".safetensors") else stem
         return [stem.with_suffix(".safetensors"), stem.with_suffix(".json")]
-    if spec.checkpoint is not None:
-        zip_path = Path(options.ppo or spec.checkpoint)
+    if shipped is not None:
+        zip_path = Path(options.ppo or shipped)
         return [zip_path, zip_path.with_suffix(".json")]
     return []

@@ -34,6 +34,7 @@ from tqdm import tqdm
 from analysis.agents import (
     AGENTS,
     BuildOptions,
+    agents_for,
     build_policy,
     check_agent_names,
     checkpoint_files,
@@ -41,6 +42,7 @@ from analysis.agents import (
 from analysis.stats import markdown_table, paired_against, summarise
 from envs.config import SearchConfig
 from envs.io import atomic_write, atomic_write_text, sha256_bytes
+from envs.levels import bank_path, get_level, resolve_config, results_dir
 from envs.policy import episode_seed, run_episode
 from envs.runs import command_line, exclusive_folder, file_sha256, parse_args, run_cli
 from envs.splits import TRAINING_SPLITS, parse_seeds, refuse_splits, target_for, unique_in_order
@@ -62,16 +64,19 @@ EPISODE_COLUMNS = [
 class CompareArgs:
     """Run agents on held-out scenes and tabulate steps-to-goal."""
 
-    out: Path = Path("results/validation")
-    """Output folder (episodes.csv, summary.csv, table.md, figures)."""
+    level: str = "paper"
+    """Task level (``envs.levels.LEVELS``: paper, lookalike, large, zoom)."""
+    out: Path | None = None
+    """Output folder (episodes.csv, summary.csv, table.md, figures); default
+    ``results/validation`` on the paper level, ``results/<level>/<split>`` on the others."""
     scene_seeds: str = "validation"
     """Scenes: a split name (validation, dev), a range 'a-b' or a list 'a,b,c'; never train."""
-    agents: list[str] = field(default_factory=lambda: list(AGENTS))
-    """Agents to run, by name."""
+    agents: list[str] | None = None
+    """Agents to run, by name (default: every agent that runs on the level)."""
     backend: str = "live"
     """live: ManiSkill rendering; bank: a pre-rendered view bank (--bank)."""
     bank: Path | None = None
-    """View bank for --backend bank (default data/banks/<split>.npz, rendered if missing)."""
+    """View bank for --backend bank (default ``envs.levels.bank_path``, rendered if missing)."""
     policy_seed: int = 0
     """Seed of the agents' own randomness: an episode's seed is
     ``envs.policy.episode_seed(scene_seed, policy_seed)``, whatever the scene list."""
@@ -85,7 +90,7 @@ class CompareArgs:
     figures: bool = True
     """Also write the ECDF figure."""
     search: SearchConfig = field(default_factory=SearchConfig)
-    """Task configuration."""
+    """Task configuration on the paper level (explicit flags; not with another --level)."""
 
 
 def provenance(args: CompareArgs) -> dict[str, Any]:
@@ -97,6 +102,7 @@ def provenance(args: CompareArgs) -> dict[str, Any]:
     """
     options = build_options(args)
     return dict(
+        level=args.level,
         search_fingerprint=args.search.fingerprint(),
         backend=args.backend,
         policy_seed=args.policy_seed,
@@ -114,7 +120,9 @@ def provenance(args: CompareArgs) -> dict[str, Any]:
 
 
 def build_options(args: CompareArgs) -> BuildOptions:
-    return BuildOptions(model=args.model, ppo=args.ppo, num_samples=args.num_samples)
+    return BuildOptions(
+        level=args.level, model=args.model, ppo=args.ppo, num_samples=args.num_samples
+    )
 
 
 POLICY_SOURCES: tuple[str, ...] = (
@@ -188,12 +196,12 @@ def make_env(args: CompareArgs, seeds: list[int]) -> Any:
 
         import envs  # noqa: F401
 
-        return gym.make("PandaActiveSearch-v1", search_config=args.search)
+        return gym.make(get_level(args.level).env_id, search_config=args.search)
     if args.backend != "bank":
         raise ValueError(f"--backend must be live or bank, got {args.backend!r}")
     from envs.view_bank import ViewBank, ViewBankSearchEnv, render_bank
 
-    path = args.bank or Path("data/banks") / f"{args.scene_seeds}.npz"
+    path = args.bank or bank_path(args.level, args.scene_seeds)
     if path.exists():
         bank = ViewBank.load(path, expect=args.search)
         absent = sorted(set(seeds) - set(bank.seeds.tolist()))
@@ -239,28 +247,40 @@ def compare(args: CompareArgs, argv: list[str] | None = None) -> tuple[pd.DataFr
     folder is refused before it writes anything. ``argv`` is recorded in command.txt
     (None: the process's own arguments).
     """
-    agents = unique_in_order(check_agent_names(args.agents), "--agents")
+    names = agents_for(args.level) if args.agents is None else args.agents
+    agents = unique_in_order(check_agent_names(names), "--agents")
+    for name in agents:
+        if not AGENTS[name].runs_on(args.level):
+            raise ValueError(
+                f"{name} does not run on level {args.level!r} (no shipped checkpoint there); "
+                f"agents on it: {agents_for(args.level)}"
+            )
     seeds = parse_seeds(args.scene_seeds)
     refuse_splits(seeds, TRAINING_SPLITS, "evaluation")
-    with exclusive_folder(args.out, "comparison folder"):
-        return _compare(dataclasses.replace(args, agents=agents), seeds, argv)
+    out = args.out or results_dir(args.level, args.scene_seeds)
+    search = resolve_config(args.level, args.search)
+    args = dataclasses.replace(args, agents=agents, out=out, search=search)
+    with exclusive_folder(out, "comparison folder"):
+        return _compare(args, seeds, argv)
 
 
 def _compare(
     args: CompareArgs, seeds: list[int], argv: list[str] | None
 ) -> tuple[pd.DataFrame, str]:
+    out, agents = args.out, args.agents
+    assert out is not None and agents is not None  # set by compare()
     env = make_env(args, seeds)
-    episodes_path = args.out / "episodes.csv"
+    episodes_path = out / "episodes.csv"
     episodes = load_episodes(episodes_path)
     current = provenance(args)
-    check_provenance(args.out, episodes, current)
-    atomic_write_text(args.out / "provenance.json", json.dumps(current, indent=2) + "\n")
+    check_provenance(out, episodes, current)
+    atomic_write_text(out / "provenance.json", json.dumps(current, indent=2) + "\n")
     done = set(zip(episodes["agent"], episodes["scene_seed"].astype(int), strict=True))
-    todo = [(a, s) for a in args.agents for s in seeds if (a, s) not in done]
+    todo = [(a, s) for a in agents for s in seeds if (a, s) not in done]
     timing: dict[str, float] = {}
     policies: dict[str, Any] = {}
     bar = tqdm(total=len(todo), desc="episodes", unit="ep", mininterval=2.0)
-    for agent in args.agents:
+    for agent in agents:
         for seed in seeds:
             if (agent, seed) in done:
                 continue
@@ -292,33 +312,34 @@ def _compare(
             bar.set_postfix(agent=agent)
     bar.close()
     episodes = episodes[
-        episodes["agent"].isin(args.agents) & episodes["scene_seed"].astype(int).isin(seeds)
+        episodes["agent"].isin(agents) & episodes["scene_seed"].astype(int).isin(seeds)
     ]
-    summary = summarise(episodes)
+    summary = summarise(episodes, paper_level=args.level == "paper")
     paired = paired_against(episodes, "aif")
     caption = (
-        f"Steps-to-goal on {len(seeds)} scenes ({args.scene_seeds}), each with its fixed target colour; "
+        f"Steps-to-goal on level {args.level}, {len(seeds)} scenes ({args.scene_seeds}), each with its fixed target colour; "
         f"{args.backend} backend; episodes truncate at {args.search.max_steps} steps and failures count "
         f"as {args.search.max_steps}. 95% CI: percentile bootstrap of the mean (10,000 resamples, seed 0). "
         "Paired test: Wilcoxon signed-rank on per-scene steps against aif. 'paper' is the figure the paper "
-        "reports (its aif = our aif-paper; it has no centred-likelihood variant). "
+        "reports (its aif = our aif-paper; it has no centred-likelihood variant). 'regret': mean steps "
+        "minus bayes's (perfect perception, Bayes-optimal plan) on the same scenes. "
         f"Measured {time.strftime('%Y-%m-%d')} on {platform.machine()} with {__import__('os').cpu_count()} CPU cores."
     )
     table = markdown_table(summary, paired, caption)
-    atomic_write(args.out / "summary.csv", lambda p: summary.to_csv(p, index=False))
-    atomic_write_text(args.out / "table.md", table)
+    atomic_write(out / "summary.csv", lambda p: summary.to_csv(p, index=False))
+    atomic_write_text(out / "table.md", table)
     if timing:
         timing_df = pd.DataFrame([dict(agent=a, wall_s=round(t, 2)) for a, t in timing.items()])
-        atomic_write(args.out / "timing.csv", lambda p: timing_df.to_csv(p, index=False))
+        atomic_write(out / "timing.csv", lambda p: timing_df.to_csv(p, index=False))
     atomic_write_text(
-        args.out / "args.json", json.dumps(dataclasses.asdict(args), default=str, indent=2) + "\n"
+        out / "args.json", json.dumps(dataclasses.asdict(args), default=str, indent=2) + "\n"
     )
-    atomic_write_text(args.out / "command.txt", command_line("analysis.compare", argv) + "\n")
+    atomic_write_text(out / "command.txt", command_line("analysis.compare", argv) + "\n")
     if args.figures:
         plot_ecdf(
             episodes,
-            args.out / "steps_ecdf.png",
-            f"{args.scene_seeds} scenes, {args.backend} backend",
+            out / "steps_ecdf.png",
+            f"level {args.level}, {args.scene_seeds} scenes, {args.backend} backend",
         )
     env.close()
     return summary, table
@@ -330,7 +351,9 @@ def main(argv: list[str] | None = None) -> None:
     _, table = compare(args, argv)
     print(table)
     print(
-        f"total wall time {time.perf_counter() - t0:.1f} s; results in {args.out}", file=sys.stderr
+        f"total wall time {time.perf_counter() - t0:.1f} s; results in "
+        f"{args.out or results_dir(args.level, args.scene_seeds)}",
+        file=sys.stderr,
     )
 
 

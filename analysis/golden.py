@@ -1,10 +1,12 @@
-"""Golden step counts on the validation scenes, for the regression tests.
+"""Golden step counts on the validation scenes of every level, for the regression tests.
 
-    python -m analysis.golden            # print what the agents do now, compared with the file
-    python -m analysis.golden --write    # regenerate tests/golden/validation_steps.json
+    python -m analysis.golden                          # what the agents do now, against the files
+    python -m analysis.golden --level lookalike --write   # regenerate one level's file
 
 Regenerate on purpose only, in its own commit, saying why and giving the old and
-new means (``--write`` prints them).
+new means (``--write`` prints them). The paper level's file is
+``tests/golden/validation_steps.json``; each other level's is
+``tests/golden/<level>_validation_steps.json``.
 """
 
 from __future__ import annotations
@@ -18,35 +20,54 @@ import gymnasium as gym
 import numpy as np
 
 import envs  # noqa: F401
-from analysis.agents import AGENTS, GOLDEN_AGENTS, build_policy, checkpoint_files
-from envs.config import SearchConfig
+from analysis.agents import AGENTS, BuildOptions, build_policy, checkpoint_files
 from envs.io import atomic_write_json
+from envs.levels import LEVELS, get_level
 from envs.policy import episode_seed, run_episode
 from envs.runs import file_sha256
 from envs.splits import SPLITS, target_for
 
-GOLDEN = Path(__file__).resolve().parents[1] / "tests" / "golden" / "validation_steps.json"
+GOLDEN_DIR = Path(__file__).resolve().parents[1] / "tests" / "golden"
+GOLDEN = GOLDEN_DIR / "validation_steps.json"
+"""The paper level's golden file."""
 
 
-def checkpoint_fingerprints() -> dict[str, str]:
-    """SHA-256 (16 hex) of the weights of every shipped checkpoint the agents use."""
+def golden_path(level: str) -> Path:
+    """Where a level's golden step counts live."""
+    return (
+        GOLDEN
+        if level == "paper"
+        else GOLDEN_DIR / f"{get_level(level).name}_validation_steps.json"
+    )
+
+
+def golden_agents(level: str) -> tuple[str, ...]:
+    """The agents whose steps are pinned on ``level``: every golden agent that runs there."""
+    return tuple(name for name, spec in AGENTS.items() if spec.golden and spec.runs_on(level))
+
+
+def checkpoint_fingerprints(level: str = "paper") -> dict[str, str]:
+    """SHA-256 (16 hex) of the weights of every shipped checkpoint the agents use on ``level``."""
+    options = BuildOptions(level=level)
     weights = {
         path
         for spec in AGENTS.values()
-        for path in checkpoint_files(spec)
+        for path in checkpoint_files(spec, options)
         if path.suffix in (".safetensors", ".zip")
     }
     return {path.name: file_sha256(path) for path in sorted(weights)}
 
 
-def measure(agents: tuple[str, ...] = GOLDEN_AGENTS, env: gym.Env | None = None) -> dict[str, Any]:
-    """Steps per validation scene for each agent (episode seeds as in compare)."""
-    config = SearchConfig()
+def measure(
+    agents: tuple[str, ...] | None = None, env: gym.Env | None = None, level: str = "paper"
+) -> dict[str, Any]:
+    """Steps per validation scene for each agent (episode seeds as in compare, live task)."""
+    config = get_level(level).config
     own = env is None
-    env = env or gym.make("PandaActiveSearch-v1")
+    env = env or gym.make(get_level(level).env_id)
     out: dict[str, Any] = {}
-    for name in agents:
-        policy = build_policy(name, env, config)
+    for name in golden_agents(level) if agents is None else agents:
+        policy = build_policy(name, env, config, BuildOptions(level=level))
         steps = {
             str(seed): run_episode(
                 env, policy, seed, target=target_for(seed), policy_seed=episode_seed(seed)
@@ -61,24 +82,28 @@ def measure(agents: tuple[str, ...] = GOLDEN_AGENTS, env: gym.Env | None = None)
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--write", action="store_true", help="overwrite the golden file")
+    parser.add_argument("--level", choices=list(LEVELS), nargs="+", default=list(LEVELS))
+    parser.add_argument("--write", action="store_true", help="overwrite the golden file(s)")
     args = parser.parse_args()
-    now = measure()
-    old = json.loads(GOLDEN.read_text()) if GOLDEN.exists() else {}
-    for name, data in now.items():
-        before = old.get("agents", {}).get(name, {}).get("mean")
-        print(f"{name:>8}: mean {data['mean']:.3f} (golden: {before})")
-    if args.write:
-        atomic_write_json(
-            GOLDEN,
-            dict(
-                note="Regenerate only on purpose (python -m analysis.golden --write), in its own commit with the reason.",
-                search_fingerprint=SearchConfig().fingerprint(),
-                checkpoints=checkpoint_fingerprints(),
-                agents=now,
-            ),
-        )
-        print(f"wrote {GOLDEN}")
+    for level in args.level:
+        path = golden_path(level)
+        now = measure(level=level)
+        old = json.loads(path.read_text()) if path.exists() else {}
+        for name, data in now.items():
+            before = old.get("agents", {}).get(name, {}).get("mean")
+            print(f"{level:>9} {name:>18}: mean {data['mean']:.3f} (golden: {before})")
+        if args.write:
+            atomic_write_json(
+                path,
+                dict(
+                    note="Regenerate only on purpose (python -m analysis.golden --write), in its own commit with the reason.",
+                    level=level,
+                    search_fingerprint=get_level(level).config.fingerprint(),
+                    checkpoints=checkpoint_fingerprints(level),
+                    agents=now,
+                ),
+            )
+            print(f"wrote {path}")
 
 
 if __name__ == "__main__":

@@ -18,6 +18,7 @@ SUMMARY_COLUMNS = [
     "success_rate",
     "mean_travel_m",
     "paper_steps",
+    "regret",
 ]
 
 
@@ -34,9 +35,16 @@ def bootstrap_ci(
     return float(np.quantile(means, alpha)), float(np.quantile(means, 1 - alpha))
 
 
-def summarise(episodes: pd.DataFrame, seed: int = 0) -> pd.DataFrame:
-    """One row per agent, in the canonical agent order. Failures count with their step limit."""
+def summarise(episodes: pd.DataFrame, seed: int = 0, paper_level: bool = True) -> pd.DataFrame:
+    """One row per agent, in the canonical agent order. Failures count with their step limit.
+
+    ``regret``: mean steps minus those of ``bayes`` (the level's limit), when it ran on the
+    same scenes; ``paper_steps`` only on the paper level (the paper has no other levels).
+    """
     rows = []
+    limit = float("nan")
+    if "bayes" in set(episodes["agent"]):
+        limit = float(episodes[episodes["agent"] == "bayes"]["steps"].mean())
     order = [a for a in AGENTS if a in set(episodes["agent"])]
     for agent in order:
         ep = episodes[episodes["agent"] == agent]
@@ -52,7 +60,8 @@ def summarise(episodes: pd.DataFrame, seed: int = 0) -> pd.DataFrame:
                 ci_high=high,
                 success_rate=float(ep["success"].astype(bool).mean()),
                 mean_travel_m=float(ep["travel_m"].mean()),
-                paper_steps=PAPER_STEPS.get(agent, float("nan")),
+                paper_steps=PAPER_STEPS.get(agent, float("nan")) if paper_level else float("nan"),
+                regret=steps.mean() - limit,
             )
         )
     return pd.DataFrame(rows, columns=SUMMARY_COLUMNS)
@@ -87,12 +96,13 @@ def paired_against(episodes: pd.DataFrame, reference: str = "aif") -> pd.DataFra
 def markdown_table(summary: pd.DataFrame, paired: pd.DataFrame, caption: str) -> str:
     """The comparison table as Markdown, with an honest caption."""
     lines = [
-        "| agent | n | mean steps | median | 95% CI (mean) | success | travel (m) | paper | vs aif: mean diff | Wilcoxon p |",
-        "|---|---:|---:|---:|---|---:|---:|---:|---:|---:|",
+        "| agent | n | mean steps | median | 95% CI (mean) | success | travel (m) | paper | regret | vs aif: mean diff | Wilcoxon p |",
+        "|---|---:|---:|---:|---|---:|---:|---:|---:|---:|---:|",
     ]
     pair = paired.set_index("agent") if len(paired) else None
     for r in summary.itertuples():
         paper = "" if np.isnan(r.paper_steps) else f"{r.paper_steps:g}"
+        regret = "" if np.isnan(r.regret) else f"{r.regret:+.2f}"
         if pair is not None and r.agent in pair.index:
             d, p = pair.loc[r.agent, "mean_diff"], pair.loc[r.agent, "wilcoxon_p"]
             diff, pval = f"{d:+.2f}", f"{p:.2g}"
@@ -100,6 +110,6 @@ def markdown_table(summary: pd.DataFrame, paired: pd.DataFrame, caption: str) ->
             diff, pval = "", ""
         lines.append(
             f"| {r.agent} | {r.n} | {r.mean_steps:.2f} | {r.median_steps:g} | [{r.ci_low:.2f}, {r.ci_high:.2f}] | "
-            f"{r.success_rate:.0%} | {r.mean_travel_m:.2f} | {paper} | {diff} | {pval} |"
+            f"{r.success_rate:.0%} | {r.mean_travel_m:.2f} | {paper} | {regret} | {diff} | {pval} |"
         )
     return "\n".join(lines) + "\n\n" + caption + "\n"

@@ -12,7 +12,7 @@ from collections.abc import Callable
 import numpy as np
 
 from envs.config import SearchConfig
-from envs.scene import grid_xy, view_reach_m
+from envs.scene import footprints, grid_xy
 
 
 def serpentine_order(config: SearchConfig) -> list[int]:
@@ -134,15 +134,14 @@ class ColourHeuristic:
         depth = config.height_m - 2 * config.cube_half_size_m
         self.half_width_m = depth * np.tan(config.fov_rad / 2)
         self.m_per_px = 2 * self.half_width_m / config.image_size
-        reach = view_reach_m(config)
-        d = np.abs(self.xy[:, None, :] - self.xy[None, :, :]).max(axis=-1)
-        self.covers = d <= reach + 1e-9  # covers[p, c]: cell c's centre visible from pose p
+        # covers[p, c]: cell c's object shows from low pose p (the camera's geometry)
+        self.covers = footprints(config)[: config.num_cells]
         self._reset_state(0)
 
     def _reset_state(self, target: int) -> None:
         self.target = target
         self.visited: set[int] = set()
-        self.seen = np.zeros(self.config.num_poses, dtype=bool)
+        self.seen = np.zeros(self.config.num_cells, dtype=bool)
         self.current: int | None = None
 
     def reset(self, target: int, preferred: np.ndarray, seed: int = 0) -> None:
@@ -162,7 +161,7 @@ class ColourHeuristic:
 
     def act(self, obs: dict[str, np.ndarray]) -> int:
         index = int(obs["pose_index"])
-        if index < self.config.num_poses:
+        if index < self.config.num_cells:  # a low view (high ones are not its to take)
             self.visited.add(index)
             self.seen |= self.covers[index]
             self.current = index
@@ -171,9 +170,9 @@ class ColourHeuristic:
                 best = int(np.argmin(np.linalg.norm(self.xy - found, axis=1)))
                 if best not in self.visited:
                     return best
-        candidates = [p for p in range(self.config.num_poses) if p not in self.visited]
+        candidates = [p for p in range(self.config.num_cells) if p not in self.visited]
         if not candidates:
-            candidates = list(range(self.config.num_poses))
+            candidates = list(range(self.config.num_cells))
         gain = np.array([(self.covers[p] & ~self.seen).sum() for p in candidates])
         here = self.xy[self.current] if self.current is not None else self.xy.mean(axis=0)
         dist = np.linalg.norm(self.xy[candidates] - here, axis=1)

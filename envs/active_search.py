@@ -60,7 +60,16 @@ from mani_skill.utils.structs.types import SimConfig
 
 from envs.config import COLOUR_RGBA, COLOURS, SearchConfig, colour_index
 from envs.robot import ROBOT_BASE_XYZ, solve_grid_ik
-from envs.scene import SceneSpec, camera_poses, sample_scene, validate_action
+from envs.scene import (
+    TILE_HALF_HEIGHT,
+    TILE_HALF_WIDTH,
+    SceneSpec,
+    camera_poses,
+    object_colours,
+    object_shapes,
+    sample_scene,
+    validate_action,
+)
 from envs.splits import SPLITS, UNSEEDED_RESET_SPLIT, target_for
 
 ENV_ID = "PandaActiveSearch-v1"
@@ -69,6 +78,34 @@ SUPPORTED_OBS_MODES = ("rgb",)
 HAND_CAMERA = "hand_camera"
 PARKED_XYZ = (0.0, 0.0, -5.0)
 """Where cubes go when they must be out of every view (below the floor)."""
+
+
+def _add_shape_visual(builder: Any, shape: str, half_m: float, material: Any) -> None:
+    """One object's visual: a cube, a sphere, an upright cylinder or a flat tile."""
+    if shape == "cube":
+        builder.add_box_visual(half_size=[half_m] * 3, material=material)
+    elif shape == "sphere":
+        builder.add_sphere_visual(radius=half_m, material=material)
+    elif shape == "cylinder":
+        # SAPIEN's cylinders lie along x: turn it upright about y
+        upright = sapien.Pose(q=[np.cos(np.pi / 4), 0.0, np.sin(np.pi / 4), 0.0])
+        builder.add_cylinder_visual(
+            pose=upright, radius=half_m, half_length=half_m, material=material
+        )
+    elif shape == "tile":
+        half = [TILE_HALF_WIDTH * half_m, TILE_HALF_WIDTH * half_m, TILE_HALF_HEIGHT * half_m]
+        builder.add_box_visual(half_size=half, material=material)
+    else:
+        raise ValueError(f"unknown shape {shape!r}")
+
+
+def coarsen(images: torch.Tensor, view_px: int) -> torch.Tensor:
+    """(B, H, W, 3) uint8 images seen at ``view_px`` x ``view_px``: block means, scaled back up."""
+    b, h, w, c = images.shape
+    k = h // view_px
+    blocks = images.float().reshape(b, view_px, k, view_px, k, c).mean(dim=(2, 4))
+    up = blocks.repeat_interleave(k, dim=1).repeat_interleave(k, dim=2)
+    return up.round().clamp(0, 255).to(torch.uint8)
 
 
 @register_env(ENV_ID, max_episode_steps=SearchConfig().max_steps)
@@ -157,16 +194,17 @@ class PandaActiveSearchEnv(BaseEnv):
         )
         floor.initial_pose = sapien.Pose(p=[0.0, 0.0, -0.8])
         self.floor = floor.build_static(name="floor")
-        self.cubes: list[Any] = []
-        for name in COLOURS:
+        self.objects: list[Any] = []
+        """Every object: the three target cubes (``COLOURS`` order), then the distractors."""
+        for k, (shape, colour) in enumerate(
+            zip(object_shapes(cfg), object_colours(cfg), strict=True)
+        ):
             builder = self.scene.create_actor_builder()
-            half = [cfg.cube_half_size_m] * 3
-            builder.add_box_visual(
-                half_size=half,
-                material=sapien.render.RenderMaterial(base_color=list(COLOUR_RGBA[name]), **matte),
-            )
-            builder.initial_pose = sapien.Pose(p=[0.0, 0.0, -1.0 - len(self.cubes)])
-            self.cubes.append(builder.build_kinematic(name=f"{name}_cube"))
+            material = sapien.render.RenderMaterial(base_color=list(COLOUR_RGBA[colour]), **matte)
+            _add_shape_visual(builder, shape, cfg.cube_half_size_m, material)
+            builder.initial_pose = sapien.Pose(p=[0.0, 0.0, -1.0 - k])
+            self.objects.append(builder.build_kinematic(name=f"{colour}_{shape}_{k}"))
+        self.cubes = self.objects[: len(COLOURS)]
 
     def _after_reconfigure(self, options: dict) -> None:
         self.grid_qpos = torch.as_tensor(
@@ -205,7 +243,7 @@ class PandaActiveSearchEnv(BaseEnv):
             self.target[i] = target
             self.goal_index[i] = int(spec.goal_index[target])
             self.cube_xyz[i] = torch.as_tensor(spec.cube_xyz, dtype=torch.float32)
-        self._place_cubes(env_idx)
+        self._place_objects(env_idx)
         home = torch.as_tensor(PandaWristCam.keyframes["rest"].qpos, dtype=torch.float32)
         home[-2:] = 0.0
         qpos = self.agent.robot.get_qpos().clone()
@@ -214,11 +252,14 @@ class PandaActiveSearchEnv(BaseEnv):
         self.pose_index[env_idx] = self.num_poses
         self.visited[env_idx] = False
 
-    def _place_cubes(self, env_idx: torch.Tensor) -> None:
+    def _place_objects(self, env_idx: torch.Tensor) -> None:
         idx = env_idx.tolist()
-        for c, cube in enumerate(self.cubes):
-            p = torch.stack([torch.as_tensor(self.scene_specs[i].cube_xyz[c]) for i in idx])
-            yaw = torch.tensor([self.scene_specs[i].cube_yaw_rad[c] for i in idx])
+        specs = [self.scene_specs[i] for i in idx]
+        xyz = [np.concatenate([s.cube_xyz, s.distractor_xyz]) for s in specs if s is not None]
+        yaws = [np.concatenate([s.cube_yaw_rad, s.distractor_yaw_rad]) for s in specs if s]
+        for c, cube in enumerate(self.objects):
+            p = torch.stack([torch.as_tensor(x[c]) for x in xyz])
+            yaw = torch.tensor([y[c] for y in yaws])
             q = torch.stack(
                 [
                     torch.cos(yaw / 2),
@@ -404,13 +445,13 @@ class PandaActiveSearchEnv(BaseEnv):
         if self._preferred_cache is not None:
             return self._preferred_cache
         cfg = self.search_config
-        centre = self.num_poses // 2
+        centre = cfg.num_cells // 2
         saved_qpos = self.agent.robot.get_qpos().clone()
-        saved = [(c.pose.p.clone(), c.pose.q.clone()) for c in self.cubes]
+        saved = [(c.pose.p.clone(), c.pose.q.clone()) for c in self.objects]
         parked = torch.tensor(PARKED_XYZ, dtype=torch.float32).expand(self.num_envs, 3)
         unit_q = torch.tensor([1.0, 0.0, 0.0, 0.0]).expand(self.num_envs, 4)
-        for cube in self.cubes:
-            cube.set_pose(Pose.create_from_pq(parked, unit_q))
+        for obj in self.objects:
+            obj.set_pose(Pose.create_from_pq(parked, unit_q))
         qpos = saved_qpos.clone()
         qpos[:] = self.grid_qpos[centre]
         self.agent.robot.set_qpos(qpos)
@@ -421,7 +462,7 @@ class PandaActiveSearchEnv(BaseEnv):
             cube.set_pose(Pose.create_from_pq(p.expand(self.num_envs, 3), unit_q))
             images.append(self.render_hand_camera()[0].clone())
             cube.set_pose(Pose.create_from_pq(parked, unit_q))
-        for cube, (p, q) in zip(self.cubes, saved, strict=True):
+        for cube, (p, q) in zip(self.objects, saved, strict=True):
             cube.set_pose(Pose.create_from_pq(p, q))
         self.agent.robot.set_qpos(saved_qpos)
         self._preferred_cache = torch.stack(images).cpu()
@@ -433,6 +474,9 @@ class PandaActiveSearchEnv(BaseEnv):
         if bool(seen.any()):
             image = self.render_hand_camera().to(torch.uint8)
             image[~seen] = 0
+            high = self.pose_index >= self.search_config.num_cells
+            if bool((high & seen).any()):
+                image[high & seen] = coarsen(image[high & seen], self.search_config.high_view_px)
         else:
             image = torch.zeros(
                 (self.num_envs, size, size, 3), dtype=torch.uint8, device=self.device

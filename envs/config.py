@@ -22,7 +22,26 @@ COLOUR_RGBA: dict[str, tuple[float, float, float, float]] = {
     "red": (0.85, 0.05, 0.05, 1.0),
     "green": (0.05, 0.70, 0.05, 1.0),
     "blue": (0.05, 0.10, 0.85, 1.0),
+    # nearby hues of the look-alike levels: each is closest to one target colour
+    "orange": (0.90, 0.40, 0.05, 1.0),
+    "teal": (0.05, 0.60, 0.55, 1.0),
+    "purple": (0.45, 0.10, 0.80, 1.0),
 }
+"""Colours objects may have: the three target colours, then the look-alike hues."""
+
+SHAPES: tuple[str, ...] = ("cube", "sphere", "cylinder", "tile")
+"""Object shapes: the targets are cubes; look-alikes may be any of these. A tile is a
+flat square 1.6 cube widths wide and 0.3 high, so from above it looks larger."""
+
+LATER_FIELDS: dict[str, Any] = {
+    "distractors": (),
+    "high_grid": 0,
+    "high_height_m": 0.37,
+    "high_spacing_m": 0.1,
+    "high_view_px": 16,
+}
+"""Fields added with the task levels, left out of the fingerprint while at these defaults
+so that the paper task's fingerprint (and every bank and checkpoint made for it) stands."""
 
 TASK_VERSION = 1
 """Bumped whenever a change alters rendered views for the same configuration."""
@@ -63,13 +82,36 @@ class SearchConfig:
     """Colour of the plain, matte table top (neutral grey so the cubes stand out)."""
     max_steps: int = 50
     """Episodes truncate after this many pose choices."""
+    distractors: tuple[tuple[str, str], ...] = ()
+    """Objects besides the three target cubes, as (shape, colour) of ``SHAPES`` and
+    ``COLOUR_RGBA``; each stands on its own cell. Reaching one is not success."""
+    high_grid: int = 0
+    """Side of a square grid of high poses centred over the table (0: none). High poses
+    come after the low ones in the action space and are never the goal."""
+    high_height_m: float = 0.37
+    """Height of the high poses above the table, metres. At 0.37 m a cell is in a high view
+    or out of it whatever its object's jitter (at 0.44 m the cells 0.3 m away straddle the
+    view's edge)."""
+    high_spacing_m: float = 0.1
+    """Distance between neighbouring high poses, metres."""
+    high_view_px: int = 16
+    """Resolution a high view is seen at: rendered at ``image_size``, averaged over square
+    blocks down to this size and scaled back up, so colour shows but shape does not."""
 
     def __post_init__(self) -> None:
-        for name in ("grid_rows", "grid_cols", "image_size", "max_steps"):
+        for name in ("grid_rows", "grid_cols", "image_size", "max_steps", "high_grid"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | np.integer):
                 raise ValueError(f"SearchConfig.{name} must be an integer, got {value!r}")
-        for name in ("spacing_m", "height_m", "fov_rad", "cube_half_size_m", "cell_jitter_m"):
+        for name in (
+            "spacing_m",
+            "height_m",
+            "fov_rad",
+            "cube_half_size_m",
+            "cell_jitter_m",
+            "high_height_m",
+            "high_spacing_m",
+        ):
             value = getattr(self, name)
             if (
                 isinstance(value, bool)
@@ -103,20 +145,73 @@ class SearchConfig:
             raise ValueError(
                 f"SearchConfig.placement must be 'cell' or 'uniform', got {self.placement!r}"
             )
-        if self.placement == "cell" and self.grid_rows * self.grid_cols < len(COLOURS):
-            raise ValueError("SearchConfig: 'cell' placement needs at least one grid cell per cube")
+        if self.placement == "cell" and self.num_cells < self.num_objects:
+            raise ValueError(
+                f"SearchConfig: 'cell' placement needs a cell per object ({self.num_objects} "
+                f"objects, {self.num_cells} cells)"
+            )
+        self._check_levels_fields()
         if self.max_steps < 1:
             raise ValueError(f"SearchConfig.max_steps must be >= 1, got {self.max_steps}")
         _check_vector("workspace_center_xy", self.workspace_center_xy, 2, None)
         _check_vector("table_rgb", self.table_rgb, 3, (0.0, 1.0))
 
+    def _check_levels_fields(self) -> None:
+        if self.high_grid == 0:
+            # without high poses their height, spacing and resolution change nothing seen:
+            # keep the defaults so that such configurations compare (and hash) equal
+            for name in ("high_height_m", "high_spacing_m", "high_view_px"):
+                object.__setattr__(self, name, LATER_FIELDS[name])
+        if not isinstance(self.distractors, tuple) or not all(
+            isinstance(d, tuple) and len(d) == 2 for d in self.distractors
+        ):
+            raise ValueError(
+                f"SearchConfig.distractors must be (shape, colour) pairs, got {self.distractors!r}"
+            )
+        for shape, colour in self.distractors:
+            if shape not in SHAPES or colour not in COLOUR_RGBA:
+                raise ValueError(
+                    f"SearchConfig.distractors: unknown ({shape!r}, {colour!r}); shapes "
+                    f"{list(SHAPES)}, colours {list(COLOUR_RGBA)}"
+                )
+            if shape == "cube" and colour in COLOURS:
+                raise ValueError(
+                    f"SearchConfig.distractors: a {colour} cube would be a second target"
+                )
+        if self.high_grid < 0:
+            raise ValueError(f"SearchConfig.high_grid must be >= 0, got {self.high_grid}")
+        if self.high_grid and not self.height_m < self.high_height_m:
+            raise ValueError("SearchConfig.high_height_m must lie above height_m")
+        if self.high_spacing_m <= 0:
+            raise ValueError(f"SearchConfig.high_spacing_m must be > 0, got {self.high_spacing_m}")
+        if not 1 <= self.high_view_px <= self.image_size or self.image_size % self.high_view_px:
+            raise ValueError(
+                f"SearchConfig.high_view_px must divide image_size {self.image_size}, "
+                f"got {self.high_view_px}"
+            )
+
+    @property
+    def num_cells(self) -> int:
+        """Number of cells of the low grid (one low pose above each): where objects stand."""
+        return self.grid_rows * self.grid_cols
+
     @property
     def num_poses(self) -> int:
-        """Number of candidate poses, the size of the action space."""
-        return self.grid_rows * self.grid_cols
+        """Number of candidate poses, the size of the action space: the low poses (one
+        per cell, indices ``0..num_cells - 1``) then the high ones."""
+        return self.num_cells + self.high_grid**2
+
+    @property
+    def num_objects(self) -> int:
+        """The three target cubes and the distractors."""
+        return len(COLOURS) + len(self.distractors)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
+
+    def is_high(self, pose_index: int) -> bool:
+        """Whether a pose is one of the high poses."""
+        return pose_index >= self.num_cells
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> SearchConfig:
@@ -124,12 +219,20 @@ class SearchConfig:
         unknown = set(data) - known
         if unknown:
             raise ValueError(f"unknown SearchConfig fields: {sorted(unknown)}")
-        fixed: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+        fixed: dict[str, Any] = {
+            k: tuple(tuple(x) if isinstance(x, list) else x for x in v)
+            if isinstance(v, list)
+            else v
+            for k, v in data.items()
+        }
         return cls(**fixed)
 
     def fingerprint(self) -> str:
         """Short hash of everything that changes a rendered view (and the task version)."""
-        payload = json.dumps({"task_version": TASK_VERSION, **self.to_dict()}, sort_keys=True)
+        fields = {
+            k: v for k, v in self.to_dict().items() if k not in LATER_FIELDS or v != LATER_FIELDS[k]
+        }
+        payload = json.dumps({"task_version": TASK_VERSION, **fields}, sort_keys=True)
         return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
     def require_same(

@@ -13,7 +13,7 @@ from typing import Any, NamedTuple, Protocol, runtime_checkable
 import gymnasium as gym
 import numpy as np
 
-from envs.scene import grid_xy
+from envs.scene import pose_xy
 
 
 @runtime_checkable
@@ -77,7 +77,7 @@ def run_episode(
     obs, info = env.reset(seed=int(scene_seed), options=options)
     policy.reset(int(obs["target"]), obs["preferred"], seed=policy_seed)
     base: Any = env.unwrapped
-    xy = grid_xy(base.search_config)
+    xy = pose_xy(base.search_config)
     poses: list[int] = []
     think_s = 0.0
     done = False

@@ -29,13 +29,23 @@ from tqdm import tqdm
 from envs.active_search import observation_space
 from envs.config import COLOURS, TASK_VERSION, SearchConfig, colour_index
 from envs.io import atomic_write, sha256_bytes
+from envs.levels import bank_path, resolve_config
 from envs.runs import check_format, exclusive_folder, parse_args, run_cli
 from envs.scene import camera_poses, validate_action
 from envs.splits import parse_seeds, target_for
 
 BANK_FORMAT = 2
 """2: the checksum covers every array that decides an outcome (1 covered the images only)."""
-CHECKSUMMED_ARRAYS = ("seeds", "images", "poses", "cube_xyz", "goal_index", "targets", "preferred")
+CHECKSUMMED_ARRAYS = (
+    "seeds",
+    "images",
+    "poses",
+    "cube_xyz",
+    "distractor_xyz",
+    "goal_index",
+    "targets",
+    "preferred",
+)
 
 
 class ViewBankError(ValueError):
@@ -61,6 +71,8 @@ class ViewBank:
     """(S,) the scene's fixed target colour (``envs.splits.target_for``)."""
     preferred: np.ndarray
     """(3, H, W, 3) uint8 preferred observation per colour."""
+    distractor_xyz: np.ndarray
+    """(S, K, 3) distractor centres, metres (K = 0 on the paper task)."""
 
     def index_of(self, seed: int) -> int:
         hits = np.flatnonzero(self.seeds == seed)
@@ -107,9 +119,20 @@ class ViewBank:
                     goal_index=self.goal_index,
                     targets=self.targets,
                     preferred=self.preferred,
+                    distractor_xyz=self.distractor_xyz,
                 )
 
         return atomic_write(path, write)
+
+    @staticmethod
+    def read_config(path: str | Path) -> SearchConfig:
+        """The task configuration a bank was rendered with (reads its manifest only)."""
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                manifest = json.loads(data["manifest"].tobytes().decode())
+            return SearchConfig.from_dict(manifest["config"])
+        except Exception as exc:
+            raise ViewBankError(f"view bank {path} is damaged or not a view bank: {exc}") from exc
 
     @classmethod
     def load(cls, path: str | Path, expect: SearchConfig | None = None) -> ViewBank:
@@ -193,6 +216,7 @@ def _render_chunks(
         goal_index=np.concatenate([b.goal_index for b in loaded]),
         targets=np.concatenate([b.targets for b in loaded]),
         preferred=loaded[0].preferred,
+        distractor_xyz=np.concatenate([b.distractor_xyz for b in loaded]),
     )
     bank.save(out)
     shutil.rmtree(parts, ignore_errors=True)
@@ -203,12 +227,14 @@ def _render_chunk(env: gym.Env, seeds: list[int], config: SearchConfig, bar: tqd
     n, size = config.num_poses, config.image_size
     images = np.zeros((len(seeds), n, size, size, 3), dtype=np.uint8)
     cube_xyz = np.zeros((len(seeds), len(COLOURS), 3))
+    distractor_xyz = np.zeros((len(seeds), len(config.distractors), 3))
     goal = np.zeros((len(seeds), len(COLOURS)), dtype=np.int64)
     base: Any = env.unwrapped
     for s, seed in enumerate(seeds):
         env.reset(seed=int(seed))
         spec = base.scene_specs[0]
         cube_xyz[s], goal[s] = spec.cube_xyz, spec.goal_index
+        distractor_xyz[s] = spec.distractor_xyz
         for a in range(n):
             obs, *_ = env.step(a)
             images[s, a] = obs["image"]
@@ -222,6 +248,7 @@ def _render_chunk(env: gym.Env, seeds: list[int], config: SearchConfig, bar: tqd
         goal_index=goal,
         targets=np.asarray([target_for(s) for s in seeds], dtype=np.int64),
         preferred=base.preferred_images().numpy(),
+        distractor_xyz=distractor_xyz,
     )
 
 
@@ -341,22 +368,27 @@ def make_bank_env(bank: str | Path = "data/banks/train.npz") -> ViewBankSearchEn
 class RenderBankArgs:
     """Render every grid view of a list of scenes into one compressed view bank."""
 
-    out: Path
-    """Output .npz path (written atomically; partial chunks in <out>.parts/ allow resuming)."""
+    out: Path | None = None
+    """Output .npz path (written atomically; partial chunks in <out>.parts/ allow resuming);
+    default ``data/banks/[<level>/]<split>.npz`` (``envs.levels.bank_path``)."""
     split: str = "train"
     """Scene seeds: a split name (train, dev, validation), a range 'a-b' or a list 'a,b,c'."""
+    level: str = "paper"
+    """Task level (``envs.levels.LEVELS``) whose configuration the views are rendered with."""
     config: SearchConfig = dataclasses.field(default_factory=SearchConfig)
-    """Task configuration the views are rendered with."""
+    """Task configuration on the paper level (explicit flags; not with another --level)."""
     chunk_size: int = 10
     """Scenes per resumable chunk."""
 
 
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(RenderBankArgs, argv, "envs.view_bank")
+    config = resolve_config(args.level, args.config)
     seeds = parse_seeds(args.split)
-    bank = render_bank(seeds, args.config, args.out, chunk_size=args.chunk_size)
+    out = args.out or bank_path(args.level, args.split)
+    bank = render_bank(seeds, config, out, chunk_size=args.chunk_size)
     print(
-        f"wrote {args.out}: {len(bank.seeds)} scenes x {bank.images.shape[1]} views, checksum {bank.checksum()[:12]}",
+        f"wrote {out}: {len(bank.seeds)} scenes x {bank.images.shape[1]} views, checksum {bank.checksum()[:12]}",
         file=sys.stderr,
     )
 

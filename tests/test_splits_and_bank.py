@@ -140,6 +140,7 @@ def test_render_bank_resumes_from_finished_chunks(tmp_path, config) -> None:
             "cube_xyz": first.cube_xyz[:1],
             "goal_index": first.goal_index[:1],
             "targets": first.targets[:1],
+            "distractor_xyz": first.distractor_xyz[:1],
         }
     ).save(parts / "chunk_00000.npz")
     (parts / "chunk_00001.npz").write_bytes(b"torn")

@@ -30,9 +30,9 @@ from baselines.ppo.evaluation import EvalSummary, check_eval_seeds, evaluate_on_
 from baselines.ppo.memory import SearchMemory
 from baselines.ppo.network import GridActorCriticPolicy, policy_kwargs
 from baselines.ppo.policy import CHECKPOINT_FORMAT
-from envs.active_search import ENV_ID
 from envs.config import COLOURS, SearchConfig
 from envs.io import atomic_write_json
+from envs.levels import task_id
 from envs.runs import command_line, new_run_dir, to_json, write_run_files
 from envs.splits import parse_seeds, refuse_split
 from envs.view_bank import ViewBank, ViewBankSearchEnv
@@ -296,11 +296,12 @@ def _start_run(
     ``argv`` is what the command line's ``main`` got; a ``train()`` called from Python
     records the explicit command instead (never the calling process's arguments).
     """
-    run_dir = new_run_dir(config.output_dir, ENV_ID, "ppo", config.seed)
+    task = task_id(search_config)
+    run_dir = new_run_dir(config.output_dir, task, "ppo", config.seed)
     explicit = explicit_argv(config)
     command = write_run_files(
         run_dir,
-        dict(train=to_json(config), search_config=search_config.to_dict(), task=ENV_ID),
+        dict(train=to_json(config), search_config=search_config.to_dict(), task=task),
         CLI_MODULE,
         explicit if argv is None else list(argv),
     )
@@ -381,7 +382,7 @@ def _summary(
     search_config = scenes.train_bank.config
     return dict(
         format=CHECKPOINT_FORMAT,
-        task=ENV_ID,
+        task=task_id(search_config),
         algorithm="ppo (stable-baselines3)",
         search_config=search_config.to_dict(),
         fingerprint=search_config.fingerprint(),
@@ -431,7 +432,7 @@ def train(config: TrainConfig, argv: Sequence[str] | None = None) -> TrainResult
             "colour heuristic": references["heuristic"].mean_steps,
         },
         run_dir / "learning_curve.png",
-        title=f"PPO on {ENV_ID}, seed {config.seed}: dev mean steps "
+        title=f"PPO on {task_id(scenes.train_bank.config)}, seed {config.seed}: dev mean steps "
         f"{final.mean_steps:.2f} (random {references['random'].mean_steps:.2f})",
     )
     return TrainResult(run_dir, model_path, model, summary)

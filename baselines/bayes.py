@@ -1,0 +1,247 @@
+"""``bayes``: the limit of a level. Perfect perception and the Bayes-optimal search policy.
+
+The agent is privileged: it reads the scene, and sees in each view exactly what the
+camera's footprint shows (``envs.scene.footprints``): from a low pose which object
+stands on each cell in view; from a high pose only which cells hold an object of the
+target's colour (its resolution shows colour, not shape). Over the level's prior
+(objects on distinct uniform cells) it then plans optimally.
+
+**Belief.** What matters for the target's cell is summarised by three numbers:
+``U`` the cells not yet seen at all, ``K`` the cells seen from above holding an object
+of the target's colour, not yet resolved, and ``j`` the same-colour look-alikes already
+resolved at full resolution. With ``m`` objects of the target's colour in the scene (the
+target and its look-alikes), ``n = |K|`` and ``r = m - n - j`` of them still in ``U``,
+exchangeability gives ``P(target = k) = 1 / (n + r)`` for every ``k`` in ``K`` and
+``P(target = u) = (r / |U|) / (n + r)`` for every ``u`` in ``U``.
+
+**Policy.** ``V(U, K, j)``, the expected steps still to take, satisfies
+``V = min_p [1 + P(found off the goal | p) + sum_o P(o | p) V(next(o))]`` over poses ``p``
+and the outcomes ``o`` of looking from ``p`` (a step that finds the target away from
+its goal pose costs one more step). It is solved exactly by memoised recursion where
+the state space allows (``horizon=None``). Otherwise ``horizon`` limits the lookahead
+and a leaf's value is the greedy policy's (a one-step lookahead); the gap to exact is
+measured on the paper level (``benchmarks/bayes_gap.py``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from functools import lru_cache
+from itertools import combinations
+from math import comb
+
+import numpy as np
+
+from envs.config import COLOURS, SearchConfig
+from envs.scene import SceneSpec, footprints, goal_indices
+
+
+def _bits(mask: int) -> Iterator[int]:
+    while mask:
+        low = mask & -mask
+        yield low.bit_length() - 1
+        mask ^= low
+
+
+def _hypergeom(population: int, drawn: int, successes: int, k: int) -> float:
+    """P(k successes among ``drawn`` cells of ``population`` holding ``successes``)."""
+    if k < 0 or k > drawn or k > successes or successes - k > population - drawn:
+        return 0.0
+    return comb(successes, k) * comb(population - successes, drawn - k) / comb(population, drawn)
+
+
+class BayesPlanner:
+    """Expected steps-to-goal of the Bayes-optimal search, and its choices (see module doc)."""
+
+    def __init__(self, config: SearchConfig, same_colour: int, horizon: int | None = None):
+        self.config = config
+        self.m = 1 + same_colour
+        """Objects of the target's colour: the target and its same-colour look-alikes."""
+        self.horizon = horizon
+        self.num_cells = config.num_cells
+        self.masks = [
+            int(sum(1 << int(c) for c in np.flatnonzero(row))) for row in footprints(config)
+        ]
+        self.value = lru_cache(maxsize=None)(self._value)
+        self._greedy = lru_cache(maxsize=None)(self._greedy_value)
+
+    # ------------------------------------------------------------------ the recursion
+    def _value(self, unseen: int, known: int, resolved: int, depth: int = 0) -> float:
+        if self.horizon is not None and depth >= self.horizon:
+            return self._greedy(unseen, known, resolved)
+        return min(q for _, q in self.q_values(unseen, known, resolved, depth))
+
+    def _greedy_value(self, unseen: int, known: int, resolved: int) -> float:
+        """The value of acting greedily: one-step lookahead with a crude continuation."""
+        pose = min(
+            self.q_values(unseen, known, resolved, 0, leaf=True), key=lambda pq: (pq[1], pq[0])
+        )[0]
+        return self._q(pose, unseen, known, resolved, 0, follow=self._greedy)
+
+    def q_values(
+        self, unseen: int, known: int, resolved: int, depth: int, leaf: bool = False
+    ) -> list[tuple[int, float]]:
+        """(pose, Q) for every pose that can tell something (the others are dominated)."""
+        out = []
+        for pose, mask in enumerate(self.masks):
+            informative = mask & unseen if pose >= self.num_cells else mask & (unseen | known)
+            if not informative:
+                continue
+            follow = self._leaf if leaf else (lambda u, k, j: self.value(u, k, j, depth + 1))
+            out.append((pose, self._q(pose, unseen, known, resolved, depth, follow)))
+        return out
+
+    def _leaf(self, unseen: int, known: int, resolved: int) -> float:
+        """A rough cost-to-go used only to rank poses for the greedy policy: one step per
+        nine candidate cells (a low view's footprint), plus the step to the goal."""
+        return 1.0 + (unseen | known).bit_count() / 9
+
+    def _q(
+        self,
+        pose: int,
+        unseen: int,
+        known: int,
+        resolved: int,
+        depth: int,
+        follow: Callable[[int, int, int], float],
+    ) -> float:
+        u, n = unseen.bit_count(), known.bit_count()
+        r = self.m - n - resolved
+        z = n + r
+        p_known, p_unseen = 1.0 / z, (r / u / z if u else 0.0)
+        mask = self.masks[pose]
+        if pose >= self.num_cells:  # a high view: which unseen cells hold the colour
+            return 1.0 + self._after_high_view(mask & unseen, unseen, known, resolved, follow)
+        seen_k, seen_u = mask & known, mask & unseen
+        off_goal = sum(p_known for c in _bits(seen_k) if c != pose) + sum(
+            p_unseen for c in _bits(seen_u) if c != pose
+        )
+        nk, nu = seen_k.bit_count(), seen_u.bit_count()
+        rest_u, rest_k = unseen & ~mask, known & ~mask
+        expected = 0.0
+        for weight, population, left in (
+            ((n - nk) * p_known, u, r),  # target among the known cells out of view
+            ((u - nu) * p_unseen, u - 1, r - 1),  # target among the unseen cells out of view
+        ):
+            if weight <= 0:
+                continue
+            for t in range(0, min(nu, max(left, 0)) + 1):
+                p_t = _hypergeom(population, nu, left, t)
+                if p_t > 0:
+                    expected += weight * p_t * follow(rest_u, rest_k, resolved + nk + t)
+        return 1.0 + off_goal + expected
+
+    def _after_high_view(
+        self,
+        view: int,
+        unseen: int,
+        known: int,
+        resolved: int,
+        follow: Callable[[int, int, int], float],
+    ) -> float:
+        u, n = unseen.bit_count(), known.bit_count()
+        r = self.m - n - resolved
+        f = view.bit_count()
+        cells = list(_bits(view))
+        total = 0.0
+        for s in range(0, min(f, r) + 1):
+            each = comb(u - f, r - s) / comb(u, r)  # one particular set of s cells
+            if each == 0:
+                continue
+            for chosen in combinations(cells, s):
+                hit = sum(1 << c for c in chosen)
+                total += each * follow(unseen & ~view, known | hit, resolved)
+        return total
+
+    # ------------------------------------------------------------------ the policy
+    def best_pose(self, unseen: int, known: int, resolved: int) -> int:
+        """The pose the Bayes-optimal policy looks from next (ties: lowest index)."""
+        scored = self.q_values(unseen, known, resolved, 0)
+        return min(scored, key=lambda pq: (round(pq[1], 12), pq[0]))[0]
+
+    def expected_steps(self) -> float:
+        """Mean steps-to-goal over the level's prior (nothing seen yet)."""
+        return self.value((1 << self.num_cells) - 1, 0, 0)
+
+
+class BayesSearch:
+    """The ``bayes`` agent: privileged perfect perception, Bayes-optimal plan (``Policy``)."""
+
+    name = "bayes"
+
+    def __init__(
+        self,
+        config: SearchConfig,
+        scene_of_episode: Callable[[], SceneSpec],
+        horizon: int | None = None,
+    ) -> None:
+        self.config = config
+        self._scene_of_episode = scene_of_episode
+        self.planners = {
+            target: BayesPlanner(config, same_colour_lookalikes(config, target), horizon)
+            for target in range(3)
+        }
+        self.target = 0
+
+    def reset(self, target: int, preferred: np.ndarray, seed: int = 0) -> None:
+        self.target = int(target)
+        scene = self._scene_of_episode()
+        cells = object_cells(scene, self.config)
+        self.goal = int(scene.goal_index[self.target])
+        colours = [c for _, c in self.config.distractors]
+        self.same_colour = {
+            int(cells[3 + i]) for i, c in enumerate(colours) if c == COLOURS[self.target]
+        }
+        self.unseen = (1 << self.config.num_cells) - 1
+        self.known = 0
+        self.resolved = 0
+        self.located = False
+
+    def act(self, obs: dict[str, np.ndarray]) -> int:
+        pose = int(obs["pose_index"])
+        if pose < self.config.num_poses:
+            self._observe(pose)
+        if self.located:
+            return self.goal
+        return self.planners[self.target].best_pose(self.unseen, self.known, self.resolved)
+
+    def _observe(self, pose: int) -> None:
+        mask = self.planners[self.target].masks[pose]
+        if pose >= self.config.num_cells:  # colour only: the same-colour objects in view
+            hits = {c for c in _bits(mask & self.unseen) if c in self.same_colour or c == self.goal}
+            self.known |= sum(1 << c for c in hits)
+            self.unseen &= ~mask
+            return
+        if mask >> self.goal & 1:
+            self.located = True
+            return
+        seen = mask & (self.unseen | self.known)
+        self.resolved += sum(1 for c in _bits(seen) if c in self.same_colour)
+        self.unseen &= ~mask
+        self.known &= ~mask
+
+
+def same_colour_lookalikes(config: SearchConfig, target: int) -> int:
+    """How many look-alikes share target ``target``'s colour (other shapes)."""
+    return sum(1 for _, colour in config.distractors if colour == COLOURS[target])
+
+
+def object_cells(scene: SceneSpec, config: SearchConfig) -> np.ndarray:
+    """The cell each object stands on: the three targets, then the distractors."""
+    xyz = np.concatenate([scene.cube_xyz, scene.distractor_xyz])
+    return goal_indices(xyz[:, :2], config)
+
+
+def privileged_scene(env: object) -> Callable[[], SceneSpec]:
+    """Read the current episode's scene from a live or view-bank environment."""
+    from envs.scene import sample_scene
+
+    base = env.unwrapped  # type: ignore[attr-defined]
+
+    def scene() -> SceneSpec:
+        specs = getattr(base, "scene_specs", None)
+        if specs is not None and specs[0] is not None:
+            return specs[0]
+        return sample_scene(int(base.bank.seeds[base._scene]), base.search_config)
+
+    return scene

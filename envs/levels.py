@@ -1,0 +1,142 @@
+"""The task levels: named, complete task configurations, one gymnasium id each.
+
+``paper`` is the paper's task, unchanged (``PandaActiveSearch-v1``). The others make
+the search harder in one way each, keeping the observation and action conventions,
+the splits (same seed ranges) and the success rule (reach the low pose above the
+target cube):
+
+- ``lookalike`` (``PandaActiveSearch-Lookalike-v1``): the paper's grid and camera, and
+  besides the three target cubes six look-alikes, each on its own cell: a red sphere,
+  a green cylinder and a blue tile (a target's colour, not its shape) and an orange,
+  a teal and a purple cube (a nearby hue). Reaching a look-alike is not success.
+- ``large`` (``PandaActiveSearch-Large-v1``): a 7 x 7 grid. At 0.1 m spacing the grid's
+  far corners would lie 0.3 m from its centre, beyond the hand camera's straight-down
+  reach, so spacing, camera height and object size are all scaled by 0.7 (0.07 m,
+  0.154 m, 3.5 cm cubes): each view still shows the 3 x 3 cells around its pose. Five
+  look-alikes (red sphere, green cylinder, blue tile, orange and teal cubes).
+- ``zoom`` (``PandaActiveSearch-Zoom-v1``): the look-alike scene and the 25 low poses,
+  plus a 3 x 3 grid of high poses at 0.37 m (1.7 times the height; at 0.44 m the cells
+  0.3 m away would straddle the view's edge) whose views show 16 to 25 cells but at
+  16 x 16 pixels: colour shows, shape does not. A look from above, then
+  low looks at the candidates, can beat any low-only search.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from envs.config import SearchConfig
+
+LOOKALIKES: tuple[tuple[str, str], ...] = (
+    ("sphere", "red"),
+    ("cylinder", "green"),
+    ("tile", "blue"),
+    ("cube", "orange"),
+    ("cube", "teal"),
+    ("cube", "purple"),
+)
+"""Same colour as a target but another shape, then a nearby hue on a cube."""
+
+
+@dataclass(frozen=True)
+class Level:
+    """One task level."""
+
+    name: str
+    """Short name (``--level``), also the results and checkpoint folder name."""
+    env_id: str
+    """Its gymnasium id."""
+    config: SearchConfig
+    """The full task configuration."""
+    summary: str
+    """What makes it hard, in a line."""
+    bayes_horizon: int | None = None
+    """Lookahead of the ``bayes`` reference agent's plan: None is exact dynamic
+    programming; a number is depth-limited expectimax with a greedy leaf (used where
+    the exact state space is too large; see ``baselines.bayes``)."""
+
+
+LEVELS: dict[str, Level] = {
+    level.name: level
+    for level in (
+        Level("paper", "PandaActiveSearch-v1", SearchConfig(), "the paper's task"),
+        Level(
+            "lookalike",
+            "PandaActiveSearch-Lookalike-v1",
+            SearchConfig(distractors=LOOKALIKES),
+            "six look-alikes: target colours on other shapes, nearby hues on cubes",
+        ),
+        Level(
+            "large",
+            "PandaActiveSearch-Large-v1",
+            SearchConfig(
+                grid_rows=7,
+                grid_cols=7,
+                spacing_m=0.07,
+                height_m=0.154,
+                cube_half_size_m=0.0175,
+                cell_jitter_m=0.007,
+                distractors=LOOKALIKES[:5],
+            ),
+            "a 7 x 7 grid (geometry scaled by 0.7) with five look-alikes",
+            bayes_horizon=2,
+        ),
+        Level(
+            "zoom",
+            "PandaActiveSearch-Zoom-v1",
+            SearchConfig(distractors=LOOKALIKES, high_grid=3),
+            "look-alikes, plus 9 high poses that see most of the table at 16 x 16 px",
+        ),
+    )
+}
+"""Every level, by name (the one level registry)."""
+
+
+def get_level(name: str) -> Level:
+    """The level called ``name``; a clear error naming the levels otherwise."""
+    if name not in LEVELS:
+        raise ValueError(f"unknown level {name!r}; choose from {list(LEVELS)}")
+    return LEVELS[name]
+
+
+def level_of(config: SearchConfig) -> str | None:
+    """The name of the level whose configuration is ``config``, or None."""
+    return next((lv.name for lv in LEVELS.values() if lv.config == config), None)
+
+
+def resolve_config(level: str, config: SearchConfig) -> SearchConfig:
+    """The task configuration a command runs: its ``--level``'s, or an explicit
+    ``--search``/``--config`` on the paper level; refuses both at once."""
+    chosen = get_level(level).config
+    if config != SearchConfig() and level != "paper":
+        raise ValueError(
+            f"give --level {level} or explicit task configuration flags, not both "
+            f"(they differ in {SearchConfig().differences(config)[:3]})"
+        )
+    return config if level == "paper" else chosen
+
+
+def bank_path(level: str, split: str) -> Path:
+    """Where a level's view bank of ``split`` lives by default."""
+    name = split.replace(",", "_")
+    root = Path("data/banks") if level == "paper" else Path("data/banks") / get_level(level).name
+    return root / f"{name}.npz"
+
+
+def results_dir(level: str, split: str = "validation") -> Path:
+    """Where ``analysis.compare`` writes a level's table by default: ``results/<split>`` on
+    the paper level (as before the levels), ``results/<level>/<split>`` on the others."""
+    name = split.replace(",", "_")
+    return (
+        Path("results") / name
+        if level == "paper"
+        else Path("results") / get_level(level).name / name
+    )
+
+
+def task_id(config: SearchConfig) -> str:
+    """The gymnasium id naming a configuration in run folders: its level's, or the paper
+    task's id for a custom configuration (its fingerprint tells them apart)."""
+    level = level_of(config)
+    return LEVELS[level].env_id if level else LEVELS["paper"].env_id

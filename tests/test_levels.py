@@ -1,0 +1,144 @@
+"""The task levels (issue 15): ids, checkers, geometry from real renders, success, limits."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+from baselines.bayes import BayesPlanner, object_cells, same_colour_lookalikes
+from baselines.template import TemplateHeuristic
+from envs.config import SearchConfig
+from envs.levels import LEVELS, LOOKALIKES, get_level, level_of
+from envs.scene import footprints, object_colours, sample_scene
+from envs.view_bank import ViewBankSearchEnv, render_bank
+
+NEW_LEVELS = [name for name in LEVELS if name != "paper"]
+
+
+@pytest.fixture(scope="module", params=NEW_LEVELS)
+def level_bank(request, tmp_path_factory):
+    level = get_level(request.param)
+    path = tmp_path_factory.mktemp(level.name) / "dev2.npz"
+    return level, render_bank([10_000, 10_001], level.config, path, progress=False)
+
+
+def test_every_level_has_its_id_and_passes_both_checkers(level_bank) -> None:
+    level, bank = level_bank
+    env = gym.make(level.env_id)
+    assert env.unwrapped.search_config == level.config
+    assert env.action_space.n == level.config.num_poses
+    gym_check_env(env, skip_render_check=True)
+    sb3_check_env(env, warn=True)
+    env.close()
+    bank_env = ViewBankSearchEnv(bank)
+    gym_check_env(bank_env, skip_render_check=True)
+    sb3_check_env(bank_env, warn=True)
+    assert level_of(level.config) == level.name
+
+
+def test_levels_registry_refuses_unknown_names() -> None:
+    with pytest.raises(ValueError, match="unknown level"):
+        get_level("hard")
+
+
+def test_footprints_have_the_stated_sizes() -> None:
+    paper, large, zoom = (LEVELS[n].config for n in ("paper", "large", "zoom"))
+    for config in (paper, large):
+        counts = (
+            footprints(config)[: config.num_cells]
+            .sum(axis=1)
+            .reshape(config.grid_rows, config.grid_cols)
+        )
+        assert counts[1:-1, 1:-1].min() == counts.max() == 9  # 3 x 3 inside the grid
+    high = footprints(zoom)[zoom.num_cells :].sum(axis=1)
+    assert len(high) == 9 and high.min() >= 16 and high[4] == 25  # the centre sees the table
+
+
+def _colour_visible(image: np.ndarray, rgb: np.ndarray) -> bool:
+    """Whether pixels of roughly this colour's chromaticity direction show in ``image``."""
+    chroma = (image.astype(float) + 1) / (image.astype(float) + 1).sum(-1, keepdims=True)
+    ref = rgb / rgb.sum() - 1 / 3
+    away = chroma - 1 / 3
+    sat = np.linalg.norm(away, axis=-1)
+    cosine = away @ ref / (sat * np.linalg.norm(ref) + 1e-12)
+    return int(((sat > 0.06) & (cosine > 0.97)).sum()) >= 2
+
+
+@pytest.mark.parametrize("high_grid", [0, 3])
+def test_which_cells_a_view_shows_matches_real_renders(high_grid: int, tmp_path) -> None:
+    # six objects of six distinct hues, so each view says which objects it shows
+    hues = (("cube", "orange"), ("cube", "teal"), ("cube", "purple"))
+    config = SearchConfig(distractors=hues, high_grid=high_grid)
+    bank = render_bank([10_000, 10_001], config, tmp_path / "b.npz", progress=False)
+    from envs.config import COLOUR_RGBA
+
+    rgb = [np.array(COLOUR_RGBA[c][:3]) for c in object_colours(config)]
+    covers = footprints(config)
+    for s, seed in enumerate(bank.seeds):
+        cells = object_cells(sample_scene(int(seed), config), config)
+        for pose in range(config.num_poses):
+            shown = [_colour_visible(bank.images[s, pose], c) for c in rgb]
+            assert shown == [bool(covers[pose, cell]) for cell in cells], (seed, pose)
+
+
+def test_lookalikes_are_never_success_and_high_poses_never_the_goal() -> None:
+    env = gym.make(LEVELS["zoom"].env_id)
+    config = env.unwrapped.search_config
+    for seed in (10_000, 10_001, 10_002):
+        _, info = env.reset(seed=seed)
+        spec = sample_scene(seed, config)
+        cells = object_cells(spec, config)
+        target = info["target"]
+        assert info["goal_index"] == cells[target] < config.num_cells
+        colour = ("red", "green", "blue")[target]
+        lookalike = [
+            int(cells[3 + i]) for i, (_, c) in enumerate(config.distractors) if c == colour
+        ]
+        for pose in [*lookalike, *range(config.num_cells, config.num_poses)]:
+            _, _, terminated, _, info = env.step(pose)
+            assert not terminated and not info["success"]
+        assert env.step(int(cells[target]))[2]
+    env.close()
+
+
+def test_bayes_limits_are_the_exact_values() -> None:
+    paper = BayesPlanner(LEVELS["paper"].config, 0)
+    assert paper.expected_steps() == pytest.approx(2.96, abs=1e-9)
+    # zoom: the centre high view turns the two same-coloured objects into candidates;
+    # the first low look ends the search half the time: 1 + (1 + 2) / 2 steps
+    zoom = LEVELS["zoom"].config
+    assert BayesPlanner(zoom, same_colour_lookalikes(zoom, 0)).expected_steps() == pytest.approx(
+        2.5
+    )
+    # the stated approximation is exact on the paper level (its gap is 0 here)
+    for horizon in (0, 1, 2):
+        assert BayesPlanner(LEVELS["paper"].config, 0, horizon).expected_steps() == pytest.approx(
+            2.96
+        )
+
+
+def test_template_heuristic_tells_the_cube_from_its_lookalikes(level_bank) -> None:
+    level, bank = level_bank
+    config = bank.config
+    if not any(c in ("red", "green", "blue") for _, c in config.distractors):
+        pytest.skip("no same-colour look-alikes")
+    heuristic = TemplateHeuristic(config)
+    for s, seed in enumerate(bank.seeds):
+        cells = object_cells(sample_scene(int(seed), config), config)
+        colours = object_colours(config)
+        for target in range(3):
+            heuristic.reset(target, bank.preferred[target])
+            for k, cell in enumerate(cells):
+                if colours[k] != colours[target]:
+                    continue
+                blobs = heuristic._blobs(bank.images[s, cell], int(cell))
+                judged = [cube for c, whole, cube in blobs if c == cell and whole]
+                assert judged == [k == target], (level.name, seed, target, k)
+
+
+def test_lookalike_level_holds_the_six_lookalikes() -> None:
+    assert LEVELS["lookalike"].config.distractors == LOOKALIKES
+    assert LEVELS["paper"].config == SearchConfig()
