@@ -2,7 +2,14 @@
 PY := .venv/bin/python
 SETUP := bash scripts/setup.sh
 
-.PHONY: setup test test-all compare demo lint format typecheck bench banks train-model train-spatial-model train-ppo figures
+.PHONY: setup test test-all compare compare-levels demo demo-levels lint format typecheck bench banks banks-levels train-model train-spatial-model train-ppo train-levels figures
+
+LEVELS := lookalike large zoom
+## The map model's recipe (spatial_default); banks and map size are added per use.
+SPATIAL := --threads 1 --seed 0 --iterations 10000 --warmup-iterations 3000 \
+	--train-split train-large --tolerance-per-value 0.0028483073 --max-grad-norm 100000 \
+	--model.architecture spatial --model.map-rows 5 --model.map-cols 5 --model.cell-dim 8 \
+	--model.latent-dim 200
 
 setup:
 	$(SETUP)
@@ -18,13 +25,45 @@ test-all:
 compare:
 	$(SETUP) && $(PY) -m analysis.compare --out results/validation
 
+## Every task level's comparison on its 30 validation scenes -> results/<level>/validation/.
+compare-levels:
+	$(SETUP) && for l in $(LEVELS); do $(PY) -m analysis.compare --level $$l || exit 1; done
+
 demo:
 	$(SETUP) && $(PY) -m envs.demo
+
+## One scene's views on every level (docs/levels_<level>.png).
+demo-levels:
+	$(SETUP) && for l in paper $(LEVELS); do \
+		$(PY) -m envs.demo --level $$l --scene-seed 10003 --out docs/levels_$$l.png || exit 1; done
 
 banks:
 	$(SETUP) && $(PY) -m envs.view_bank --split train --out data/banks/train.npz
 	$(PY) -m envs.view_bank --split train-large --out data/banks/train_large.npz --chunk-size 100
 	$(PY) -m envs.view_bank --split dev --out data/banks/dev.npz
+
+## View banks of the task levels (data/banks/<level>/): dev and validation for every level,
+## train for PPO, and the map model's training scenes (train-large; 0-999 on the 7 x 7 level).
+banks-levels:
+	$(SETUP) && for l in $(LEVELS); do for s in dev validation; do \
+		$(PY) -m envs.view_bank --level $$l --split $$s || exit 1; done; done
+	for l in lookalike large; do $(PY) -m envs.view_bank --level $$l --split train || exit 1; done
+	$(PY) -m envs.view_bank --level lookalike --split train-large --chunk-size 100
+	$(PY) -m envs.view_bank --level large --split 0-999 --chunk-size 100
+
+## Retrain every level's learned agents (PPO and aif's map model) and ship them under
+## <checkpoints>/<level>/. The zoom level has neither (see docs/levels.md).
+train-levels: banks-levels
+	for l in lookalike large; do \
+		$(PY) -m baselines.ppo train --train-bank data/banks/$$l/train.npz \
+			--dev-bank data/banks/$$l/dev.npz --no-progress-bar --output-dir runs/$$l && \
+		$(PY) -m baselines.ppo export --run $$(ls -d runs/$$l/*__ppo__0__* | tail -1) \
+			--to baselines/checkpoints/$$l/ppo_default || exit 1; done
+	$(PY) -m aif.train $(SPATIAL) --train-bank data/banks/lookalike/train-large.npz \
+		--dev-bank data/banks/lookalike/dev.npz --export aif/checkpoints/lookalike/spatial_default
+	$(PY) -m aif.train $(SPATIAL) --train-split train-large --train-bank data/banks/large/0-999.npz \
+		--dev-bank data/banks/large/dev.npz --model.map-rows 7 --model.map-cols 7 \
+		--model.latent-dim 392 --export aif/checkpoints/large/spatial_default
 
 lint:
 	$(PY) -m ruff check envs aif baselines analysis tests benchmarks
@@ -55,11 +94,8 @@ train-model:
 ## Retrain the spatial-map model that aif uses (spatial_default): one command from scratch,
 ## 15-20 min on one thread (868 s and 1,211 s measured; see README, Training).
 train-spatial-model:
-	$(SETUP) && $(PY) -m aif.train --threads 1 --seed 0 --iterations 10000 --warmup-iterations 3000 \
-		--train-split train-large --train-bank data/banks/train_large.npz \
-		--tolerance-per-value 0.0028483073 --max-grad-norm 100000 \
-		--model.architecture spatial --model.map-rows 5 --model.map-cols 5 --model.cell-dim 8 \
-		--model.latent-dim 200 --export aif/checkpoints/spatial_default
+	$(SETUP) && $(PY) -m aif.train $(SPATIAL) --train-bank data/banks/train_large.npz \
+		--export aif/checkpoints/spatial_default
 
 ## Retrain the shipped PPO model (writes a run folder under runs/).
 train-ppo:

@@ -143,7 +143,7 @@ class ActiveInferenceAgent:
         self.belief = fuse(self.belief, mu[0], var[0])
 
     @torch.inference_mode()
-    def evaluate(self) -> DecisionTerms:
+    def score_poses(self) -> DecisionTerms:
         """Score every candidate pose under the current belief (batched, no Python loop)."""
         torch.set_num_threads(self.config.threads)
         cfg = self.config
@@ -182,5 +182,5 @@ class ActiveInferenceAgent:
             raise ValueError(f"observation pose_index {index} is outside 0..{self.num_poses}")
         if index < self.num_poses:
             self.observe(obs["image"], index)
-        self.last = self.evaluate()
+        self.last = self.score_poses()
         return self.last.action

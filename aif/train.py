@@ -58,7 +58,7 @@ from aif.train_config import (
     config_to_json,
     tolerance_sse,
 )
-from aif.train_data import Banks, batch_loss, evaluate_dev, load_banks, sample_batch
+from aif.train_data import Banks, batch_loss, dev_error, load_banks, sample_batch
 from aif.train_state import CHECKPOINT_NAME, TrainingState, saved_iteration
 from envs.active_search import ENV_ID
 from envs.config import SearchConfig
@@ -77,7 +77,7 @@ from envs.view_bank import ViewBank
 __all__ = [
     "TrainConfig",
     "batch_loss",
-    "evaluate_dev",
+    "dev_error",
     "main",
     "sample_batch",
     "tolerance_sse",
@@ -171,7 +171,7 @@ def train_step(
     return dict(loss=loss.item(), kl=kl.mean().item(), sse=sse.mean().item())
 
 
-def evaluate_and_save(
+def record_dev_error(
     state: TrainingState,
     banks: Banks,
     run_dir: Path,
@@ -180,7 +180,7 @@ def evaluate_and_save(
     writer: Any,
 ) -> dict[str, float]:
     """Dev error, one CSV row and the training checkpoint at ``state.iteration``."""
-    dev = evaluate_dev(state.model, banks.dev)
+    dev = dev_error(state.model, banks.dev)
     if state.time_to_tolerance_s is None and dev["dev_sse"] <= tol:
         state.time_to_tolerance_s = state.elapsed_s
     for k, v in dev.items():
@@ -232,7 +232,7 @@ def run_loop(
             writer.add_scalar("train/lagrange", state.geco.lagrange, step)
         if step % cfg.eval_every == 0 or step == cfg.iterations:
             state.elapsed_s = time.perf_counter() - t0
-            dev = evaluate_and_save(state, banks, run_dir, tol, losses, writer)
+            dev = record_dev_error(state, banks, run_dir, tol, losses, writer)
     bar.close()
     writer.close()
     state.elapsed_s = time.perf_counter() - t0
@@ -246,7 +246,7 @@ def finish(
     if state.iteration < 1:
         raise ValueError("refusing to write an untrained model (0 iterations)")
     if not dev:  # resumed at the end: still report the held-out error
-        dev = evaluate_dev(state.model, banks.dev)
+        dev = dev_error(state.model, banks.dev)
     metrics = dict(
         iterations=cfg.iterations,
         train_time_s=round(state.elapsed_s, 1),

@@ -98,7 +98,7 @@ def batch_loss(
 
 
 @torch.no_grad()
-def evaluate_dev(model: GenerativeModel, bank: ViewBank, seed: int = 1234) -> dict[str, float]:
+def dev_error(model: GenerativeModel, bank: ViewBank, seed: int = 1234) -> dict[str, float]:
     """Held-out error on dev scenes: a fixed draw of contexts and an unseen query pose.
 
     The belief mean is decoded (no sampling), for a stable number. ``dev_sse`` averages

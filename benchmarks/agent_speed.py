@@ -65,11 +65,11 @@ def main() -> None:
             agent_config = dataclasses.replace(spec.aif, num_samples=k, threads=args.threads)
             agent = ActiveInferenceAgent(model, config, agent_config, name)
             agent.reset(0, bank.preferred[0], seed=0)
-            agent.evaluate()  # warm up
+            agent.score_poses()  # warm up
             t0 = time.perf_counter()
             reps = 5
             for _ in range(reps):
-                agent.evaluate()
+                agent.score_poses()
             latency = (time.perf_counter() - t0) / reps
             results = [run_episode(env, agent, s, policy_seed=episode_seed(s)) for s in seeds]
             steps = np.array([r.steps for r in results])

@@ -11,11 +11,12 @@ from pathlib import Path
 import gymnasium as gym
 import imageio.v3 as iio
 import numpy as np
-import tyro
 
 import envs  # noqa: F401
 from envs.config import COLOURS
 from envs.io import atomic_write
+from envs.levels import get_level
+from envs.runs import parse_args, run_cli
 
 
 @dataclass
@@ -24,20 +25,24 @@ class DemoArgs:
 
     scene_seed: int = 10_000
     """Scene to show."""
+    level: str = "paper"
+    """Task level (``envs.levels.LEVELS``); high poses, if any, form an extra block of rows."""
     out: Path = Path("results/demo.png")
     """Contact sheet of all grid views (row 0 at the top = far edge of the table)."""
 
 
 def main(argv: list[str] | None = None) -> None:
-    args = tyro.cli(DemoArgs, args=argv)
-    env = gym.make("PandaActiveSearch-v1")
+    args = parse_args(DemoArgs, argv, "envs.demo")
+    env = gym.make(get_level(args.level).env_id)
     obs, info = env.reset(seed=args.scene_seed)
     cfg = env.unwrapped.search_config  # type: ignore[attr-defined]
     views = [env.step(a)[0]["image"] for a in range(cfg.num_poses)]
     pad = 2
     size = cfg.image_size
+    high_rows = -(-(cfg.high_grid**2) // cfg.grid_cols) if cfg.high_grid else 0
+    rows = cfg.grid_rows + high_rows
     sheet = np.full(
-        (cfg.grid_rows * (size + pad) + pad, cfg.grid_cols * (size + pad) + pad, 3), 255, np.uint8
+        (rows * (size + pad) + pad, cfg.grid_cols * (size + pad) + pad, 3), 255, np.uint8
     )
     for a, img in enumerate(views):
         r, c = divmod(a, cfg.grid_cols)
@@ -54,4 +59,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -76,7 +76,7 @@ def test_observed_pose_loses_epistemic_value(model, live_env: gym.Env) -> None:
     agent = ActiveInferenceAgent(model, SearchConfig(), config, "aif-explore")
     for seed in (10_000, 10_001, 10_002):
         _observe(agent, live_env, seed, pose=0)
-        terms = agent.evaluate()
+        terms = agent.score_poses()
         assert terms.epistemic[0] < terms.epistemic[24]
         assert terms.action != 0
 
@@ -84,7 +84,7 @@ def test_observed_pose_loses_epistemic_value(model, live_env: gym.Env) -> None:
 def test_remembered_view_replaces_the_prediction_of_a_visited_pose(model, live_env) -> None:
     agent = ActiveInferenceAgent(model, SearchConfig(), AgentConfig(num_samples=8), "aif-gqn")
     obs = _observe(agent, live_env, 10_002, pose=12)
-    terms = agent.evaluate()
+    terms = agent.score_poses()
     real = torch.from_numpy(obs["image"]).movedim(-1, 0).float() / 255.0
     expected = log_likelihood_centred(real, agent.preferred, agent.window)
     assert terms.epistemic[12] == 0.0 and (np.delete(terms.epistemic, 12) > 0).all()
@@ -136,7 +136,7 @@ def test_instrumental_term_prefers_goal_once_target_seen(
         agent.reset(int(obs["target"]), obs["preferred"], seed=0)
         obs, *_ = live_env.step(goal)
         agent.observe(obs["image"], goal)
-        hits += int(np.argmax(agent.evaluate().instrumental) == goal)
+        hits += int(np.argmax(agent.score_poses().instrumental) == goal)
     assert hits >= len(seeds) - 1
 
 
@@ -166,10 +166,10 @@ def test_spatial_epistemic_value_tracks_coverage(spatial_model, live_env: gym.En
     agent = ActiveInferenceAgent(spatial_model, SearchConfig(), AgentConfig(num_samples=32), "aif")
     obs, _ = live_env.reset(seed=10_004)
     agent.reset(int(obs["target"]), obs["preferred"], seed=0)
-    value = agent.evaluate().epistemic.reshape(5, 5)
+    value = agent.score_poses().epistemic.reshape(5, 5)
     corners = value[[0, 0, 4, 4], [0, 4, 0, 4]].mean()
     edges = np.concatenate([value[0, 1:4], value[4, 1:4], value[1:4, 0], value[1:4, 4]]).mean()
     assert value[1:4, 1:4].min() > edges > corners
     _observe(agent, live_env, 10_004, pose=12)
-    value = agent.evaluate().epistemic
+    value = agent.score_poses().epistemic
     assert value[[6, 8, 16, 18]].mean() > value[[7, 11, 13, 17]].mean()
