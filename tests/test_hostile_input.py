@@ -123,7 +123,10 @@ def test_bank_checksum_covers_every_array_that_decides_an_outcome(
     _, path = small_bank
     with np.load(path, allow_pickle=False) as data:
         arrays = {k: data[k].copy() for k in data.files}
-    arrays[name] = np.zeros_like(arrays[name])  # e.g. goal_index all 0: "success" in one step
+    array = arrays[name]
+    # e.g. goal_index all 0: "success" in one step; an empty array (no distractors on the
+    # paper task) gains a row instead
+    arrays[name] = np.zeros_like(array) if array.size else np.zeros((len(array), 1, 3))
     edited = tmp_path / f"edited_{name}.npz"
     np.savez_compressed(edited, **arrays)
     with pytest.raises(ViewBankError, match="checksum"):
