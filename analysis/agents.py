@@ -173,6 +173,7 @@ _SPECS = (
         _aif,
         DEFAULT_MODEL,
         AgentConfig(mode="centre", remember_views=False),
+        only_levels=("paper",),  # an ablation of the paper level
     ),
     AgentSpec(
         "aif-paper",

@@ -22,7 +22,7 @@ import torch
 from aif.agent import ActiveInferenceAgent
 from aif.checkpoint import load_model
 from analysis.agents import AGENTS
-from envs.config import SearchConfig
+from envs.levels import bank_path, get_level
 from envs.policy import episode_seed, run_episode
 from envs.splits import parse_seeds, refuse_split
 from envs.view_bank import ViewBank, ViewBankSearchEnv
@@ -32,7 +32,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--samples", type=int, nargs="+", default=[8, 16, 32, 125])
     parser.add_argument("--scenes", default="dev")
-    parser.add_argument("--bank", type=Path, default=Path("data/banks/dev.npz"))
+    parser.add_argument("--level", default="paper", help="task level (envs.levels.LEVELS)")
+    parser.add_argument("--bank", type=Path, default=None, help="default: the level's dev bank")
     parser.add_argument(
         "--model", type=Path, default=None, help="model for every agent (default: each its own)"
     )
@@ -48,17 +49,20 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     seeds = parse_seeds(args.scenes)[: args.max_scenes]
     refuse_split(seeds, "validation", "this benchmark")
-    config = SearchConfig()
-    bank = ViewBank.load(args.bank, expect=config)
+    config = get_level(args.level).config
+    bank = ViewBank.load(args.bank or bank_path(args.level, "dev"), expect=config)
     env = ViewBankSearchEnv(bank)
-    print(f"torch threads {args.threads}; {len(seeds)} {args.scenes} scenes")
+    print(
+        f"level {args.level} ({config.num_poses} poses); torch threads {args.threads}; "
+        f"{len(seeds)} {args.scenes} scenes"
+    )
     print(
         f"{'agent':>13} {'samples':>7} {'decision_s':>10} {'mean_steps':>10} {'success':>7} {'revisits/ep':>11}"
     )
     for name in args.agents:
         spec = AGENTS[name]
         assert spec.aif is not None and spec.checkpoint is not None
-        stem = args.model or spec.checkpoint
+        stem = args.model or spec.checkpoint_for(args.level)
         model, _ = load_model(stem, expect=config)
         print(f"{name}: model {stem}")
         for k in args.samples:

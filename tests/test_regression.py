@@ -8,6 +8,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
+from analysis.agents import AGENTS
 from analysis.golden import checkpoint_fingerprints, golden_agents, golden_path, measure
 from baselines.search import GridSearch, Oracle, privileged_goal
 from envs.levels import LEVELS
@@ -22,13 +23,8 @@ def level(request: pytest.FixtureRequest) -> str:
 
 
 @pytest.fixture(scope="module")
-def level_env(level: str, live_env: gym.Env):
-    if level == "paper":
-        yield live_env
-        return
-    env = gym.make(LEVELS[level].env_id)
-    yield env
-    env.close()
+def level_env(level: str, live_env: gym.Env) -> gym.Env:
+    return live_env if level == "paper" else _level_env(level)
 
 
 def _golden(level: str) -> dict:
@@ -56,10 +52,33 @@ def test_golden_file_matches_shipped_checkpoints_and_agents(level: str) -> None:
     )
 
 
-def test_steps_equal_golden(level: str, level_env: gym.Env) -> None:
-    golden = _golden(level)
-    now = measure(env=level_env, level=level)
-    for agent, data in now.items():
-        assert data["steps"] == golden["agents"][agent]["steps"], agent
-        assert data["mean"] == pytest.approx(golden["agents"][agent]["mean"], abs=0)
-        assert np.isfinite(data["mean"])
+def _golden_cases() -> list:
+    """(level, agent) of every pinned agent; the learned agents on the new levels are
+    marked slow (each decision of aif scores 25-49 poses; ``make test-all`` runs them)."""
+    cases = []
+    for level in LEVELS:
+        for agent in golden_agents(level):
+            slow = level != "paper" and AGENTS[agent].checkpoint is not None
+            marks = [pytest.mark.slow] if slow else []
+            cases.append(pytest.param(level, agent, marks=marks, id=f"{level}-{agent}"))
+    return cases
+
+
+@pytest.mark.parametrize(("case_level", "agent"), _golden_cases())
+def test_steps_equal_golden(case_level: str, agent: str, live_env: gym.Env) -> None:
+    golden = _golden(case_level)
+    env = live_env if case_level == "paper" else _level_env(case_level)
+    now = measure((agent,), env=env, level=case_level)[agent]
+    assert now["steps"] == golden["agents"][agent]["steps"]
+    assert now["mean"] == pytest.approx(golden["agents"][agent]["mean"], abs=0)
+    assert np.isfinite(now["mean"])
+
+
+_LEVEL_ENVS: dict[str, gym.Env] = {}
+
+
+def _level_env(level: str) -> gym.Env:
+    """One live env per level for the whole session (creating one costs seconds)."""
+    if level not in _LEVEL_ENVS:
+        _LEVEL_ENVS[level] = gym.make(LEVELS[level].env_id)
+    return _LEVEL_ENVS[level]
