@@ -51,13 +51,12 @@ class GridSearch:
 
 
 class RandomSearch:
-    """Uniform over unvisited poses (or over all poses, ``with_replacement``); seeded."""
+    """Uniform over unvisited poses; seeded."""
 
     name = "random"
 
-    def __init__(self, config: SearchConfig, with_replacement: bool = False) -> None:
+    def __init__(self, config: SearchConfig) -> None:
         self.num_poses = config.num_poses
-        self.with_replacement = with_replacement
         self._rng = np.random.default_rng(0)
         self._visited: set[int] = set()
 
@@ -66,9 +65,7 @@ class RandomSearch:
         self._visited = set()
 
     def act(self, obs: dict[str, np.ndarray]) -> int:
-        options = [
-            p for p in range(self.num_poses) if self.with_replacement or p not in self._visited
-        ]
+        options = [p for p in range(self.num_poses) if p not in self._visited]
         if not options:  # every pose seen: start a new sweep
             self._visited.clear()
             options = list(range(self.num_poses))
