@@ -55,6 +55,11 @@ class AgentConfig:
     """Static-scene memory: a visited pose's predicted view is the one recorded there, so its
     epistemic value is 0 and its instrumental value is that of the real view. The paper
     predicts every pose from the belief alone (off: ``aif-no-memory``, ``aif-paper``)."""
+    visited_not_goal: bool = False
+    """The episode went on after each view, so no visited pose is the goal: it cannot satisfy
+    the preference (G = +inf there until every pose has been visited). Without it a same-coloured
+    look-alike whose real view matches the preferred image holds the agent at its pose
+    for good (measured on the large level: 15 of 30 episodes at the step limit)."""
     threads: int = 2
     """torch CPU threads."""
 
@@ -162,6 +167,8 @@ class ActiveInferenceAgent:
         g = expected_free_energy(
             epistemic, instrumental, cfg.epistemic_weight, cfg.instrumental_weight
         )
+        if cfg.visited_not_goal and self.recorded and len(self.recorded) < n:
+            g[sorted(self.recorded)] = torch.inf  # log P(o) = -inf, kept out of the 0 * inf
         action = int(torch.argmin(g))
         mean_view = imagined.view(n, k, *imagined.shape[1:]).mean(1)
         uint8 = (mean_view.movedim(1, -1) * 255).round().clamp(0, 255).to(torch.uint8).numpy()

@@ -152,7 +152,7 @@ _SPECS = (
         _aif,
         DEFAULT_MODEL,
         # the paper's clamp 0.25 (dev, GQN model: 4.88 steps; 0.05: 5.08; 0.01: 4.93)
-        AgentConfig(mode="centre", remember_views=True),
+        AgentConfig(mode="centre", remember_views=True, visited_not_goal=True),
         paper_steps=3.7,
         golden=True,
     ),
@@ -162,7 +162,7 @@ _SPECS = (
         "target colour, preferred image",
         _aif,
         GQN_MODEL,
-        AgentConfig(mode="centre", remember_views=True),
+        AgentConfig(mode="centre", remember_views=True, visited_not_goal=True),
         paper_steps=3.7,
         only_levels=("paper",),
     ),

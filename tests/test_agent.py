@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -173,3 +175,33 @@ def test_spatial_epistemic_value_tracks_coverage(spatial_model, live_env: gym.En
     _observe(agent, live_env, 10_004, pose=12)
     value = agent.score_poses().epistemic
     assert value[[6, 8, 16, 18]].mean() > value[[7, 11, 13, 17]].mean()
+
+
+def test_visited_not_goal_keeps_aif_off_a_lookalike(tmp_path) -> None:
+    """On the large level, scene 20002, aif without it returned to a teal cube for good."""
+    from analysis.agents import AGENTS
+    from envs.levels import LEVELS
+    from envs.policy import episode_seed
+    from envs.splits import target_for
+    from envs.view_bank import ViewBankSearchEnv, render_bank
+
+    config = LEVELS["large"].config
+    bank = render_bank([20_002], config, tmp_path / "large.npz", progress=False)
+    spec = AGENTS["aif"]
+    model, _ = load_model(spec.checkpoint_for("large"), expect=config)
+    poses = {}
+    for flag in (False, True):
+        scoring = dataclasses.replace(spec.aif, visited_not_goal=flag)
+        agent = ActiveInferenceAgent(model, config, scoring, "aif")
+        env = ViewBankSearchEnv(bank)
+        obs, _ = env.reset(seed=20_002, options={"target": target_for(20_002)})
+        agent.reset(int(obs["target"]), obs["preferred"], seed=episode_seed(20_002))
+        poses[flag] = []
+        for _ in range(8):
+            action = agent.act(obs)
+            poses[flag].append(action)
+            obs, _, terminated, _, _ = env.step(action)
+            if terminated:
+                break
+    assert len(set(poses[False])) < len(poses[False]), poses  # it revisits
+    assert len(set(poses[True])) == len(poses[True]), poses  # never twice
