@@ -320,3 +320,41 @@ def test_cli_debug_shows_the_traceback() -> None:
     done = _cli("train", "--eval-scenes", "5", "--debug", timeout=60)
     assert done.returncode != 0
     assert "Traceback" in done.stderr and "'train' split" in done.stderr
+
+
+def test_shipped_checkpoints_load_without_unpickling(monkeypatch) -> None:
+    """SB3 pickles classes and schedules into its zip; load_ppo rebuilds them instead."""
+    import pickle
+
+    import cloudpickle
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("load_ppo unpickled an object from the zip")
+
+    monkeypatch.setattr(cloudpickle, "loads", refuse)
+    monkeypatch.setattr(pickle, "loads", refuse)
+    from baselines.ppo.policy import DEFAULT_CHECKPOINT, load_ppo
+
+    policy = load_ppo(DEFAULT_CHECKPOINT)
+    assert type(policy.model.policy).__name__ == "GridActorCriticPolicy"
+
+
+def test_checkpoint_with_an_unknown_pickled_object_is_refused(tmp_path) -> None:
+    import json
+    import shutil
+    import zipfile
+
+    from baselines.ppo.policy import DEFAULT_CHECKPOINT, PPOCheckpointError, load_ppo
+
+    path = tmp_path / "odd.zip"
+    with zipfile.ZipFile(DEFAULT_CHECKPOINT) as src, zipfile.ZipFile(path, "w") as dst:
+        for item in src.infolist():
+            payload = src.read(item.filename)
+            if item.filename == "data":
+                data = json.loads(payload)
+                data["surprise"] = {":type:": "x", ":serialized:": "gAR9lC4="}
+                payload = json.dumps(data).encode()
+            dst.writestr(item, payload)
+    shutil.copy(DEFAULT_CHECKPOINT.with_suffix(".json"), path.with_suffix(".json"))
+    with pytest.raises(PPOCheckpointError, match="surprise"):
+        load_ppo(path)

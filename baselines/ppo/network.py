@@ -12,7 +12,7 @@ names that older checkpoints use.
 from __future__ import annotations
 
 from functools import partial
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import gymnasium as gym
 import numpy as np
@@ -22,8 +22,15 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
-if TYPE_CHECKING:
-    from baselines.ppo.train import TrainConfig
+
+class NetworkSettings(Protocol):
+    """The fields of PPO's ``TrainConfig`` that shape the network (also read from a
+    checkpoint's ``model.json``)."""
+
+    cell_px: int
+    channels: int
+    value_hidden: int
+
 
 __all__ = ["CellLogits", "GridActorCriticPolicy", "GridMemoryExtractor", "policy_kwargs"]
 
@@ -127,7 +134,7 @@ class GridActorCriticPolicy(MultiInputActorCriticPolicy):
         )
 
 
-def policy_kwargs(config: TrainConfig) -> dict[str, Any]:
+def policy_kwargs(config: NetworkSettings) -> dict[str, Any]:
     """Network settings of ``GridActorCriticPolicy`` for a training config."""
     return dict(
         features_extractor_class=GridMemoryExtractor,

@@ -9,12 +9,19 @@ for another task configuration.
 from __future__ import annotations
 
 import json
+import zipfile
 from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
 
+import gymnasium as gym
 import numpy as np
 from stable_baselines3 import PPO
+from stable_baselines3.common.buffers import DictRolloutBuffer
+from stable_baselines3.common.utils import ConstantSchedule
 
 from baselines.ppo.memory import MemoryCanvas
+from baselines.ppo.network import GridActorCriticPolicy, policy_kwargs
 from envs.config import SearchConfig
 from envs.runs import check_format
 from envs.scene import validate_action
@@ -71,15 +78,64 @@ class PPOPolicy:
         return validate_action(np.asarray(action), self.config.num_poses)
 
 
+PICKLED_KEYS = (
+    "policy_class",
+    "policy_kwargs",
+    "observation_space",
+    "action_space",
+    "rollout_buffer_class",
+    "clip_range",
+    "lr_schedule",
+    "_last_obs",
+    "_last_episode_starts",
+    "ep_info_buffer",
+    "ep_success_buffer",
+)
+"""The entries SB3 pickles into a PPO zip; ``load_ppo`` supplies each one itself."""
+
+
+def _custom_objects(
+    path: Path, meta: dict[str, Any], config: SearchConfig, cell_px: int
+) -> dict[str, Any]:
+    """What SB3 would unpickle from the zip, rebuilt from code and ``model.json``."""
+    with zipfile.ZipFile(path) as archive:
+        data = json.loads(archive.read("data"))
+    pickled = {k for k, v in data.items() if isinstance(v, dict) and ":serialized:" in v}
+    unknown = sorted(pickled - set(PICKLED_KEYS))
+    if unknown:
+        raise PPOCheckpointError(
+            f"PPO checkpoint {path} holds pickled objects this loader does not rebuild: {unknown}"
+        )
+    train = meta["train_config"]
+    settings = SimpleNamespace(
+        cell_px=cell_px, channels=int(train["channels"]), value_hidden=int(train["value_hidden"])
+    )
+    return dict(
+        policy_class=GridActorCriticPolicy,
+        policy_kwargs=policy_kwargs(settings),
+        observation_space=MemoryCanvas(config, cell_px).space,
+        action_space=gym.spaces.Discrete(config.num_poses),
+        rollout_buffer_class=DictRolloutBuffer,
+        clip_range=ConstantSchedule(float(train["clip_range"])),
+        lr_schedule=ConstantSchedule(float(train["learning_rate"])),
+        _last_obs=None,
+        _last_episode_starts=None,
+        ep_info_buffer=None,
+        ep_success_buffer=None,
+    )
+
+
 def load_ppo(
     path: str | Path = DEFAULT_CHECKPOINT, expect: SearchConfig | None = None
 ) -> PPOPolicy:
     """Load ``<name>.zip`` and the ``<name>.json`` beside it into a ``PPOPolicy``.
 
     With ``expect``, refuse a checkpoint trained for another task configuration
-    (the memory's shape alone cannot tell, e.g., 4 cm from 5 cm cubes). SB3's
-    loader unpickles the saved policy class and its keyword arguments
-    (cloudpickle), so load only checkpoints you trust.
+    (the memory's shape alone cannot tell, e.g., 4 cm from 5 cm cubes). Nothing in
+    the zip is unpickled: SB3 stores the policy class, its arguments, the spaces and
+    schedules with cloudpickle (loading those runs code), so the suite gives every one
+    of them itself (``custom_objects``, rebuilt from ``model.json``) and refuses a zip
+    holding any other pickled object; the weights load with ``weights_only=True``.
     """
     path = Path(path)
     meta_path = path.with_suffix(".json")
@@ -106,7 +162,10 @@ def load_ppo(
         remedy = "retrain with `python -m baselines.ppo train`"
         expect.require_same(config, f"PPO checkpoint {path}", remedy, PPOCheckpointError)
     try:
-        model = PPO.load(path, device="cpu", print_system_info=False)
+        custom = _custom_objects(path, meta, config, cell_px)
+        model = PPO.load(path, device="cpu", print_system_info=False, custom_objects=custom)
+    except PPOCheckpointError:
+        raise
     except Exception as exc:  # zip, pickle or tensor damage all mean the same to a user
         raise PPOCheckpointError(f"PPO checkpoint {path} is damaged or unreadable: {exc}") from exc
     return PPOPolicy(model, config, cell_px)
