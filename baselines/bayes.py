@@ -32,8 +32,8 @@ from math import comb
 
 import numpy as np
 
-from envs.config import COLOURS, SearchConfig
-from envs.scene import SceneSpec, footprints, goal_indices
+from envs.config import SearchConfig
+from envs.scene import SceneSpec, footprints, goal_indices, object_colours
 
 
 def _bits(mask: int) -> Iterator[int]:
@@ -76,7 +76,7 @@ class BayesPlanner:
         pose = min(
             self.q_values(unseen, known, resolved, 0, leaf=True), key=lambda pq: (pq[1], pq[0])
         )[0]
-        return self._q(pose, unseen, known, resolved, 0, follow=self._greedy)
+        return self._q(pose, unseen, known, resolved, follow=self._greedy)
 
     def q_values(
         self, unseen: int, known: int, resolved: int, depth: int, leaf: bool = False
@@ -88,7 +88,7 @@ class BayesPlanner:
             if not informative:
                 continue
             follow = self._leaf if leaf else (lambda u, k, j: self.value(u, k, j, depth + 1))
-            out.append((pose, self._q(pose, unseen, known, resolved, depth, follow)))
+            out.append((pose, self._q(pose, unseen, known, resolved, follow)))
         return out
 
     def _leaf(self, unseen: int, known: int, resolved: int) -> float:
@@ -102,7 +102,6 @@ class BayesPlanner:
         unseen: int,
         known: int,
         resolved: int,
-        depth: int,
         follow: Callable[[int, int, int], float],
     ) -> float:
         u, n = unseen.bit_count(), known.bit_count()
@@ -111,7 +110,7 @@ class BayesPlanner:
         p_known, p_unseen = 1.0 / z, (r / u / z if u else 0.0)
         mask = self.masks[pose]
         if pose >= self.num_cells:  # a high view: which unseen cells hold the colour
-            return 1.0 + self._after_high_view(mask & unseen, unseen, known, resolved, follow)
+            return 1.0 + self._after_high_view(mask & unseen, unseen, known, resolved, r, follow)
         seen_k, seen_u = mask & known, mask & unseen
         off_goal = sum(p_known for c in _bits(seen_k) if c != pose) + sum(
             p_unseen for c in _bits(seen_u) if c != pose
@@ -137,11 +136,11 @@ class BayesPlanner:
         unseen: int,
         known: int,
         resolved: int,
+        r: int,
         follow: Callable[[int, int, int], float],
     ) -> float:
-        u, n = unseen.bit_count(), known.bit_count()
-        r = self.m - n - resolved
-        f = view.bit_count()
+        """Expected cost-to-go after a high view; ``r``: same-coloured objects still unseen."""
+        u, f = unseen.bit_count(), view.bit_count()
         cells = list(_bits(view))
         total = 0.0
         for s in range(0, min(f, r) + 1):
@@ -188,9 +187,11 @@ class BayesSearch:
         scene = self._scene_of_episode()
         cells = object_cells(scene, self.config)
         self.goal = int(scene.goal_index[self.target])
-        colours = [c for _, c in self.config.distractors]
+        colours = object_colours(self.config)
         self.same_colour = {
-            int(cells[3 + i]) for i, c in enumerate(colours) if c == COLOURS[self.target]
+            int(cells[k])
+            for k, c in enumerate(colours)
+            if c == colours[self.target] and k != self.target
         }
         self.unseen = (1 << self.config.num_cells) - 1
         self.known = 0
@@ -223,7 +224,8 @@ class BayesSearch:
 
 def same_colour_lookalikes(config: SearchConfig, target: int) -> int:
     """How many look-alikes share target ``target``'s colour (other shapes)."""
-    return sum(1 for _, colour in config.distractors if colour == COLOURS[target])
+    colours = object_colours(config)
+    return sum(1 for k, c in enumerate(colours) if c == colours[target] and k != target)
 
 
 def object_cells(scene: SceneSpec, config: SearchConfig) -> np.ndarray:
