@@ -34,6 +34,9 @@ class BuildOptions:
     """PPO checkpoint zip."""
     num_samples: int | None = None
     """Belief samples per candidate pose of the active-inference agents."""
+    training_seed: int = 0
+    """Which training seed's shipped checkpoint a learned agent loads (0: the default
+    one; ``AgentSpec.checkpoint_for``). Agents without training ignore it."""
 
 
 @dataclass(frozen=True)
@@ -66,19 +69,45 @@ class AgentSpec:
         if self.only_levels is not None and level not in self.only_levels:
             return False
         path = self.checkpoint_for(level)
-        return path is None or path.exists() or path.with_suffix(".json").exists()
+        return path is None or _exists(path)
 
     @property
     def levels(self) -> list[str]:
         """Every level it runs on."""
         return [name for name in LEVELS if self.runs_on(name)]
 
-    def checkpoint_for(self, level: str) -> Path | None:
+    @property
+    def learned(self) -> bool:
+        """Whether it loads a trained checkpoint (and so has training seeds)."""
+        return self.checkpoint is not None
+
+    def checkpoint_for(self, level: str, training_seed: int = 0) -> Path | None:
         """Its shipped checkpoint on ``level``: ``checkpoint`` on the paper level, the same
-        name under ``<checkpoint folder>/<level>/`` on the others."""
-        if self.checkpoint is None or level == "paper":
-            return self.checkpoint
-        return self.checkpoint.parent / level / self.checkpoint.name
+        name under ``<checkpoint folder>/<level>/`` on the others; training seed ``k > 0``
+        lives beside it as ``seeds/<name>_seed<k>`` (made by ``analysis.sweep train``)."""
+        if self.checkpoint is None:
+            return None
+        if training_seed < 0:
+            raise ValueError(f"training seed must be non-negative, got {training_seed}")
+        folder = self.checkpoint.parent if level == "paper" else self.checkpoint.parent / level
+        if training_seed == 0:
+            return folder / self.checkpoint.name
+        name = f"{self.checkpoint.stem}_seed{training_seed}{self.checkpoint.suffix}"
+        return folder / "seeds" / name
+
+    def training_seeds(self, level: str) -> list[int]:
+        """The training seeds whose checkpoints are shipped on ``level`` ([0, ...])."""
+        if not self.runs_on(level):
+            return []
+        seeds = [0]
+        while _exists(self.checkpoint_for(level, len(seeds))):
+            seeds.append(len(seeds))
+        return seeds
+
+
+def _exists(path: Path | None) -> bool:
+    """Whether a checkpoint (a zip, or a model stem with its JSON) is there."""
+    return path is not None and (path.exists() or path.with_suffix(".json").exists())
 
 
 def _grid(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOptions) -> Policy:
@@ -114,14 +143,20 @@ def _template(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOption
 def _ppo(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOptions) -> Policy:
     from baselines.ppo.policy import load_ppo
 
-    return load_ppo(opts.ppo or _shipped(spec, opts.level), expect=config)
+    return load_ppo(opts.ppo or _shipped(spec, opts), expect=config)
 
 
-def _shipped(spec: AgentSpec, level: str) -> Path:
-    path = spec.checkpoint_for(level)
-    if path is None or not spec.runs_on(level):
+def _shipped(spec: AgentSpec, opts: BuildOptions) -> Path:
+    path = spec.checkpoint_for(opts.level, opts.training_seed)
+    if path is None or not spec.runs_on(opts.level):
         raise ValueError(
-            f"{spec.name} has no checkpoint for level {level!r} (it runs on {list(spec.levels)})"
+            f"{spec.name} has no checkpoint for level {opts.level!r} (it runs on {list(spec.levels)})"
+        )
+    if not _exists(path):
+        raise ValueError(
+            f"{spec.name} has no checkpoint of training seed {opts.training_seed} on level "
+            f"{opts.level!r} ({path}; shipped seeds: {spec.training_seeds(opts.level)}); "
+            "make it with python -m analysis.sweep train"
         )
     return path
 
@@ -137,7 +172,7 @@ def _aif(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOptions) ->
     from aif.checkpoint import load_model
 
     assert spec.aif is not None
-    model, _ = load_model(opts.model or _shipped(spec, opts.level), expect=config)
+    model, _ = load_model(opts.model or _shipped(spec, opts), expect=config)
     scoring = spec.aif
     if opts.num_samples is not None:
         scoring = dataclasses.replace(scoring, num_samples=opts.num_samples)
@@ -281,7 +316,7 @@ def checkpoint_files(spec: AgentSpec, options: BuildOptions | None = None) -> li
     options = options or BuildOptions()
     if not spec.runs_on(options.level):
         return []
-    shipped = spec.checkpoint_for(options.level)
+    shipped = spec.checkpoint_for(options.level, options.training_seed)
     if spec.aif is not None:
         stem = Path(options.model or shipped or "")
         stem = stem.with_suffix("") if stem.suffix in (".json", ".safetensors") else stem

@@ -33,6 +33,7 @@ from tqdm import tqdm
 
 from analysis.agents import (
     AGENTS,
+    AgentSpec,
     BuildOptions,
     agents_for,
     build_policy,
@@ -108,15 +109,18 @@ def provenance(args: CompareArgs) -> dict[str, Any]:
         policy_seed=args.policy_seed,
         num_samples=args.num_samples,
         checkpoint_sha256={
-            name: {path.suffix.lstrip("."): file_sha256(path) for path in files}
-            for name, spec in AGENTS.items()
-            if (files := checkpoint_files(spec, options))
+            name: sha for name, spec in AGENTS.items() if (sha := checkpoint_sha256(spec, options))
         },
         aif_agents={
             name: dataclasses.asdict(spec.aif) for name, spec in AGENTS.items() if spec.aif
         },
         policy_code_sha256=policy_code_sha256(),
     )
+
+
+def checkpoint_sha256(spec: AgentSpec, options: BuildOptions) -> dict[str, str]:
+    """SHA-256 of each file of the checkpoint ``spec`` would load (empty: none)."""
+    return {path.suffix.lstrip("."): file_sha256(path) for path in checkpoint_files(spec, options)}
 
 
 def build_options(args: CompareArgs) -> BuildOptions:
@@ -191,27 +195,55 @@ def save_episodes(path: Path, df: pd.DataFrame) -> None:
 
 
 def make_env(args: CompareArgs, seeds: list[int]) -> Any:
-    if args.backend == "live":
+    return open_env(args.level, args.backend, args.bank, args.search, seeds, args.scene_seeds)
+
+
+def open_env(
+    level: str,
+    backend: str,
+    bank: Path | None,
+    search: SearchConfig,
+    seeds: list[int],
+    scene_spec: str,
+) -> Any:
+    """The env episodes run in: the live task, or a view bank holding ``seeds`` (the level's
+    default bank of ``scene_spec`` unless ``bank`` is given; rendered if missing)."""
+    if backend == "live":
         import gymnasium as gym
 
         import envs  # noqa: F401
 
-        return gym.make(get_level(args.level).env_id, search_config=args.search)
-    if args.backend != "bank":
-        raise ValueError(f"--backend must be live or bank, got {args.backend!r}")
+        return gym.make(get_level(level).env_id, search_config=search)
+    if backend != "bank":
+        raise ValueError(f"--backend must be live or bank, got {backend!r}")
     from envs.view_bank import ViewBank, ViewBankSearchEnv, render_bank
 
-    path = args.bank or bank_path(args.level, args.scene_seeds)
+    path = bank or bank_path(level, scene_spec)
     if path.exists():
-        bank = ViewBank.load(path, expect=args.search)
-        absent = sorted(set(seeds) - set(bank.seeds.tolist()))
+        loaded = ViewBank.load(path, expect=search)
+        absent = sorted(set(seeds) - set(loaded.seeds.tolist()))
         if absent:
             raise ValueError(
                 f"view bank {path} lacks scene seeds {absent[:5]}; render one with those seeds"
             )
     else:
-        bank = render_bank(seeds, args.search, path)
-    return ViewBankSearchEnv(bank)
+        loaded = render_bank(seeds, search, path)
+    return ViewBankSearchEnv(loaded)
+
+
+def episode_row(agent: str, scene_seed: int, result: Any) -> dict[str, Any]:
+    """One row of ``episodes.csv`` (``EPISODE_COLUMNS``) from an ``EpisodeResult``."""
+    return dict(
+        agent=agent,
+        scene_seed=scene_seed,
+        target=result.target,
+        steps=result.steps,
+        success=result.success,
+        poses=" ".join(map(str, result.poses)),
+        travel_m=round(result.travel_m, 6),
+        decision_s=round(result.decision_s, 6),
+        goal_index=result.goal_index,
+    )
 
 
 def plot_ecdf(episodes: pd.DataFrame, path: Path, caption: str) -> None:
@@ -295,17 +327,7 @@ def _compare(
                 policy_seed=episode_seed(seed, args.policy_seed),
             )
             timing[agent] = timing.get(agent, 0.0) + time.perf_counter() - t0
-            row = dict(
-                agent=agent,
-                scene_seed=seed,
-                target=result.target,
-                steps=result.steps,
-                success=result.success,
-                poses=" ".join(map(str, result.poses)),
-                travel_m=round(result.travel_m, 6),
-                decision_s=round(result.decision_s, 6),
-                goal_index=result.goal_index,
-            )
+            row = episode_row(agent, seed, result)
             episodes = pd.concat([episodes, pd.DataFrame([row])], ignore_index=True)
             save_episodes(episodes_path, episodes)
             bar.update(1)

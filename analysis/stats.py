@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import pandas as pd
 from scipy import stats
@@ -113,3 +115,147 @@ def markdown_table(summary: pd.DataFrame, paired: pd.DataFrame, caption: str) ->
             f"{r.success_rate:.0%} | {r.mean_travel_m:.2f} | {paper} | {regret} | {diff} | {pval} |"
         )
     return "\n".join(lines) + "\n\n" + caption + "\n"
+
+
+# Across training seeds (analysis.sweep). A learned agent's result is a distribution over
+# training seeds, not one number: these follow Agarwal et al. (2021, "Deep RL at the edge
+# of the statistical precipice", the rliable library) with scipy doing the arithmetic.
+
+SEED_COLUMNS = [
+    "level",
+    "agent",
+    "n_seeds",
+    "n_scenes",
+    "seed_means",
+    "mean_of_means",
+    "seed_ci_low",
+    "seed_ci_high",
+    "scene_ci_low",
+    "scene_ci_high",
+    "iqm",
+    "iqm_ci_low",
+    "iqm_ci_high",
+]
+
+
+def seed_interval(seed_means: np.ndarray, level: float = 0.95) -> tuple[float, float]:
+    """Student-t interval of the mean over training seeds (NaN with fewer than 2 seeds).
+
+    The seeds are the experimental units here: each is one independent training run.
+    """
+    x = np.asarray(seed_means, dtype=float)
+    if len(x) < 2:
+        return float("nan"), float("nan")
+    low, high = stats.t.interval(level, len(x) - 1, loc=x.mean(), scale=stats.sem(x))
+    return float(low), float(high)
+
+
+def iqm(values: np.ndarray) -> float:
+    """Interquartile mean: the mean of the middle 50% (rliable's robust aggregate)."""
+    return float(stats.trim_mean(np.asarray(values, dtype=float), 0.25, axis=None))
+
+
+def stratified_bootstrap(
+    steps: np.ndarray,
+    statistic: Callable[[np.ndarray], float],
+    seed: int = 0,
+    resamples: int = 2_000,
+) -> tuple[float, float]:
+    """95% percentile interval of ``statistic`` over a (seeds x scenes) array, resampling
+    seeds and, within each resampled seed, scenes (rliable's stratified bootstrap)."""
+    steps = np.asarray(steps, dtype=float)
+    rng = np.random.default_rng(seed)
+    n_seeds, n_scenes = steps.shape
+    values = np.empty(resamples)
+    for b in range(resamples):
+        rows = rng.integers(0, n_seeds, n_seeds)
+        cols = rng.integers(0, n_scenes, (n_seeds, n_scenes))
+        values[b] = statistic(steps[rows[:, None], cols])
+    return float(np.quantile(values, 0.025)), float(np.quantile(values, 0.975))
+
+
+def steps_matrix(episodes: pd.DataFrame) -> tuple[np.ndarray, list[int]]:
+    """One agent's steps as a (training seeds x scenes) array over the scenes every seed
+    ran, and the seeds in row order. Agents without training are one row."""
+    seeds = episodes["training_seed"].fillna(-1).astype(int)
+    table = episodes.assign(training_seed=seeds).pivot_table(
+        index="training_seed", columns="scene_seed", values="steps", aggfunc="first"
+    )
+    table = table.dropna(axis=1)
+    return table.to_numpy(dtype=float), [int(s) for s in table.index]
+
+
+def across_seeds(episodes: pd.DataFrame, seed: int = 0) -> pd.DataFrame:
+    """Per (level, agent): the mean over training seeds of each seed's mean steps, with a
+    t-interval across seeds, the scene-level bootstrap interval of the mean over scenes of
+    the seed-averaged steps, and the IQM with its stratified bootstrap interval."""
+    rows = []
+    for level in episodes["level"].unique():
+        on_level = episodes[episodes["level"] == level]
+        for agent in [a for a in AGENTS if a in set(on_level["agent"])]:
+            steps, seeds = steps_matrix(on_level[on_level["agent"] == agent])
+            means = steps.mean(axis=1)
+            seed_low, seed_high = seed_interval(means)
+            scene_low, scene_high = bootstrap_ci(steps.mean(axis=0), seed)
+            iqm_low, iqm_high = stratified_bootstrap(steps, iqm, seed)
+            rows.append(
+                dict(
+                    level=level,
+                    agent=agent,
+                    n_seeds=len(seeds),
+                    n_scenes=steps.shape[1],
+                    seed_means=" ".join(f"{m:.3f}" for m in means),
+                    mean_of_means=float(means.mean()),
+                    seed_ci_low=seed_low,
+                    seed_ci_high=seed_high,
+                    scene_ci_low=scene_low,
+                    scene_ci_high=scene_high,
+                    iqm=iqm(steps),
+                    iqm_ci_low=iqm_low,
+                    iqm_ci_high=iqm_high,
+                )
+            )
+    return pd.DataFrame(rows, columns=SEED_COLUMNS)
+
+
+def probability_of_improvement(x: np.ndarray, y: np.ndarray) -> float:
+    """P(X < Y): how often agent X needs fewer steps than Y (ties count half), averaged over
+    scenes; on each scene, over every pair of X's and Y's training seeds (rliable's
+    probability of improvement, with scenes as its tasks and fewer steps better).
+
+    ``x`` and ``y`` are (seeds x scenes) arrays over the same scenes.
+    """
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    if x.shape[1] != y.shape[1]:
+        raise ValueError(f"scene counts differ: {x.shape[1]} and {y.shape[1]}")
+    # pairs[i, k, j]: X's seed i against Y's seed k on scene j (the Mann-Whitney U / nm)
+    xs, ys = x[:, None, :], y[None, :, :]
+    pairs = (xs < ys) + 0.5 * (xs == ys)
+    return float(pairs.mean())
+
+
+def improvement_table(episodes: pd.DataFrame, reference: str = "aif") -> pd.DataFrame:
+    """Per level and agent: P(reference needs fewer steps than the agent), over shared scenes."""
+    rows = []
+    for level in episodes["level"].unique():
+        on_level = episodes[episodes["level"] == level]
+        if reference not in set(on_level["agent"]):
+            continue
+        ref = on_level[on_level["agent"] == reference]
+        for agent in [a for a in AGENTS if a in set(on_level["agent"]) and a != reference]:
+            other = on_level[on_level["agent"] == agent]
+            shared = sorted(set(ref["scene_seed"]) & set(other["scene_seed"]))
+            x, _ = steps_matrix(ref[ref["scene_seed"].isin(shared)])
+            y, _ = steps_matrix(other[other["scene_seed"].isin(shared)])
+            rows.append(
+                dict(
+                    level=level,
+                    reference=reference,
+                    agent=agent,
+                    n_scenes=x.shape[1],
+                    p_reference_better=probability_of_improvement(x, y),
+                )
+            )
+    return pd.DataFrame(
+        rows, columns=["level", "reference", "agent", "n_scenes", "p_reference_better"]
+    )

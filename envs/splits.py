@@ -7,6 +7,10 @@
 - ``dev``: seeds 10_000..10_039, for model selection and training-time evaluation.
 - ``validation``: seeds 20_000..20_029, the 30 held-out scenes of the final table,
   used for nothing else. Each has a fixed target colour drawn from ``VALIDATION_TARGET_SEED``.
+- ``test``: seeds 30_000..30_299, the 300 scenes of the multi-seed tables
+  (``analysis.sweep``): ten times the validation split, so that an across-seed interval is
+  not swamped by scene noise. Each has a fixed target colour (``target_for``: drawn from
+  its own seed). Model selection never looks at it.
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ SPLITS: dict[str, range] = {
     "train-large": range(0, 3_000),
     "dev": range(10_000, 10_040),
     "validation": range(20_000, 20_030),
+    "test": range(30_000, 30_300),
 }
 TRAINING_SPLITS = ("train", "train-large")
 """Splits whose scenes some shipped model has trained on: never evaluated on."""

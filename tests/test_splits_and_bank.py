@@ -26,6 +26,9 @@ def test_splits_are_disjoint_and_sized() -> None:
     assert not sets["dev"] & sets["validation"]
     assert sets["train"] < sets["train-large"]
     assert not sets["train-large"] & (sets["dev"] | sets["validation"])
+    assert len(sets["test"]) == 300
+    assert not sets["test"] & (sets["train-large"] | sets["dev"] | sets["validation"])
+    assert split_of(30_299) == "test" and split_of(30_300) is None
     assert (
         split_of(20_000) == "validation"
         and split_of(5) == "train"
@@ -38,6 +41,13 @@ def test_validation_targets_are_fixed_and_mixed() -> None:
     targets = [target_for(s) for s in SPLITS["validation"]]
     assert targets == [target_for(s) for s in SPLITS["validation"]]
     assert set(targets) == {0, 1, 2}
+
+
+def test_test_targets_are_fixed_and_balanced() -> None:
+    targets = np.array([target_for(s) for s in SPLITS["test"]])
+    assert targets.tolist() == [target_for(s) for s in SPLITS["test"]]
+    counts = np.bincount(targets, minlength=3)
+    assert counts.min() >= 80, counts  # about 100 each of red, green, blue
 
 
 def test_parse_seeds() -> None:

@@ -1,0 +1,458 @@
+"""Sweeps on Ray: levels x agents x training seeds x scenes, from one machine to a cluster.
+
+    python -m analysis.sweep --levels paper --agents aif ppo heuristic bayes \\
+        --training-seeds 0-4 --scene-seeds test --out results/sweeps/paper_test
+    python -m analysis.sweep --address auto ...      # on an existing Ray cluster
+    python -m analysis.sweep train --levels paper --agents aif ppo --training-seeds 1-4
+
+The work is split into shards, one Ray task per (level, agent, training seed, scene
+shard), each building its own env (a view bank by default) and agent, and running the
+same episode loop as ``analysis.compare`` with the same per-scene episode seeds, so a
+sweep's episodes equal a comparison's. Agents without training ignore the training seeds.
+Each finished shard is written at once to ``<out>/shards/`` (atomic), so a killed sweep
+resumes where it stopped: what is done is skipped, nothing is counted twice, and
+``provenance.json`` (checkpoints, agent settings, task, code; per level, agent and seed)
+refuses a resume that would mix conditions. ``--engine local`` runs the same shards in
+this process without Ray (for debugging, and as the reference of the overhead benchmark).
+
+Writes into ``--out``: ``episodes.csv`` (``analysis.compare``'s columns plus ``level`` and
+``training_seed``), ``summary.csv`` (per level, agent and training seed), ``seeds.csv``
+(across training seeds: mean of the seed means with its t-interval, scene interval, IQM),
+``improvement.csv`` (probability that aif needs fewer steps) and ``table.md``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import sys
+import time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import pandas as pd
+from tqdm import tqdm
+
+from analysis.agents import AGENTS, BuildOptions, agents_for, build_policy, check_agent_names
+from analysis.compare import (
+    EPISODE_COLUMNS,
+    checkpoint_sha256,
+    episode_row,
+    open_env,
+    policy_code_sha256,
+)
+from analysis.stats import across_seeds, improvement_table, summarise
+from envs.io import atomic_write, atomic_write_json, atomic_write_text
+from envs.levels import bank_path, get_level
+from envs.policy import episode_seed, run_episode
+from envs.runs import command_line, exclusive_folder, parse_args, run_cli
+from envs.splits import TRAINING_SPLITS, parse_seeds, refuse_splits, target_for, unique_in_order
+
+SWEEP_COLUMNS = ["level", "training_seed", *EPISODE_COLUMNS]
+
+
+@dataclass
+class SweepArgs:
+    """Run every (level, agent, training seed) on a scene set as Ray tasks; gather tables."""
+
+    levels: list[str] = field(default_factory=lambda: ["paper"])
+    """Task levels (``envs.levels.LEVELS``)."""
+    agents: list[str] | None = None
+    """Agents (default: every agent of ``analysis.agents`` that runs on each level); an
+    agent that does not run on a level is skipped there, with a warning."""
+    training_seeds: str = "0"
+    """Training seeds of the learned agents: '0-4' or '0,2'; each must be shipped
+    (``AgentSpec.checkpoint_for``). Agents without training run once."""
+    scene_seeds: str = "test"
+    """Scenes: a split name (test, validation, dev), a range 'a-b' or a list; never train."""
+    out: Path = Path("results/sweep")
+    """Output folder (episodes.csv, summary.csv, seeds.csv, improvement.csv, table.md)."""
+    banks: Path | None = None
+    """Folder of the view banks, ``<banks>/<level>/<scene seeds>.npz`` (default: each
+    level's ``envs.levels.bank_path``)."""
+    shard_size: int = 50
+    """Scenes per shard (one Ray task runs one agent and training seed on a shard)."""
+    backend: str = "bank"
+    """bank: each level's view bank of the scenes (``envs.levels.bank_path``, rendered once
+    by this process if missing); live: ManiSkill rendering in every task."""
+    engine: str = "ray"
+    """ray: Ray tasks; local: the same shards one after another in this process."""
+    num_cpus: int | None = None
+    """CPUs of the local Ray instance it starts (default: all); not with --address."""
+    address: str | None = None
+    """Address of an existing Ray cluster ('auto', or 'ray://host:10001') instead of
+    starting one here; its nodes need the suite installed (scripts/setup.sh) and the banks."""
+    policy_seed: int = 0
+    """Seed of the agents' own randomness (``envs.policy.episode_seed``), as in compare."""
+    progress_bar: bool = True
+    """Show shards finishing as a tqdm bar."""
+
+
+class Shard(NamedTuple):
+    """One task: an agent with one training seed (None: untrained) on some scenes."""
+
+    level: str
+    agent: str
+    training_seed: int | None
+    scene_seeds: tuple[int, ...]
+
+    @property
+    def key(self) -> str:
+        seed = "untrained" if self.training_seed is None else f"seed{self.training_seed}"
+        first, last = self.scene_seeds[0], self.scene_seeds[-1]
+        return f"{self.level}__{self.agent}__{seed}__{first}-{last}__{len(self.scene_seeds)}"
+
+
+@dataclass(frozen=True)
+class ShardSettings:
+    """What every shard of a sweep shares."""
+
+    backend: str
+    banks: dict[str, str]
+    """Absolute bank path per level (bank backend)."""
+    scene_spec: str
+    policy_seed: int
+
+
+def run_shard(shard: Shard, settings: ShardSettings) -> list[dict[str, Any]]:
+    """Run one shard's episodes (in a Ray worker or here): rows of ``SWEEP_COLUMNS``."""
+    import torch
+
+    torch.set_num_threads(1)  # one CPU per task: Ray schedules by CPUs
+    config = get_level(shard.level).config
+    bank = settings.banks.get(shard.level)
+    env = open_env(
+        shard.level,
+        settings.backend,
+        Path(bank) if bank else None,
+        config,
+        list(shard.scene_seeds),
+        settings.scene_spec,
+    )
+    options = BuildOptions(level=shard.level, training_seed=shard.training_seed or 0)
+    policy = build_policy(shard.agent, env, config, options)
+    rows = []
+    for seed in shard.scene_seeds:
+        result = run_episode(
+            env,
+            policy,
+            seed,
+            target=target_for(seed),
+            policy_seed=episode_seed(seed, settings.policy_seed),
+        )
+        rows.append(
+            dict(
+                level=shard.level,
+                training_seed=shard.training_seed,
+                **episode_row(shard.agent, seed, result),
+            )
+        )
+    env.close()
+    return rows
+
+
+def plan(args: SweepArgs) -> tuple[list[tuple[str, str, int | None]], list[int]]:
+    """The (level, agent, training seed) runs and the scene seeds; refuses bad input."""
+    if args.shard_size < 1:
+        raise ValueError(f"--shard-size must be at least 1, got {args.shard_size}")
+    if args.address is not None and args.num_cpus is not None:
+        raise ValueError("--num-cpus caps a local Ray instance; not with --address")
+    if args.engine not in ("ray", "local"):
+        raise ValueError(f"--engine must be ray or local, got {args.engine!r}")
+    levels = unique_in_order(args.levels, "--levels")
+    for level in levels:
+        get_level(level)
+    if args.agents is not None:
+        check_agent_names(args.agents)
+    training_seeds = parse_seeds(args.training_seeds)
+    scenes = parse_seeds(args.scene_seeds)
+    refuse_splits(scenes, TRAINING_SPLITS, "evaluation")
+    runs: list[tuple[str, str, int | None]] = []
+    for level in levels:
+        names = (
+            agents_for(level) if args.agents is None else unique_in_order(args.agents, "--agents")
+        )
+        for name in names:
+            spec = AGENTS[name]
+            if not spec.runs_on(level):
+                warnings.warn(f"{name} does not run on level {level!r}: skipped", stacklevel=2)
+                continue
+            if not spec.learned:
+                runs.append((level, name, None))
+                continue
+            shipped = spec.training_seeds(level)
+            missing = [s for s in training_seeds if s not in shipped]
+            if missing:
+                raise ValueError(
+                    f"{name} on level {level!r} has no checkpoint of training seed(s) {missing} "
+                    f"(shipped: {shipped}); make them with python -m analysis.sweep train"
+                )
+            runs.extend((level, name, s) for s in training_seeds)
+    if not runs:
+        raise ValueError("nothing to run: no agent runs on the chosen levels")
+    return runs, scenes
+
+
+def provenance(runs: list[tuple[str, str, int | None]], args: SweepArgs) -> dict[str, Any]:
+    """What each (level, agent, training seed) run's episodes depend on, keyed by run."""
+    code = policy_code_sha256()
+    out: dict[str, Any] = {}
+    for level, name, seed in runs:
+        spec = AGENTS[name]
+        options = BuildOptions(level=level, training_seed=seed or 0)
+        out[f"{level}/{name}/{seed}"] = dict(
+            search_fingerprint=get_level(level).config.fingerprint(),
+            backend=args.backend,
+            policy_seed=args.policy_seed,
+            checkpoint_sha256=checkpoint_sha256(spec, options),
+            aif=dataclasses.asdict(spec.aif) if spec.aif else None,
+            policy_code_sha256=code,
+        )
+    return out
+
+
+def merge_provenance(out: Path, current: dict[str, Any]) -> dict[str, Any]:
+    """Refuse a resume where a run already in ``out`` was made under other conditions;
+    runs new to the folder are added (a sweep may be extended by more seeds or agents)."""
+    path = out / "provenance.json"
+    saved = json.loads(path.read_text()) if path.exists() else {}
+    if not path.exists() and any((out / "shards").glob("*.csv")):
+        raise ValueError(f"{out}/shards has results but no provenance.json; use a new --out")
+    changed = sorted(k for k in set(saved) & set(current) if saved[k] != current[k])
+    if changed:
+        fields = sorted(
+            {f for k in changed for f in current[k] if saved[k].get(f) != current[k][f]}
+        )
+        raise ValueError(
+            f"{out} holds episodes of {', '.join(changed[:3])} made with other "
+            f"{', '.join(fields)}: resuming would mix them; use a new --out folder"
+        )
+    return {**saved, **current}
+
+
+def load_done(out: Path) -> pd.DataFrame:
+    """Every episode of the finished shards in ``out/shards``."""
+    files = sorted((out / "shards").glob("*.csv"))
+    if not files:
+        return pd.DataFrame(columns=SWEEP_COLUMNS)
+    frames = []
+    for path in files:
+        try:
+            frames.append(pd.read_csv(path, dtype={"training_seed": "Int64"}))
+        except Exception as exc:
+            raise ValueError(f"{path} is damaged ({exc}); delete it to rerun that shard") from exc
+    done = pd.concat(frames, ignore_index=True)
+    key = ["level", "agent", "training_seed", "scene_seed"]
+    if done.duplicated(key).any():
+        raise ValueError(
+            f"{out}/shards holds an episode twice: {done[done.duplicated(key)].iloc[0].to_dict()}"
+        )
+    return done
+
+
+def make_shards(
+    runs: list[tuple[str, str, int | None]], scenes: list[int], done: pd.DataFrame, size: int
+) -> list[Shard]:
+    """Shards of the episodes not yet done (whatever shard size made those)."""
+    finished = set(
+        zip(
+            done["level"],
+            done["agent"],
+            [None if pd.isna(s) else int(s) for s in done["training_seed"]],
+            done["scene_seed"].astype(int),
+            strict=True,
+        )
+    )
+    shards = []
+    for level, agent, seed in runs:
+        todo = [s for s in scenes if (level, agent, seed, s) not in finished]
+        for i in range(0, len(todo), size):
+            shards.append(Shard(level, agent, seed, tuple(todo[i : i + size])))
+    return shards
+
+
+def ensure_banks(args: SweepArgs, levels: list[str], scenes: list[int]) -> dict[str, str]:
+    """Each level's view bank of the scenes, rendered here once if missing (absolute paths,
+    so Ray workers find them whatever their working folder)."""
+    if args.backend != "bank":
+        return {}
+    from envs.view_bank import ViewBank, render_bank
+
+    banks = {}
+    for level in levels:
+        default = bank_path(level, args.scene_seeds)
+        path = (default if args.banks is None else args.banks / level / default.name).resolve()
+        config = get_level(level).config
+        if path.exists():
+            absent = sorted(set(scenes) - set(ViewBank.load(path, expect=config).seeds.tolist()))
+            if absent:
+                raise ValueError(f"view bank {path} lacks scene seeds {absent[:5]}")
+        else:
+            render_bank(scenes, config, path)
+        banks[level] = str(path)
+    return banks
+
+
+def start_ray(address: str | None, num_cpus: int | None) -> bool:
+    """Connect to Ray (a cluster at ``address``, or a local instance with ``num_cpus``);
+    returns whether this call started it (and so should shut it down)."""
+    import ray
+
+    if ray.is_initialized():
+        return False
+    # Ray starts its workers at nice 15: on a machine doing anything else (a training run)
+    # its tasks starve (measured: 18 s instead of 0.6 s per aif decision). Equal priority.
+    os.environ.setdefault("RAY_worker_niceness", "0")
+    ray.init(
+        address=address,
+        num_cpus=num_cpus,
+        include_dashboard=False,
+        configure_logging=False,
+        log_to_driver=False,
+    )
+    return True
+
+
+def execute(shards: list[Shard], settings: ShardSettings, args: SweepArgs, out: Path) -> None:
+    """Run the shards on Ray (or here), writing each one's episodes as it finishes."""
+    bar = tqdm(total=len(shards), desc="shards", unit="shard", disable=not args.progress_bar)
+
+    def finish(shard: Shard, rows: list[dict[str, Any]]) -> None:
+        frame = pd.DataFrame(rows, columns=SWEEP_COLUMNS)
+        atomic_write(out / "shards" / f"{shard.key}.csv", lambda p: frame.to_csv(p, index=False))
+        bar.update(1)
+        bar.set_postfix_str(f"{shard.level}/{shard.agent}/{shard.training_seed}")
+
+    if args.engine == "local":
+        for shard in shards:
+            finish(shard, run_shard(shard, settings))
+        bar.close()
+        return
+    import ray
+
+    started = start_ray(args.address, args.num_cpus)
+    try:
+        remote = ray.remote(num_cpus=1)(run_shard)
+        pending = {remote.remote(shard, settings): shard for shard in shards}
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            for ref in ready:
+                finish(pending.pop(ref), ray.get(ref))
+    finally:
+        bar.close()
+        if started:
+            ray.shutdown()
+
+
+def gather(
+    out: Path, done: pd.DataFrame, runs: list[tuple[str, str, int | None]], scenes: list[int]
+) -> str:
+    """Write episodes.csv, summary.csv, seeds.csv, improvement.csv and table.md of the
+    sweep's own runs and scenes (a folder may hold more); returns the Markdown table."""
+    wanted = {(lv, a, s) for lv, a, s in runs}
+    seeds_col = [None if pd.isna(s) else int(s) for s in done["training_seed"]]
+    mask = [
+        (lv, a, s) in wanted and int(sc) in set(scenes)
+        for lv, a, s, sc in zip(
+            done["level"], done["agent"], seeds_col, done["scene_seed"], strict=True
+        )
+    ]
+    episodes = done[mask].sort_values(["level", "agent", "training_seed", "scene_seed"])
+    atomic_write(out / "episodes.csv", lambda p: episodes.to_csv(p, index=False))
+    summaries = []
+    for (level, _agent, seed), group in episodes.groupby(
+        ["level", "agent", "training_seed"], dropna=False, sort=False
+    ):
+        row = summarise(group, paper_level=level == "paper")
+        summaries.append(row.assign(level=level, training_seed=seed))
+    summary = pd.concat(summaries, ignore_index=True)
+    limit = summary[summary["agent"] == "bayes"].set_index("level")["mean_steps"]
+    summary["regret"] = summary["mean_steps"] - summary["level"].map(limit)
+    summary = summary[
+        ["level", "training_seed", *[c for c in summary if c not in ("level", "training_seed")]]
+    ]
+    atomic_write(out / "summary.csv", lambda p: summary.to_csv(p, index=False))
+    seeds = across_seeds(episodes)
+    seeds["regret"] = seeds["mean_of_means"] - seeds["level"].map(limit)
+    atomic_write(out / "seeds.csv", lambda p: seeds.to_csv(p, index=False))
+    improvement = improvement_table(episodes)
+    atomic_write(out / "improvement.csv", lambda p: improvement.to_csv(p, index=False))
+    table = seeds_table(seeds, improvement, len(scenes))
+    atomic_write_text(out / "table.md", table)
+    return table
+
+
+def seeds_table(seeds: pd.DataFrame, improvement: pd.DataFrame, n_scenes: int) -> str:
+    """The across-seed table as Markdown, with its caption."""
+    poi = {(r.level, r.agent): r.p_reference_better for r in improvement.itertuples()}
+    lines = [
+        "| level | agent | seeds | mean steps (mean of seed means) | 95% CI across seeds | 95% CI across scenes | per-seed means | IQM [95% CI] | regret | P(aif better) |",
+        "|---|---|---:|---:|---|---|---|---|---:|---:|",
+    ]
+
+    def ci(low: float, high: float) -> str:
+        return "" if pd.isna(low) else f"[{low:.2f}, {high:.2f}]"
+
+    for r in seeds.itertuples():
+        p = poi.get((r.level, r.agent))
+        lines.append(
+            f"| {r.level} | {r.agent} | {r.n_seeds} | {r.mean_of_means:.2f} | "
+            f"{ci(r.seed_ci_low, r.seed_ci_high)} | {ci(r.scene_ci_low, r.scene_ci_high)} | "
+            f"{r.seed_means if r.n_seeds > 1 else ''} | {r.iqm:.2f} {ci(r.iqm_ci_low, r.iqm_ci_high)} | "
+            f"{'' if pd.isna(r.regret) else f'{r.regret:+.2f}'} | {'' if p is None else f'{p:.2f}'} |"
+        )
+    caption = (
+        f"Steps-to-goal over {n_scenes} scenes, each with its fixed target colour; failures count "
+        "at the step limit. Learned agents: one row over their training seeds; 'mean steps' is the "
+        "mean over seeds of each seed's mean, 'CI across seeds' a Student-t interval over those "
+        "seed means (the seeds are the independent units), 'CI across scenes' a bootstrap of the "
+        "mean over scenes of the seed-averaged steps. IQM: interquartile mean of all (seed, scene) "
+        "episodes with a stratified bootstrap interval (seeds, then scenes; 2,000 resamples). "
+        "P(aif better): probability that aif needs fewer steps than the agent on a scene (ties "
+        "half), over every pair of training seeds, averaged over scenes (Agarwal et al. 2021). "
+        "Regret: mean steps minus bayes's (the level's limit) on the same scenes. "
+        f"Made by analysis.sweep on {time.strftime('%Y-%m-%d')}, {os.cpu_count()} CPU cores."
+    )
+    return "\n".join(lines) + "\n\n" + caption + "\n"
+
+
+def sweep(args: SweepArgs, argv: list[str] | None = None) -> str:
+    """Run a sweep (resuming one in ``args.out``); returns the across-seed Markdown table."""
+    runs, scenes = plan(args)
+    levels = list(dict.fromkeys(level for level, _, _ in runs))
+    with exclusive_folder(args.out, "sweep folder"):
+        current = provenance(runs, args)
+        merged = merge_provenance(args.out, current)
+        banks = ensure_banks(args, levels, scenes)
+        atomic_write_json(args.out / "provenance.json", merged)
+        settings = ShardSettings(args.backend, banks, args.scene_seeds, args.policy_seed)
+        shards = make_shards(runs, scenes, load_done(args.out), args.shard_size)
+        print(
+            f"{len(runs)} runs x {len(scenes)} scenes: {len(shards)} shards to run",
+            file=sys.stderr,
+        )
+        execute(shards, settings, args, args.out)
+        atomic_write_text(args.out / "command.txt", command_line("analysis.sweep", argv) + "\n")
+        return gather(args.out, load_done(args.out), runs, scenes)
+
+
+def main(argv: list[str] | None = None) -> None:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["train"]:
+        from analysis.sweep_train import main as train_main
+
+        train_main(argv[1:])
+        return
+    args = parse_args(SweepArgs, argv, "analysis.sweep")
+    t0 = time.perf_counter()
+    print(sweep(args, argv))
+    print(
+        f"total wall time {time.perf_counter() - t0:.1f} s; results in {args.out}", file=sys.stderr
+    )
+
+
+if __name__ == "__main__":
+    run_cli(main)

@@ -1,0 +1,143 @@
+"""The Ray sweep: a real two-shard sweep on local Ray equals analysis.compare; resume and
+provenance; the across-seed statistics on analytic cases."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from analysis.compare import CompareArgs, compare
+from analysis.stats import iqm, probability_of_improvement, seed_interval, steps_matrix
+from analysis.sweep import SweepArgs, plan, sweep
+
+SCENES = "10000-10003"
+AGENTS = ["grid", "heuristic", "aif", "bayes"]
+
+
+@pytest.fixture(scope="module")
+def banks(tmp_path_factory: pytest.TempPathFactory, small_bank):
+    """The shared small dev bank, where the sweep looks for the paper level's bank."""
+    _, path = small_bank
+    folder = tmp_path_factory.mktemp("banks")
+    (folder / "paper").mkdir()
+    (folder / "paper" / f"{SCENES}.npz").symlink_to(path)
+    return folder
+
+
+@pytest.fixture(scope="module")
+def ray_sweep(tmp_path_factory: pytest.TempPathFactory, banks):
+    out = tmp_path_factory.mktemp("sweep")
+    args = SweepArgs(
+        agents=AGENTS,
+        scene_seeds=SCENES,
+        out=out,
+        banks=banks,
+        shard_size=2,
+        num_cpus=2,
+        progress_bar=False,
+    )
+    table = sweep(args, [])
+    return args, table
+
+
+def test_ray_sweep_equals_compare(ray_sweep, small_bank, tmp_path) -> None:
+    args, table = ray_sweep
+    shards = sorted(p.name for p in (args.out / "shards").glob("*.csv"))
+    assert len(shards) == 2 * len(AGENTS)  # two shards of two scenes per agent
+    episodes = pd.read_csv(args.out / "episodes.csv")
+    assert len(episodes) == 4 * len(AGENTS)
+    assert set(episodes["level"]) == {"paper"}
+    assert episodes[episodes["agent"] == "aif"]["training_seed"].tolist() == [0] * 4
+    assert episodes[episodes["agent"] == "grid"]["training_seed"].isna().all()
+    _, bank = small_bank
+    compare(
+        CompareArgs(
+            out=tmp_path / "cmp",
+            scene_seeds=SCENES,
+            agents=AGENTS,
+            backend="bank",
+            bank=bank,
+            figures=False,
+        ),
+        [],
+    )
+    reference = pd.read_csv(tmp_path / "cmp" / "episodes.csv")
+    key = ["agent", "scene_seed"]
+    cols = ["steps", "success", "poses", "goal_index", "target"]
+    mine = episodes.set_index(key).sort_index()[cols]
+    theirs = reference.set_index(key).sort_index()[cols]
+    pd.testing.assert_frame_equal(mine, theirs)
+    seeds = pd.read_csv(args.out / "seeds.csv").set_index("agent")
+    for agent in AGENTS:
+        expected = theirs.loc[agent]["steps"].mean()
+        assert seeds.loc[agent, "mean_of_means"] == pytest.approx(expected)
+    assert "| paper | aif | 1 |" in table
+
+
+def test_resume_reruns_only_what_is_missing(ray_sweep, tmp_path) -> None:
+    args, _ = ray_sweep
+    before = pd.read_csv(args.out / "episodes.csv")
+    out = tmp_path / "copy"
+    import shutil
+
+    shutil.copytree(args.out, out)
+    lost = sorted((out / "shards").glob("paper__heuristic__*.csv"))[0]
+    lost.unlink()
+    kept = {p: p.stat().st_mtime_ns for p in (out / "shards").glob("*.csv")}
+    resumed = SweepArgs(**{**vars(args), "out": out, "engine": "local", "shard_size": 3})
+    sweep(resumed, [])
+    after = pd.read_csv(out / "episodes.csv")
+    timing = ["decision_s"]  # wall time per decision: the one column a rerun changes
+    pd.testing.assert_frame_equal(before.drop(columns=timing), after.drop(columns=timing))
+    assert lost.exists()  # the two missing scenes ran again, as one shard
+    assert {p: p.stat().st_mtime_ns for p in kept} == kept  # nothing else reran
+
+
+def test_resume_with_other_conditions_is_refused(ray_sweep, tmp_path) -> None:
+    args, _ = ray_sweep
+    import shutil
+
+    out = tmp_path / "copy"
+    shutil.copytree(args.out, out)
+    changed = SweepArgs(**{**vars(args), "out": out, "engine": "local", "policy_seed": 1})
+    with pytest.raises(ValueError, match="policy_seed"):
+        sweep(changed, [])
+    extended = SweepArgs(**{**vars(args), "out": out, "engine": "local", "agents": ["random"]})
+    sweep(extended, [])  # a new agent in the same folder is an extension, not a mismatch
+    assert set(pd.read_csv(out / "episodes.csv")["agent"]) == {"random"}
+
+
+def test_plan_refuses_bad_input(banks) -> None:
+    with pytest.raises(ValueError, match="training seed"):
+        plan(SweepArgs(agents=["aif"], training_seeds="0-99", scene_seeds=SCENES))
+    with pytest.raises(ValueError, match="'train' split"):
+        plan(SweepArgs(agents=["grid"], scene_seeds="0-3"))
+    with pytest.raises(ValueError, match="shard-size"):
+        plan(SweepArgs(agents=["grid"], shard_size=0))
+    with pytest.raises(ValueError, match="--num-cpus"):
+        plan(SweepArgs(agents=["grid"], num_cpus=1, address="auto"))
+    runs, _ = plan(SweepArgs(agents=["grid", "aif"], training_seeds="0", scene_seeds=SCENES))
+    assert runs == [("paper", "grid", None), ("paper", "aif", 0)]
+
+
+def test_across_seed_statistics_on_analytic_cases() -> None:
+    # X always one step better than Y on every scene: P(X better) = 1; identical: 1/2
+    x = np.array([[2.0, 3.0, 4.0], [2.0, 3.0, 4.0]])
+    assert probability_of_improvement(x, x + 1) == 1.0
+    assert probability_of_improvement(x, x) == 0.5
+    assert probability_of_improvement(x + 1, x) == 0.0
+    # one seed of X ties Y, the other beats it: (1 + 0.5) / 2 on each scene
+    assert probability_of_improvement(np.array([[1.0], [2.0]]), np.array([[2.0]])) == 0.75
+    # t-interval of seed means 1, 2, 3: mean 2, half-width t(0.975, 2) * 1 / sqrt(3)
+    low, high = seed_interval(np.array([1.0, 2.0, 3.0]))
+    assert (low + high) / 2 == pytest.approx(2.0)
+    assert high - 2.0 == pytest.approx(4.302653 / np.sqrt(3), rel=1e-5)
+    assert np.isnan(seed_interval(np.array([3.0]))[0])
+    # the IQM drops the top and bottom quarter: of 1..8 it is the mean of 3..6
+    assert iqm(np.arange(1.0, 9.0)) == 4.5
+    episodes = pd.DataFrame(
+        dict(training_seed=[0, 0, 1, 1, 1], scene_seed=[5, 6, 5, 6, 7], steps=[1, 2, 3, 4, 9])
+    )
+    steps, seeds = steps_matrix(episodes)
+    assert seeds == [0, 1] and steps.tolist() == [[1, 2], [3, 4]]  # scene 7: not every seed
