@@ -34,6 +34,8 @@ class BuildOptions:
     """PPO checkpoint zip."""
     num_samples: int | None = None
     """Belief samples per candidate pose of the active-inference agents."""
+    zoo_model: Path | None = None
+    """An rl-baselines3-zoo PPO model (``baselines/zoo/ppo.yml``) for the ``zoo`` agent."""
     training_seed: int = 0
     """Which training seed's shipped checkpoint a learned agent loads (0: the default
     one; ``AgentSpec.checkpoint_for``). Agents without training ignore it."""
@@ -63,6 +65,8 @@ class AgentSpec:
     only_levels: tuple[str, ...] | None = None
     """Levels it is limited to (None: every level; a learned agent also needs its
     checkpoint there, ``runs_on``)."""
+    on_request: bool = False
+    """Only run when named (it needs a user's file, e.g. ``zoo``): not in the defaults."""
 
     def runs_on(self, level: str) -> bool:
         """Whether it can run on ``level`` (allowed, and its checkpoint is shipped there)."""
@@ -143,7 +147,12 @@ def _template(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOption
 def _ppo(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOptions) -> Policy:
     from baselines.ppo.policy import load_ppo
 
-    return load_ppo(opts.ppo or _shipped(spec, opts), expect=config)
+    return load_ppo(_ppo_override(spec, opts) or _shipped(spec, opts), expect=config)
+
+
+def _ppo_override(spec: AgentSpec, opts: BuildOptions) -> Path | None:
+    """``--ppo`` replaces the checkpoint of the ``ppo`` agent only (not its variants)."""
+    return opts.ppo if spec.name == "ppo" else None
 
 
 def _shipped(spec: AgentSpec, opts: BuildOptions) -> Path:
@@ -159,6 +168,14 @@ def _shipped(spec: AgentSpec, opts: BuildOptions) -> Path:
             "make it with python -m analysis.sweep train"
         )
     return path
+
+
+def _zoo(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOptions) -> Policy:
+    from baselines.ppo.policy import load_zoo
+
+    if opts.zoo_model is None:
+        raise ValueError("the zoo agent needs --zoo-model PATH (an rl-zoo PPO model zip)")
+    return load_zoo(opts.zoo_model, config)
 
 
 def _bayes(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOptions) -> Policy:
@@ -237,6 +254,29 @@ _SPECS = (
         PPO_CHECKPOINT,
         golden=True,
     ),
+    AgentSpec(
+        "ppo-mask",
+        "sb3-contrib MaskablePPO on ppo's memory canvas, visited poses masked",
+        "target colour",
+        _ppo,
+        PPO_CHECKPOINT.with_name("ppo_mask_default.zip"),
+        golden=True,
+    ),
+    AgentSpec(
+        "ppo-lstm",
+        "sb3-contrib RecurrentPPO on the latest view, pose and colour: no canvas, its own memory",
+        "target colour",
+        _ppo,
+        PPO_CHECKPOINT.with_name("ppo_lstm_default.zip"),
+        golden=True,
+    ),
+    AgentSpec(
+        "zoo",
+        "a PPO model trained by rl-baselines3-zoo with baselines/zoo/ppo.yml (--zoo-model)",
+        "target colour",
+        _zoo,
+        on_request=True,
+    ),
     AgentSpec("random", "uniform over unvisited poses, seeded", "nothing", _random, golden=True),
     AgentSpec(
         "grid",
@@ -308,7 +348,7 @@ def build_policy(
 def agents_for(level: str) -> list[str]:
     """The agents that run on ``level``, in the tables' order."""
     get_level(level)
-    return [name for name, spec in AGENTS.items() if spec.runs_on(level)]
+    return [name for name, spec in AGENTS.items() if spec.runs_on(level) and not spec.on_request]
 
 
 def checkpoint_files(spec: AgentSpec, options: BuildOptions | None = None) -> list[Path]:
@@ -321,7 +361,9 @@ def checkpoint_files(spec: AgentSpec, options: BuildOptions | None = None) -> li
         stem = Path(options.model or shipped or "")
         stem = stem.with_suffix("") if stem.suffix in (".json", ".safetensors") else stem
         return [stem.with_suffix(".safetensors"), stem.with_suffix(".json")]
+    if spec.build is _zoo:
+        return [] if options.zoo_model is None else [Path(options.zoo_model)]
     if shipped is not None:
-        zip_path = Path(options.ppo or shipped)
+        zip_path = Path(_ppo_override(spec, options) or shipped)
         return [zip_path, zip_path.with_suffix(".json")]
     return []

@@ -86,6 +86,8 @@ class CompareArgs:
     model, ``analysis.agents.AGENTS``)."""
     ppo: Path | None = None
     """PPO checkpoint zip (default: the shipped baselines/checkpoints/ppo_default.zip)."""
+    zoo_model: Path | None = None
+    """rl-baselines3-zoo PPO model for ``--agents zoo`` (trained with baselines/zoo/ppo.yml)."""
     num_samples: int | None = None
     """Override the active-inference agents' belief samples per candidate."""
     figures: bool = True
@@ -125,7 +127,11 @@ def checkpoint_sha256(spec: AgentSpec, options: BuildOptions) -> dict[str, str]:
 
 def build_options(args: CompareArgs) -> BuildOptions:
     return BuildOptions(
-        level=args.level, model=args.model, ppo=args.ppo, num_samples=args.num_samples
+        level=args.level,
+        model=args.model,
+        ppo=args.ppo,
+        num_samples=args.num_samples,
+        zoo_model=args.zoo_model,
     )
 
 

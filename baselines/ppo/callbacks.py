@@ -14,7 +14,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 from tqdm import tqdm
 
@@ -79,12 +78,14 @@ class DevEvalCallback(BaseCallback):
         bank: ViewBank,
         seeds: list[int],
         cell_px: int,
+        algorithm: str,
         eval_freq: int,
         csv_path: Path,
         clock: TrainClock,
     ) -> None:
         super().__init__()
         self.bank, self.seeds, self.cell_px = bank, seeds, cell_px
+        self.algorithm = algorithm
         self.eval_freq = eval_freq
         self.csv_path = csv_path
         self.clock = clock
@@ -94,8 +95,7 @@ class DevEvalCallback(BaseCallback):
 
     def evaluate_now(self) -> EvalSummary:
         t0 = time.perf_counter()
-        assert isinstance(self.model, PPO)
-        policy = PPOPolicy(self.model, self.bank.config, self.cell_px)
+        policy = PPOPolicy(self.model, self.bank.config, self.cell_px, self.algorithm)
         summary = evaluate_on_bank(policy, self.bank, self.seeds)
         self.clock.eval_s += time.perf_counter() - t0
         self.last_eval_step = self.num_timesteps

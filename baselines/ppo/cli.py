@@ -82,7 +82,7 @@ def _print_training(result: TrainResult) -> None:
         f"run folder {result.run_dir}\n"
         f"{s['timesteps']} steps in {s['training_wall_s']} s "
         f"({s['env_steps_per_s']} env steps/s excluding {s['eval_wall_s']} s of evaluation)\n"
-        f"dev mean steps to goal: ppo {dev['ppo']['mean_steps']:.2f} "
+        f"dev mean steps to goal: {s.get('agent', 'ppo')} {dev['ppo']['mean_steps']:.2f} "
         f"(success {dev['ppo']['success_rate']:.2f}), "
         f"random {dev['random']['mean_steps']:.2f}, "
         f"grid {dev['grid']['mean_steps']:.2f}, "

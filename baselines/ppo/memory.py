@@ -106,6 +106,11 @@ class MemoryCanvas:
         self._canvas[:, r * px : (r + 1) * px, c * px : (c + 1) * px] = small.transpose(2, 0, 1)
         self._visited[index] = 1.0
 
+    @property
+    def visited(self) -> np.ndarray:
+        """(N,) bool: the poses viewed so far (what ``ppo-mask`` masks)."""
+        return self._visited > 0
+
     def observation(self) -> dict[str, np.ndarray]:
         """A copy of the memory, as a ``space`` sample."""
         return dict(

@@ -32,7 +32,13 @@ class NetworkSettings(Protocol):
     value_hidden: int
 
 
-__all__ = ["CellLogits", "GridActorCriticPolicy", "GridMemoryExtractor", "policy_kwargs"]
+__all__ = [
+    "CellLogits",
+    "GridActorCriticPolicy",
+    "GridMemoryExtractor",
+    "cell_head",
+    "policy_kwargs",
+]
 
 
 class GridMemoryExtractor(BaseFeaturesExtractor):
@@ -120,18 +126,22 @@ class GridActorCriticPolicy(MultiInputActorCriticPolicy):
 
     def _build(self, lr_schedule: Schedule) -> None:
         super()._build(lr_schedule)
-        extractor = self.features_extractor
-        if not isinstance(extractor, GridMemoryExtractor) or self.mlp_extractor.policy_net:
-            raise ValueError(
-                "GridActorCriticPolicy needs GridMemoryExtractor features and net_arch pi=[]"
-            )
-        self.action_net = CellLogits(extractor.channels, extractor.rows, extractor.cols)
-        if self.ortho_init:  # SB3's small output gain: a near-uniform policy at start
-            self.action_net.apply(partial(self.init_weights, gain=0.01))
-        # rebuilt because the optimizer was created over the replaced head
-        self.optimizer = self.optimizer_class(  # type: ignore[call-arg]
-            self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
-        )
+        cell_head(self, lr_schedule)
+
+
+def cell_head(policy: Any, lr_schedule: Schedule) -> None:
+    """Replace a built SB3 actor-critic's action head by ``CellLogits`` (shared by
+    ``GridActorCriticPolicy`` and MaskablePPO's ``MaskableGridPolicy``)."""
+    extractor = policy.features_extractor
+    if not isinstance(extractor, GridMemoryExtractor) or policy.mlp_extractor.policy_net:
+        raise ValueError("the per-cell head needs GridMemoryExtractor features and net_arch pi=[]")
+    policy.action_net = CellLogits(extractor.channels, extractor.rows, extractor.cols)
+    if policy.ortho_init:  # SB3's small output gain: a near-uniform policy at start
+        policy.action_net.apply(partial(policy.init_weights, gain=0.01))
+    # rebuilt because the optimizer was created over the replaced head
+    policy.optimizer = policy.optimizer_class(
+        policy.parameters(), lr=lr_schedule(1), **policy.optimizer_kwargs
+    )
 
 
 def policy_kwargs(config: NetworkSettings) -> dict[str, Any]:

@@ -16,12 +16,9 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from stable_baselines3 import PPO
-from stable_baselines3.common.buffers import DictRolloutBuffer
 from stable_baselines3.common.utils import ConstantSchedule
 
-from baselines.ppo.memory import MemoryCanvas
-from baselines.ppo.network import GridActorCriticPolicy, policy_kwargs
+from baselines.ppo.variants import Variant, get_variant
 from envs.config import SearchConfig
 from envs.runs import check_format
 from envs.scene import validate_action
@@ -40,30 +37,38 @@ class PPOCheckpointError(ValueError):
 
 
 class PPOPolicy:
-    """A trained SB3 PPO model as an ``envs.policy.Policy`` (deterministic actions).
+    """A trained PPO model (any ``variants.VARIANTS``) as an ``envs.policy.Policy``
+    (deterministic actions).
 
-    It keeps its own ``MemoryCanvas``, built from the raw observations given to
-    ``act``, so it runs on the unwrapped live task or view bank exactly as the
-    hand-written baselines do.
+    It keeps its own observation builder (the memory canvas, or ``TaskView`` and the
+    LSTM state for ``ppo-lstm``), fed from the raw observations given to ``act``, so it
+    runs on the unwrapped live task or view bank exactly as the hand-written baselines do.
+    ``ppo-mask`` gets the unvisited-pose mask it was trained with.
     """
 
-    name = "ppo"
-
-    def __init__(self, model: PPO, config: SearchConfig, cell_px: int = 8) -> None:
+    def __init__(
+        self, model: Any, config: SearchConfig, cell_px: int = 8, algorithm: str = "ppo"
+    ) -> None:
+        self.variant = get_variant(algorithm)
+        self.name = algorithm
         self.model = model
         self.config = config
-        self.memory = MemoryCanvas(config, cell_px)
+        self.memory = self.variant.observation(config, cell_px)
         if model.observation_space != self.memory.space:
             raise PPOCheckpointError(
                 f"the model was built for observations {model.observation_space}, but "
                 f"this task configuration gives {self.memory.space}"
             )
         self._target = 0
+        self._lstm_state: Any = None
+        self._episode_start = np.ones(1, dtype=bool)
 
     def reset(self, target: int, preferred: np.ndarray, seed: int = 0) -> None:
         """Start an episode; ``preferred`` is implied by ``target``, ``seed`` unused (greedy)."""
         self._target = int(target)
         self.memory.reset(self._target)
+        self._lstm_state = None
+        self._episode_start = np.ones(1, dtype=bool)
 
     def act(self, obs: dict[str, np.ndarray]) -> int:
         if int(obs["target"]) != self._target:
@@ -72,13 +77,28 @@ class PPOPolicy:
                 f"{self._target}: call reset() at the start of every episode"
             )
         self.memory.update(obs)
-        action, _ = self.model.predict(self.memory.observation(), deterministic=True)
+        observation = self.memory.observation()
+        if self.variant.recurrent:
+            action, self._lstm_state = self.model.predict(
+                observation,
+                state=self._lstm_state,
+                episode_start=self._episode_start,
+                deterministic=True,
+            )
+            self._episode_start = np.zeros(1, dtype=bool)
+        elif self.variant.masked:
+            unvisited = ~np.asarray(self.memory.visited, dtype=bool)
+            mask = unvisited if unvisited.any() else np.ones_like(unvisited)
+            action, _ = self.model.predict(observation, action_masks=mask, deterministic=True)
+        else:
+            action, _ = self.model.predict(observation, deterministic=True)
         # Discrete(N) makes an off-grid action impossible; still, never hand the env
         # anything but a valid int (validate_action raises a clear error otherwise).
         return validate_action(np.asarray(action), self.config.num_poses)
 
 
 PICKLED_KEYS = (
+    "_last_lstm_states",
     "policy_class",
     "policy_kwargs",
     "observation_space",
@@ -86,6 +106,7 @@ PICKLED_KEYS = (
     "rollout_buffer_class",
     "clip_range",
     "lr_schedule",
+    "learning_rate",
     "_last_obs",
     "_last_episode_starts",
     "ep_info_buffer",
@@ -95,7 +116,7 @@ PICKLED_KEYS = (
 
 
 def _custom_objects(
-    path: Path, meta: dict[str, Any], config: SearchConfig, cell_px: int
+    path: Path, meta: dict[str, Any], config: SearchConfig, cell_px: int, variant: Variant
 ) -> dict[str, Any]:
     """What SB3 would unpickle from the zip, rebuilt from code and ``model.json``."""
     with zipfile.ZipFile(path) as archive:
@@ -108,16 +129,21 @@ def _custom_objects(
         )
     train = meta["train_config"]
     settings = SimpleNamespace(
-        cell_px=cell_px, channels=int(train["channels"]), value_hidden=int(train["value_hidden"])
+        cell_px=cell_px,
+        channels=int(train["channels"]),
+        value_hidden=int(train["value_hidden"]),
+        lstm_hidden=int(train.get("lstm_hidden", 128)),
     )
     return dict(
-        policy_class=GridActorCriticPolicy,
-        policy_kwargs=policy_kwargs(settings),
-        observation_space=MemoryCanvas(config, cell_px).space,
+        policy_class=variant.policy_class(),
+        policy_kwargs=variant.policy_kwargs(settings),
+        observation_space=variant.observation(config, cell_px).space,
         action_space=gym.spaces.Discrete(config.num_poses),
-        rollout_buffer_class=DictRolloutBuffer,
+        rollout_buffer_class=variant.rollout_buffer_class(),
+        _last_lstm_states=None,
         clip_range=ConstantSchedule(float(train["clip_range"])),
         lr_schedule=ConstantSchedule(float(train["learning_rate"])),
+        learning_rate=float(train["learning_rate"]),  # rl-zoo pickles its (constant) rate
         _last_obs=None,
         _last_episode_starts=None,
         ep_info_buffer=None,
@@ -150,6 +176,7 @@ def load_ppo(
         config = SearchConfig.from_dict(meta["search_config"])
         cell_px = int(meta["cell_px"])
         fmt = meta["format"]
+        variant = get_variant(meta.get("agent", "ppo"))
     except Exception as exc:  # bad JSON, missing keys, bad config: one message for the user
         raise PPOCheckpointError(f"{meta_path} is damaged or not a PPO checkpoint: {exc}") from exc
     check_format(fmt, CHECKPOINT_FORMAT, str(meta_path), "retrain", PPOCheckpointError)
@@ -162,10 +189,46 @@ def load_ppo(
         remedy = "retrain with `python -m baselines.ppo train`"
         expect.require_same(config, f"PPO checkpoint {path}", remedy, PPOCheckpointError)
     try:
-        custom = _custom_objects(path, meta, config, cell_px)
-        model = PPO.load(path, device="cpu", print_system_info=False, custom_objects=custom)
+        custom = _custom_objects(path, meta, config, cell_px, variant)
+        model = variant.algorithm().load(
+            path, device="cpu", print_system_info=False, custom_objects=custom
+        )
     except PPOCheckpointError:
         raise
     except Exception as exc:  # zip, pickle or tensor damage all mean the same to a user
         raise PPOCheckpointError(f"PPO checkpoint {path} is damaged or unreadable: {exc}") from exc
-    return PPOPolicy(model, config, cell_px)
+    return PPOPolicy(model, config, cell_px, variant.name)
+
+
+ZOO_NETWORK = dict(channels=32, value_hidden=64, clip_range=0.2, learning_rate=3e-4)
+"""The network settings of ``baselines/zoo/ppo.yml`` (``GridActorCriticPolicy``'s defaults)."""
+
+
+def load_zoo(path: str | Path, config: SearchConfig) -> PPOPolicy:
+    """A PPO model trained by rl-baselines3-zoo with ``baselines/zoo/ppo.yml`` (its
+    ``<env>.zip``), as a ``PPOPolicy``; nothing is unpickled, as in ``load_ppo``.
+
+    A zoo model has no ``model.json``: the caller's task configuration is assumed, and only
+    the observation shape is checked (a model for another grid is refused).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no rl-zoo model at {path} (logs/ppo/<env>_<n>/<env>.zip)")
+    meta = dict(train_config=ZOO_NETWORK)
+    variant = get_variant("ppo")
+    try:
+        custom = _custom_objects(path, meta, config, 8, variant)
+        model = variant.algorithm().load(
+            path, device="cpu", print_system_info=False, custom_objects=custom
+        )
+    except PPOCheckpointError:
+        raise
+    except Exception as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise PPOCheckpointError(
+            f"rl-zoo model {path} does not fit this task ({config.grid_rows} x "
+            f"{config.grid_cols} poses) or is damaged: {first}"
+        ) from exc
+    policy = PPOPolicy(model, config, 8, "ppo")
+    policy.name = "zoo"
+    return policy

@@ -20,7 +20,6 @@ from typing import Any, NamedTuple, SupportsFloat
 import gymnasium as gym
 import numpy as np
 import torch
-from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
@@ -28,8 +27,8 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from baselines.ppo.callbacks import DevEvalCallback, ProgressBar, TrainClock, TrainLogCallback
 from baselines.ppo.evaluation import EvalSummary, check_eval_seeds, evaluate_on_bank
 from baselines.ppo.memory import SearchMemory
-from baselines.ppo.network import GridActorCriticPolicy, policy_kwargs
 from baselines.ppo.policy import CHECKPOINT_FORMAT
+from baselines.ppo.variants import TaskViewObservation, get_variant
 from envs.config import COLOURS, SearchConfig
 from envs.io import atomic_write_json
 from envs.levels import task_id
@@ -56,6 +55,10 @@ CLI_MODULE = "baselines.ppo"
 class TrainConfig:
     """Train PPO on the train view bank, evaluating on dev scenes along the way."""
 
+    algorithm: str = "ppo"
+    """ppo (SB3 PPO, memory canvas), ppo-mask (sb3-contrib MaskablePPO: the same, with
+    visited poses masked) or ppo-lstm (sb3-contrib RecurrentPPO on the task's own
+    observation, no canvas); ``baselines.ppo.variants``."""
     seed: int = 0
     """Seed of PPO (torch, action sampling) and of each env's scene/target draws (seed + rank)."""
     total_timesteps: int = 1_000_000
@@ -90,6 +93,8 @@ class TrainConfig:
     """Feature channels per grid cell in the CNN."""
     value_hidden: int = 64
     """Hidden units of the value head's MLP."""
+    lstm_hidden: int = 128
+    """ppo-lstm: hidden units of its LSTM (one for the actor, one for the critic)."""
     eval_freq: int = 50_000
     """Environment steps between dev evaluations (also evaluated at start and end)."""
     eval_scenes: str = "dev"
@@ -119,6 +124,7 @@ class TrainConfig:
             "value_hidden",
             "eval_freq",
             "torch_threads",
+            "lstm_hidden",
         )
         bad = [
             f"--{name.replace('_', '-')} {getattr(self, name)}"
@@ -127,6 +133,7 @@ class TrainConfig:
         ]
         if bad:
             raise ValueError(f"these options must be at least 1: {', '.join(bad)}")
+        get_variant(self.algorithm)
         if self.learning_rate <= 0 or not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
             raise ValueError(
                 f"need --learning-rate > 0, 0 < --gamma <= 1 and 0 <= --gae-lambda <= 1, got "
@@ -137,7 +144,7 @@ class TrainConfig:
 class TrainResult(NamedTuple):
     run_dir: Path
     model_path: Path
-    model: PPO
+    model: Any
     summary: dict[str, Any]
 
 
@@ -226,10 +233,12 @@ def plot_learning_curve(
     return out
 
 
-def build_ppo(config: TrainConfig, venv: Any, seed: int, tensorboard_log: str | None = None) -> PPO:
-    """The SB3 PPO model of ``config`` on ``venv`` (shared by training and the benchmark)."""
-    return PPO(
-        GridActorCriticPolicy,
+def build_ppo(config: TrainConfig, venv: Any, seed: int, tensorboard_log: str | None = None) -> Any:
+    """The model of ``config`` (PPO, MaskablePPO or RecurrentPPO) on ``venv`` (shared by
+    training and the benchmark)."""
+    variant = get_variant(config.algorithm)
+    return variant.algorithm()(
+        variant.policy_class(),
         venv,
         learning_rate=config.learning_rate,
         n_steps=config.n_steps,
@@ -241,7 +250,7 @@ def build_ppo(config: TrainConfig, venv: Any, seed: int, tensorboard_log: str | 
         ent_coef=config.ent_coef,
         vf_coef=config.vf_coef,
         max_grad_norm=config.max_grad_norm,
-        policy_kwargs=policy_kwargs(config),
+        policy_kwargs=variant.policy_kwargs(config),
         tensorboard_log=tensorboard_log,
         seed=seed,
         device="cpu",
@@ -297,7 +306,7 @@ def _start_run(
     records the explicit command instead (never the calling process's arguments).
     """
     task = task_id(search_config)
-    run_dir = new_run_dir(config.output_dir, task, "ppo", config.seed)
+    run_dir = new_run_dir(config.output_dir, task, config.algorithm, config.seed)
     explicit = explicit_argv(config)
     command = write_run_files(
         run_dir,
@@ -313,9 +322,11 @@ def _start_run(
 
 
 def _training_envs(config: TrainConfig, bank: ViewBank, indices: list[int]) -> DummyVecEnv:
+    observe = TaskViewObservation if get_variant(config.algorithm).recurrent else SearchMemory
+
     def make_env() -> gym.Env:
         env: gym.Env = RandomSceneTarget(ViewBankSearchEnv(bank), indices)
-        env = SearchMemory(env, config.cell_px)
+        env = observe(env, config.cell_px)
         env = Monitor(env)  # inside the scaling: episode returns logged in task units
         return ScaleReward(env, config.reward_scale)
 
@@ -332,13 +343,14 @@ class _Learned(NamedTuple):
     """Wall time of ``learn``."""
 
 
-def _learn(config: TrainConfig, model: PPO, scenes: _Scenes, run_dir: Path) -> _Learned:
+def _learn(config: TrainConfig, model: Any, scenes: _Scenes, run_dir: Path) -> _Learned:
     """``model.learn`` with the clock, dev evaluation and training log; evaluates at the end."""
     clock = TrainClock()
     dev_eval = DevEvalCallback(
         scenes.dev_bank,
         scenes.eval_seeds,
         config.cell_px,
+        config.algorithm,
         config.eval_freq,
         run_dir / "eval.csv",
         clock,
@@ -347,7 +359,9 @@ def _learn(config: TrainConfig, model: PPO, scenes: _Scenes, run_dir: Path) -> _
     callbacks: list[BaseCallback] = [clock, dev_eval, train_log]
     if config.progress_bar:
         callbacks.append(ProgressBar(config.total_timesteps))
-    model.learn(config.total_timesteps, callback=CallbackList(callbacks), tb_log_name="ppo")
+    model.learn(
+        config.total_timesteps, callback=CallbackList(callbacks), tb_log_name=config.algorithm
+    )
     train_s, wall_s = clock.train_s(), clock.wall_s()
     if dev_eval.last is None or dev_eval.last_eval_step != model.num_timesteps:
         dev_eval.evaluate_now()
@@ -371,7 +385,7 @@ def _references(scenes: _Scenes) -> dict[str, EvalSummary]:
 
 def _summary(
     config: TrainConfig,
-    model: PPO,
+    model: Any,
     scenes: _Scenes,
     learned: _Learned,
     final: EvalSummary,
@@ -383,7 +397,8 @@ def _summary(
     return dict(
         format=CHECKPOINT_FORMAT,
         task=task_id(search_config),
-        algorithm="ppo (stable-baselines3)",
+        algorithm=f"{config.algorithm} ({get_variant(config.algorithm).library})",
+        agent=config.algorithm,
         search_config=search_config.to_dict(),
         fingerprint=search_config.fingerprint(),
         cell_px=config.cell_px,
@@ -432,7 +447,7 @@ def train(config: TrainConfig, argv: Sequence[str] | None = None) -> TrainResult
             "colour heuristic": references["heuristic"].mean_steps,
         },
         run_dir / "learning_curve.png",
-        title=f"PPO on {task_id(scenes.train_bank.config)}, seed {config.seed}: dev mean steps "
+        title=f"{config.algorithm} on {task_id(scenes.train_bank.config)}, seed {config.seed}: dev mean steps "
         f"{final.mean_steps:.2f} (random {references['random'].mean_steps:.2f})",
     )
     return TrainResult(run_dir, model_path, model, summary)

@@ -1,0 +1,235 @@
+"""The sb3-contrib variants of PPO: ``ppo-mask`` (MaskablePPO) and ``ppo-lstm`` (RecurrentPPO).
+
+- ``ppo``: SB3 PPO on the memory canvas (``memory.MemoryCanvas``), per-cell action head.
+- ``ppo-mask``: sb3-contrib ``MaskablePPO``, the same canvas and network, with the env's
+  ``action_masks()`` (poses not yet visited) applied to the policy's logits in training
+  and evaluation, so it never spends a step on a pose it has seen.
+- ``ppo-lstm``: sb3-contrib ``RecurrentPPO`` on the task's own per-step observation
+  (``TaskView``: the latest image, which pose it came from, the target colour) with no
+  memory canvas: its LSTM must learn its own memory of what was seen where.
+
+``Variant`` holds what differs between them: the algorithm class, the policy class, the
+observation each sees, and the rollout buffer (needed to load a checkpoint without
+unpickling it, ``policy.load_ppo``).
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import gymnasium as gym
+import numpy as np
+import torch
+from stable_baselines3 import PPO
+from stable_baselines3.common.buffers import DictRolloutBuffer
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from torch import nn
+
+from baselines.ppo.memory import MemoryCanvas, downsample
+from baselines.ppo.network import GridActorCriticPolicy, GridMemoryExtractor, cell_head
+from envs.config import COLOURS, SearchConfig
+
+__all__ = ["VARIANTS", "TaskView", "TaskViewExtractor", "TaskViewObservation", "Variant"]
+
+
+class TaskView:
+    """The task's observation of one step as ``ppo-lstm`` sees it (no memory of its own).
+
+    - ``image``: (3, cell_px, cell_px) uint8, the latest view block-averaged to the
+      resolution of one memory-canvas cell (``memory.downsample``), channels first (zeros
+      before the first view): what ``ppo`` keeps of each view, without the keeping.
+    - ``pose``: (N + 1,) float32 one-hot pose index of that view (N: none yet).
+    - ``target``: (3,) float32 one-hot colour to find. The preferred image is left out:
+      it is a function of the colour alone, and ``ppo`` is told the colour the same way.
+    """
+
+    def __init__(self, config: SearchConfig, cell_px: int = 8) -> None:
+        if cell_px < 4 or config.image_size % cell_px:
+            raise ValueError(
+                f"cell_px must be >= 4 and divide image_size {config.image_size}, got {cell_px}"
+            )
+        self.config = config
+        self.cell_px = cell_px
+        self.num_poses = config.num_poses
+        self._obs: dict[str, np.ndarray] = dict(
+            image=np.zeros((3, cell_px, cell_px), np.uint8),
+            pose=np.zeros(self.num_poses + 1, np.float32),
+            target=np.zeros(len(COLOURS), np.float32),
+        )
+        self._visited = np.zeros(self.num_poses, bool)
+
+    @property
+    def space(self) -> gym.spaces.Dict:
+        px = self.cell_px
+        return gym.spaces.Dict(
+            image=gym.spaces.Box(0, 255, (3, px, px), dtype=np.uint8),
+            pose=gym.spaces.Box(0.0, 1.0, (self.num_poses + 1,), dtype=np.float32),
+            target=gym.spaces.Box(0.0, 1.0, (len(COLOURS),), dtype=np.float32),
+        )
+
+    def reset(self, target: int) -> None:
+        if not 0 <= int(target) < len(COLOURS):
+            raise ValueError(f"target must be a colour index 0..{len(COLOURS) - 1}, got {target}")
+        for value in self._obs.values():
+            value.fill(0)
+        self._obs["target"][int(target)] = 1.0
+        self._obs["pose"][self.num_poses] = 1.0
+        self._visited.fill(False)
+
+    def update(self, obs: dict[str, Any]) -> None:
+        index = int(obs["pose_index"])
+        if not 0 <= index <= self.num_poses:
+            raise ValueError(f"pose_index {index} is outside 0..{self.num_poses}")
+        self._obs["image"][:] = downsample(np.asarray(obs["image"]), self.cell_px).transpose(
+            2, 0, 1
+        )
+        self._obs["pose"].fill(0.0)
+        self._obs["pose"][index] = 1.0
+        if index < self.num_poses:
+            self._visited[index] = True
+
+    def observation(self) -> dict[str, np.ndarray]:
+        return {k: v.copy() for k, v in self._obs.items()}
+
+    @property
+    def visited(self) -> np.ndarray:
+        return self._visited.copy()
+
+
+class TaskViewObservation(gym.Wrapper):
+    """Gives an env with the task's spaces the ``TaskView`` observation (``ppo-lstm``)."""
+
+    def __init__(self, env: gym.Env, cell_px: int = 8) -> None:
+        super().__init__(env)
+        base: Any = env.unwrapped
+        self.view = TaskView(base.search_config, cell_px)
+        self.observation_space = self.view.space
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        obs, info = self.env.reset(seed=seed, options=options)
+        self.view.reset(int(obs["target"]))
+        self.view.update(obs)
+        return self.view.observation(), info
+
+    def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.view.update(obs)
+        return self.view.observation(), float(reward), terminated, truncated, info
+
+
+class TaskViewExtractor(BaseFeaturesExtractor):
+    """The latest (cell_px-sized) view through a small MLP, joined with the pose and target
+    one-hots; the LSTM after it is the only memory. At 8 px a view is 192 numbers, the
+    same a canvas cell holds (measured: a CNN over the full 64 px view trained at about
+    210 env steps per second here, too slow for the 1 M-step budget)."""
+
+    def __init__(self, observation_space: gym.spaces.Dict, channels: int = 32) -> None:
+        pixels = int(np.prod(observation_space["image"].shape or ()))
+        extra = int(
+            np.prod(observation_space["pose"].shape or ())
+            + np.prod(observation_space["target"].shape or ())
+        )
+        hidden = 4 * channels
+        super().__init__(observation_space, hidden + extra)
+        self.view = nn.Sequential(nn.Flatten(), nn.Linear(pixels, hidden), nn.ReLU())
+
+    def forward(self, observations: dict[str, torch.Tensor]) -> torch.Tensor:
+        features = self.view(observations["image"])  # SB3 already scaled uint8 to [0, 1]
+        return torch.cat([features, observations["pose"], observations["target"]], dim=1)
+
+
+def _maskable_policy() -> type:
+    from sb3_contrib.common.maskable.policies import MaskableMultiInputActorCriticPolicy
+
+    class MaskableGridPolicy(MaskableMultiInputActorCriticPolicy):
+        """``GridActorCriticPolicy``'s network (canvas CNN, per-cell logits) for MaskablePPO."""
+
+        def __init__(self, *args: Any, **kwargs: Any) -> None:
+            kwargs.setdefault("features_extractor_class", GridMemoryExtractor)
+            kwargs.setdefault("net_arch", dict(pi=[], vf=[64]))
+            super().__init__(*args, **kwargs)
+
+        def _build(self, lr_schedule: Any) -> None:
+            super()._build(lr_schedule)
+            cell_head(self, lr_schedule)
+
+    return MaskableGridPolicy
+
+
+class Variant(NamedTuple):
+    """What one PPO variant is made of."""
+
+    name: str
+    """The agent's name in the registry and run folders."""
+    library: str
+    """Where its algorithm comes from (stated in model.json and the tables)."""
+    masked: bool
+    """Whether actions are masked to unvisited poses."""
+    recurrent: bool
+    """Whether the policy carries an LSTM state (and sees ``TaskView``, not the canvas)."""
+
+    def algorithm(self) -> Any:
+        if self.name == "ppo-mask":
+            from sb3_contrib import MaskablePPO
+
+            return MaskablePPO
+        if self.name == "ppo-lstm":
+            from sb3_contrib import RecurrentPPO
+
+            return RecurrentPPO
+        return PPO
+
+    def policy_class(self) -> type:
+        if self.name == "ppo-mask":
+            return _maskable_policy()
+        if self.name == "ppo-lstm":
+            from sb3_contrib.common.recurrent.policies import RecurrentMultiInputActorCriticPolicy
+
+            return RecurrentMultiInputActorCriticPolicy
+        return GridActorCriticPolicy
+
+    def policy_kwargs(self, settings: Any) -> dict[str, Any]:
+        if self.recurrent:
+            return dict(
+                features_extractor_class=TaskViewExtractor,
+                features_extractor_kwargs=dict(channels=int(settings.channels)),
+                net_arch=dict(pi=[64], vf=[int(settings.value_hidden)]),
+                lstm_hidden_size=int(settings.lstm_hidden),
+            )
+        from baselines.ppo.network import policy_kwargs
+
+        return policy_kwargs(settings)
+
+    def observation(self, config: SearchConfig, cell_px: int) -> MemoryCanvas | TaskView:
+        """A fresh builder of the observation this variant's policy reads."""
+        return TaskView(config, cell_px) if self.recurrent else MemoryCanvas(config, cell_px)
+
+    def rollout_buffer_class(self) -> type:
+        if self.name == "ppo-mask":
+            from sb3_contrib.common.maskable.buffers import MaskableDictRolloutBuffer
+
+            return MaskableDictRolloutBuffer
+        if self.name == "ppo-lstm":
+            from sb3_contrib.common.recurrent.buffers import RecurrentDictRolloutBuffer
+
+            return RecurrentDictRolloutBuffer
+        return DictRolloutBuffer
+
+
+VARIANTS: dict[str, Variant] = {
+    v.name: v
+    for v in (
+        Variant("ppo", "stable-baselines3 PPO", masked=False, recurrent=False),
+        Variant("ppo-mask", "sb3-contrib MaskablePPO", masked=True, recurrent=False),
+        Variant("ppo-lstm", "sb3-contrib RecurrentPPO", masked=False, recurrent=True),
+    )
+}
+"""Every PPO variant the training command and ``load_ppo`` know, by agent name."""
+
+
+def get_variant(name: str) -> Variant:
+    if name not in VARIANTS:
+        raise ValueError(f"unknown PPO variant {name!r}; choose from {list(VARIANTS)}")
+    return VARIANTS[name]

@@ -1,0 +1,162 @@
+"""Peer agents from the ecosystem: sb3-contrib MaskablePPO and RecurrentPPO through the
+suite's training command, and rl-baselines3-zoo training with baselines/zoo/ppo.yml."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from analysis.compare import CompareArgs, compare
+from baselines.ppo.evaluation import evaluate_on_bank
+from baselines.ppo.policy import PPOCheckpointError, load_ppo, load_zoo
+from baselines.ppo.train import TrainConfig, train
+from envs.levels import get_level
+from envs.policy import run_episode
+from envs.view_bank import ViewBankSearchEnv
+from tests.conftest import REPO_ROOT
+
+
+def _tiny(algorithm: str, bank, out) -> TrainConfig:
+    return TrainConfig(
+        algorithm=algorithm,
+        seed=3,
+        total_timesteps=256,
+        n_envs=2,
+        n_steps=64,
+        batch_size=64,
+        n_epochs=1,
+        eval_freq=128,
+        train_scenes="10000-10001",
+        eval_scenes="10002-10003",
+        train_bank=bank,
+        dev_bank=bank,
+        output_dir=out,
+        progress_bar=False,
+    )
+
+
+@pytest.fixture(scope="module")
+def mask_run(small_bank, tmp_path_factory):
+    return train(_tiny("ppo-mask", small_bank[1], tmp_path_factory.mktemp("runs")))
+
+
+@pytest.fixture(scope="module")
+def lstm_run(small_bank, tmp_path_factory):
+    return train(_tiny("ppo-lstm", small_bank[1], tmp_path_factory.mktemp("runs")))
+
+
+@pytest.mark.parametrize("algorithm", ["ppo-mask", "ppo-lstm"])
+def test_variant_trains_saves_and_loads_without_unpickling(
+    algorithm, request, small_bank, monkeypatch
+):
+    result = request.getfixturevalue("mask_run" if algorithm == "ppo-mask" else "lstm_run")
+    assert result.run_dir.name.startswith(f"PandaActiveSearch-v1__{algorithm}__3__")
+    assert result.summary["agent"] == algorithm and "sb3-contrib" in result.summary["algorithm"]
+    import pickle
+
+    import cloudpickle
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("unpickled")
+
+    monkeypatch.setattr(pickle, "loads", refuse)
+    monkeypatch.setattr(cloudpickle, "loads", refuse)
+    policy = load_ppo(result.model_path)
+    assert policy.name == algorithm and type(policy.model).__name__ == type(result.model).__name__
+    bank, _ = small_bank
+    summary = evaluate_on_bank(policy, bank, [10002, 10003])
+    assert len(summary.steps) == 2
+
+
+def test_masked_ppo_never_revisits_a_pose(mask_run, small_bank):
+    result = mask_run
+    bank, _ = small_bank
+    env = ViewBankSearchEnv(bank)
+    policy = load_ppo(result.model_path)
+    for seed in (10002, 10003):
+        poses = run_episode(env, policy, seed, target=0).poses
+        assert len(poses) == len(set(poses)), poses  # a barely trained policy, still no repeat
+
+
+def test_recurrent_ppo_forgets_between_episodes(lstm_run, small_bank):
+    result = lstm_run
+    bank, _ = small_bank
+    env = ViewBankSearchEnv(bank)
+    policy = load_ppo(result.model_path)
+    first = run_episode(env, policy, 10002, target=1).poses
+    run_episode(env, policy, 10003, target=2)
+    assert run_episode(env, policy, 10002, target=1).poses == first  # reset() clears the state
+    obs = dict(policy.memory.observation())
+    assert set(obs) == {"image", "pose", "target"} and obs["image"].shape == (3, 8, 8)
+
+
+def test_rl_zoo_trains_on_the_bank_env_and_compare_evaluates_it(small_bank, tmp_path):
+    _, bank = small_bank
+    logs = tmp_path / "logs"
+    command = [
+        sys.executable,
+        "-m",
+        "rl_zoo3.train",
+        "--algo",
+        "ppo",
+        "--env",
+        "PandaActiveSearchBank-v1",
+        "--gym-packages",
+        "envs",
+        "--conf-file",
+        "baselines/zoo/ppo.yml",
+        "--seed",
+        "0",
+        "-n",
+        "512",
+        "--eval-freq",
+        "-1",
+        "--log-folder",
+        str(logs),
+        "--env-kwargs",
+        f"bank:{str(bank)!r}",  # rl-zoo evaluates each value as a Python literal
+    ]
+    done = subprocess.run(command, cwd=REPO_ROOT, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    model = logs / "ppo" / "PandaActiveSearchBank-v1_1" / "PandaActiveSearchBank-v1.zip"
+    assert model.is_file()
+    policy = load_zoo(model, small_bank[0].config)
+    assert policy.name == "zoo"
+    with pytest.raises(PPOCheckpointError, match="does not fit this task"):
+        load_zoo(model, get_level("large").config)  # a 5 x 5 model on the 7 x 7 level
+    summary, table = compare(
+        CompareArgs(
+            out=tmp_path / "cmp",
+            scene_seeds="10002-10003",
+            agents=["zoo", "grid"],
+            backend="bank",
+            bank=bank,
+            zoo_model=model,
+            figures=False,
+        ),
+        [],
+    )
+    assert summary["agent"].tolist() == ["zoo", "grid"] and "| zoo | 2 |" in table
+    steps = summary.set_index("agent").loc["zoo", "mean_steps"]
+    assert 1 <= steps <= 50 and np.isfinite(steps)
+
+
+def test_zoo_agent_needs_its_model(small_bank, tmp_path):
+    bank, path = small_bank
+    with pytest.raises(FileNotFoundError, match="rl-zoo model"):
+        load_zoo(tmp_path / "none.zip", bank.config)
+    with pytest.raises(ValueError, match="--zoo-model"):
+        compare(
+            CompareArgs(
+                out=tmp_path / "c",
+                scene_seeds="10002",
+                agents=["zoo"],
+                backend="bank",
+                bank=path,
+                figures=False,
+            ),
+            [],
+        )
