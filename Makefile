@@ -2,15 +2,11 @@
 PY := .venv/bin/python
 SETUP := bash scripts/setup.sh
 
-.PHONY: setup test test-all compare compare-levels demo demo-levels lint format typecheck bench banks banks-levels train-model train-spatial-model train-ppo train-levels figures
+.PHONY: setup test test-all compare compare-levels demo demo-levels lint format typecheck bench banks banks-levels train-model train-spatial-model train-ppo train-levels train-seeds sweep-test figures
 
 LEVELS := lookalike large zoom
-## The map model's recipe (spatial_default); banks and map size are added per use.
-SPATIAL := --threads 1 --seed 0 --iterations 10000 --warmup-iterations 3000 \
-	--train-split train-large --tolerance-per-value 0.0028483073 --max-grad-norm 100000 \
-	--model.architecture spatial --model.map-rows 5 --model.map-cols 5 --model.cell-dim 8 \
-	--model.latent-dim 200
-
+## The agents of the across-seed table (analysis.sweep; learned ones over 5 training seeds).
+SWEEP_AGENTS := aif ppo random grid heuristic heuristic-template bayes oracle
 setup:
 	$(SETUP)
 
@@ -41,6 +37,7 @@ banks:
 	$(SETUP) && $(PY) -m envs.view_bank --split train --out data/banks/train.npz
 	$(PY) -m envs.view_bank --split train-large --out data/banks/train_large.npz --chunk-size 100
 	$(PY) -m envs.view_bank --split dev --out data/banks/dev.npz
+	$(PY) -m envs.view_bank --split test --out data/banks/test.npz
 
 ## View banks of the task levels (data/banks/<level>/): dev and validation for every level,
 ## train for PPO, and the map model's training scenes (train-large; 0-999 on the 7 x 7 level).
@@ -51,19 +48,20 @@ banks-levels:
 	$(PY) -m envs.view_bank --level lookalike --split train-large --chunk-size 100
 	$(PY) -m envs.view_bank --level large --split 0-999 --chunk-size 100
 
-## Retrain every level's learned agents (PPO and aif's map model) and ship them under
-## <checkpoints>/<level>/. The zoom level has neither (see docs/levels.md).
+## Retrain every level's learned agents (PPO and aif's map model, analysis/recipes.toml) and
+## ship them under <checkpoints>/<level>/, as Ray tasks. The zoom level has neither.
 train-levels: banks-levels
-	for l in lookalike large; do \
-		$(PY) -m baselines.ppo train --train-bank data/banks/$$l/train.npz \
-			--dev-bank data/banks/$$l/dev.npz --no-progress-bar --output-dir runs/$$l && \
-		$(PY) -m baselines.ppo export --run $$(ls -d runs/$$l/*__ppo__0__* | tail -1) \
-			--to baselines/checkpoints/$$l/ppo_default || exit 1; done
-	$(PY) -m aif.train $(SPATIAL) --train-bank data/banks/lookalike/train-large.npz \
-		--dev-bank data/banks/lookalike/dev.npz --export aif/checkpoints/lookalike/spatial_default
-	$(PY) -m aif.train $(SPATIAL) --train-split train-large --train-bank data/banks/large/0-999.npz \
-		--dev-bank data/banks/large/dev.npz --model.map-rows 7 --model.map-cols 7 \
-		--model.latent-dim 392 --export aif/checkpoints/large/spatial_default
+	$(PY) -m analysis.sweep train --levels lookalike large --agents aif ppo --training-seeds 0 \
+		--retrain --ship
+
+## The multi-seed checkpoints (training seeds 1-4 on the paper level; seed 0 is the default),
+## then the across-seed table on the 300 test scenes -> results/sweeps/paper_test/.
+train-seeds:
+	$(SETUP) && $(PY) -m analysis.sweep train --levels paper --agents aif ppo --training-seeds 1-4 --ship
+
+sweep-test:
+	$(SETUP) && $(PY) -m analysis.sweep --levels paper --training-seeds 0-4 --scene-seeds test \
+		--agents $(SWEEP_AGENTS) --out results/sweeps/paper_test
 
 lint:
 	$(PY) -m ruff check envs aif baselines analysis tests benchmarks
@@ -92,14 +90,15 @@ train-model:
 		--tolerance-per-value 0.0040690104 --max-grad-norm 100000 --export aif/checkpoints/gqn_default
 
 ## Retrain the spatial-map model that aif uses (spatial_default): one command from scratch,
-## 15-20 min on one thread (868 s and 1,211 s measured; see README, Training).
+## about 20 min on one thread (868 s and 1,211 s measured; see README, Training).
 train-spatial-model:
-	$(SETUP) && $(PY) -m aif.train $(SPATIAL) --train-bank data/banks/train_large.npz \
-		--export aif/checkpoints/spatial_default
+	$(SETUP) && $(PY) -m analysis.sweep train --agents aif --training-seeds 0 --retrain --ship \
+		--engine local
 
-## Retrain the shipped PPO model (writes a run folder under runs/).
+## Retrain the shipped PPO models (ppo, then the sb3-contrib peers ppo-mask and ppo-lstm).
 train-ppo:
-	$(SETUP) && $(PY) -m baselines.ppo train
+	$(SETUP) && $(PY) -m analysis.sweep train --agents ppo ppo-mask ppo-lstm --training-seeds 0 \
+		--retrain --ship
 
 figures:
 	$(SETUP) && $(PY) -m analysis.figures --agent aif-explore --out results/fig3

@@ -178,6 +178,12 @@ def _zoo(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOptions) ->
     return load_zoo(opts.zoo_model, config)
 
 
+def _pymdp(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOptions) -> Policy:
+    from baselines.pymdp_search import build_pymdp_policy
+
+    return build_pymdp_policy(config)
+
+
 def _bayes(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOptions) -> Policy:
     from baselines.bayes import BayesSearch, privileged_scene
 
@@ -245,6 +251,15 @@ _SPECS = (
         GQN_MODEL,
         AgentConfig(mode="explore", remember_views=False),
         only_levels=("paper",),
+    ),
+    AgentSpec(
+        "aif-pymdp",
+        "pymdp active inference on a hand-specified discrete model (target cell, pose) "
+        "with a colour/shape detector; 1-step expected free energy",
+        "target colour, preferred image",
+        _pymdp,
+        golden=True,
+        only_levels=("paper", "lookalike", "large"),  # high poses (zoom) are untested
     ),
     AgentSpec(
         "ppo",

@@ -144,9 +144,13 @@ POLICY_SOURCES: tuple[str, ...] = (
     "aif/efe.py",
     "aif/model.py",
     "baselines/search.py",
+    "baselines/template.py",
+    "baselines/bayes.py",
+    "baselines/pymdp_search.py",
     "baselines/ppo/memory.py",
     "baselines/ppo/network.py",
     "baselines/ppo/policy.py",
+    "baselines/ppo/variants.py",
 )
 """Source files that decide an episode's poses (task, agent registry, agents, models);
 not training code."""

@@ -353,9 +353,10 @@ def gather(
     """Write episodes.csv, summary.csv, seeds.csv, improvement.csv and table.md of the
     sweep's own runs and scenes (a folder may hold more); returns the Markdown table."""
     wanted = {(lv, a, s) for lv, a, s in runs}
+    chosen = set(scenes)
     seeds_col = [None if pd.isna(s) else int(s) for s in done["training_seed"]]
     mask = [
-        (lv, a, s) in wanted and int(sc) in set(scenes)
+        (lv, a, s) in wanted and int(sc) in chosen
         for lv, a, s, sc in zip(
             done["level"], done["agent"], seeds_col, done["scene_seed"], strict=True
         )

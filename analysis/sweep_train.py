@@ -70,6 +70,8 @@ class TrainSweepArgs:
     """Address of an existing Ray cluster instead of a local one."""
     dry_run: bool = False
     """Print the commands and exit."""
+    recipes: Path = RECIPES
+    """The recipes file (analysis/recipes.toml)."""
 
 
 class TrainJob(NamedTuple):
@@ -84,7 +86,7 @@ def plan_jobs(args: TrainSweepArgs) -> list[TrainJob]:
     """The training jobs and their exact commands; refuses what cannot run."""
     if args.engine not in ("ray", "local"):
         raise ValueError(f"--engine must be ray or local, got {args.engine!r}")
-    recipes = load_recipes()
+    recipes = load_recipes(args.recipes)
     seeds = parse_seeds(args.training_seeds)
     jobs = []
     for level in unique_in_order(args.levels, "--levels"):
@@ -95,7 +97,7 @@ def plan_jobs(args: TrainSweepArgs) -> list[TrainJob]:
                 have = [f"{a}/{lv}" for a, lvs in recipes.items() for lv in lvs]
                 raise ValueError(f"no training recipe for {agent} on {level!r}; recipes: {have}")
             for path in [a for a in recipe["command"] if a.endswith(".npz")]:
-                if not (REPO / path).exists():
+                if not (REPO / path).exists() and not Path(path).exists():
                     raise ValueError(
                         f"{agent} on {level!r} trains on {path}, which is missing: "
                         "render it first (make banks, make banks-levels)"

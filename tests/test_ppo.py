@@ -123,7 +123,14 @@ def test_short_training_run_writes_a_complete_run_folder(tiny_run) -> None:
     assert summary["dev_eval"]["scenes"] == [10_002, 10_003]
     # called from Python: the command is the explicit one, never the test runner's arguments
     command = (run / "command.txt").read_text()
-    assert command.splitlines()[0].split()[1:5] == ["-m", "baselines.ppo", "train", "--seed"]
+    assert command.splitlines()[0].split()[1:6] == [
+        "-m",
+        "baselines.ppo",
+        "train",
+        "--algorithm",
+        "ppo",
+    ]
+    assert " --seed 3 " in command
     assert "test_ppo.py" not in command and "-m pytest" not in command
     assert shlex.split(command.splitlines()[0])[-1] == "--no-progress-bar"  # every option
     assert summary["command"] == command.splitlines()[0]

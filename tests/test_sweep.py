@@ -7,6 +7,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from analysis.agents import AGENTS as REGISTRY
 from analysis.compare import CompareArgs, compare
 from analysis.stats import iqm, probability_of_improvement, seed_interval, steps_matrix
 from analysis.sweep import SweepArgs, plan, sweep
@@ -141,3 +142,40 @@ def test_across_seed_statistics_on_analytic_cases() -> None:
     )
     steps, seeds = steps_matrix(episodes)
     assert seeds == [0, 1] and steps.tolist() == [[1, 2], [3, 4]]  # scene 7: not every seed
+
+
+def test_train_sweep_runs_the_recipe_per_seed_on_ray(small_bank, tmp_path) -> None:
+    from analysis.sweep_train import TrainSweepArgs, train_sweep
+
+    _, bank = small_bank
+    recipes = tmp_path / "recipes.toml"
+    tiny = [
+        "baselines.ppo", "train", "--total-timesteps", "128", "--n-envs", "2", "--n-steps",
+        "64", "--batch-size", "64", "--n-epochs", "1", "--eval-freq", "128", "--train-scenes",
+        "10000-10001", "--eval-scenes", "10002-10003", "--train-bank", str(bank), "--dev-bank",
+        str(bank), "--no-progress-bar",
+    ]  # fmt: skip
+    recipes.write_text(
+        f'[ppo.paper]\ncommand = {tiny!r}\nruns_dir_flag = "--output-dir"\n'.replace("'", '"')
+        + 'export_command = ["baselines.ppo", "export"]\n'
+    )
+    args = TrainSweepArgs(
+        agents=["ppo"],
+        training_seeds="5-6",
+        runs_dir=tmp_path / "runs",
+        recipes=recipes,
+        num_cpus=2,
+    )
+    done = train_sweep(args)
+    assert sorted(line.split(":")[0] for line in done) == ["ppo/paper/seed 5", "ppo/paper/seed 6"]
+    for seed in (5, 6):
+        (run,) = (tmp_path / "runs" / "paper").glob(f"PandaActiveSearch-v1__ppo__{seed}__*")
+        assert (run / "model.zip").is_file() and (run / "command.txt").is_file()
+        assert (
+            f"--seed {seed}" in (tmp_path / "runs" / "paper" / f"ppo__seed{seed}.log").read_text()
+        )
+    shipped = TrainSweepArgs(**{**vars(args), "ship": True, "dry_run": True})
+    (line, _) = train_sweep(shipped)
+    assert line.endswith("--to " + str(REGISTRY["ppo"].checkpoint_for("paper", 5).with_suffix("")))
+    with pytest.raises(ValueError, match="no training recipe"):
+        train_sweep(TrainSweepArgs(**{**vars(args), "agents": ["grid"]}))

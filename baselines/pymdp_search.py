@@ -1,0 +1,515 @@
+"""``aif-pymdp``: active inference with a hand-specified discrete generative model (pymdp).
+
+The agent is a textbook discrete-state POMDP active-inference agent built with
+``inferactively-pymdp`` 1.0.4 (the JAX ``pymdp.agent.Agent``). Nothing is learnt: the
+model is written down from the camera's geometry (``envs.scene.footprints``) and the
+task's rules, and a fixed detector turns each rendered view into a discrete outcome.
+
+**Hidden states** (two factors, ``A_dependencies = [[0, 1], [0, 1]]``):
+
+* ``s0``, the *placement*: the target cube's cell, ``config.num_cells`` states, static
+  (``B[0]`` is the identity, one dummy control). On a level whose scene holds ``k``
+  look-alikes of the target's colour (another shape, same colour: the colour detector
+  cannot tell them from the cube off the view's centre) each state is the target's cell
+  *and* the set of cells of those look-alikes, ``num_cells * C(num_cells - 1, k)`` states
+  (600 on ``lookalike``, 2352 on ``large``, both ``k = 1``); with ``track_lookalikes=False``
+  the state is the target's cell alone and the look-alikes are summed out of ``A`` (see
+  *Approximations*). The target's marginal is ``belief()``.
+* ``s1``, the *camera pose*: ``config.num_poses`` poses plus one dummy ``start`` state
+  (the home configuration, before any view). It is controlled: ``B[1][s', s, u] = 1``
+  iff ``s' = u`` (the arm goes to the chosen pose, from anywhere; ``u`` ranges over the
+  ``num_poses`` real poses, so the start is never re-entered).
+
+**Outcomes** (two modalities):
+
+* ``o0``, *detection*: which cells of the current view's footprint show an object of the
+  target's colour. Each footprint cell is a *slot* (slot ``j`` of pose ``p`` is the
+  ``j``-th cell, in index order, of ``footprints(config)[p]``), and the outcome is a
+  subset of at most ``1 + k`` slots: outcome 0 is "not in view" (empty set); on the
+  paper level (``k = 0``) outcome ``1 + j`` is "the target was detected at slot ``j``".
+  ``A[0][o, s0, p] = 1 - eps`` for the subset ``footprint(p) & cells(s0)`` and
+  ``eps / (|o0| - 1)`` for every other outcome, ``eps = error_rate = 0.02``: the detector
+  reports a wrong outcome with probability ``eps``, so a missed or phantom detection
+  never drives a belief to exactly 0. From ``start`` the outcome is "not in view" with
+  probability 1 (uninformative).
+* ``o1``, *goal*: whether the target is under the camera's centre (the centre of low pose
+  ``i < num_cells`` is cell ``i``, ``envs.scene.grid_xy``; high poses have no goal cell).
+  Exact (no error): the environment ends the episode at the goal, so every view the
+  agent gets to act on is observed as "not goal". This is the suite's ``aif``
+  ``visited_not_goal`` evidence, written into the likelihood.
+
+**Preferences and priors.** ``C[0] = 0``; ``C[1] = [0, c]`` with ``c = goal_preference``
+(nats of log-preference for "target under the centre", default 2). ``D[0]`` is uniform
+over placements (the scene sampler puts objects on distinct uniform cells); ``D[1]`` is
+the ``start`` state.
+
+**Expected free energy**, as pymdp computes it (``control.compute_neg_efe_policy``):
+for a policy ``pi``, per future step ``tau``, with ``Q(s|pi)`` from ``B`` and
+``Q(o|pi) = A Q(s|pi)``,
+
+    neg_efe(pi) = sum_tau  [ H[Q(o|pi)] - E_Q(s|pi) H[A] ]   (epistemic: information gain)
+                         + [ Q(o|pi) . C ]                    (pragmatic: expected utility)
+    G(pi) = -neg_efe(pi) = -(epistemic) - (pragmatic),
+    q(pi) = softmax(gamma * neg_efe + ln E) = softmax(-gamma G + ln E).
+
+Both terms are summed over modalities, so the goal modality's (binary) information gain
+about the centre cell is added to the detection modality's, which also covers that cell:
+a small extra pull towards poses whose centre is likely, inherent to pymdp's sum.
+
+**Perception front-end** (the rendered 64 x 64 image to ``o0``). Levels without
+distractors (``config.distractors == ()``, the paper level):
+``baselines.search.ColourHeuristic.locate`` (target-channel dominance, centroid to world
+xy through the pinhole geometry), whose nearest cell is the detection. Levels with
+distractors: ``baselines.template.TemplateHeuristic._blobs``, which finds each blob of the
+target's colour (chromaticity direction taken from the preferred image, so nearby hues
+such as orange are rejected) and its cell. Its shape test (cube or look-alike) can judge
+only a blob wholly in view, which with these cameras is the centre cell's object alone,
+and that cell's outcome is already known from the episode going on (``o1``); so shape
+adds nothing here and a blob of the target's colour becomes a colour detection, which
+``A`` explains as the target or a look-alike of its colour. More detected cells than
+``1 + k`` (never seen on the dev banks) keep the cube-shaped ones first, then the lowest
+cell indices; a detection mapped outside the footprint is dropped. Both are counted
+(``self.dropped_detections``).
+
+**Inference** is pymdp's fixed-point iteration (``inference_algo="fpi"``, 3 iterations):
+the pose is known exactly, so the mean-field split of ``s0`` and ``s1`` is exact and the
+placement posterior is Bayes' rule. The empirical prior of each step is
+``Agent.update_empirical_prior`` (``B`` applied to the last posterior and action).
+
+**Planning.** ``planner="efe"`` (default): ``Agent.infer_policies`` over the
+``num_poses`` one-step policies (horizon 1). ``planner="si"``: pymdp's sophisticated
+inference (``pymdp.planning.si.si_policy_search``), a tree search that conditions on each
+imagined outcome (horizon ``si_horizon >= 2``, policies pruned below probability
+``1/16`` after a softmax with precision ``si_gamma``, outcomes below ``1/16``). The action
+is deterministic: the argmax of ``q(pi)`` (equivalently of ``neg_efe``) over poses not
+yet visited (the suite's ``visited_not_goal`` rule: a visited pose was not the goal,
+because the episode went on; all poses are allowed again once all have been visited);
+ties go to the lowest pose index. ``reset``'s seed is unused: the agent is deterministic.
+Each ``Agent`` is built and JIT-compiled once, in ``__init__`` (``compile_s``).
+
+**Budget**: 0.25 s a decision on this project's 2-core CPU (shared with training runs).
+Measured there under that load (load average ~5.8), dev banks, 40 scenes each, steady
+state (``decision_s``; each model's first calls compile in ``__init__``, ``compile_s``):
+
+==========  ========  ===========  ==========  ===============  ========  ========
+level       planner   placement    mean steps  mean / p90 (ms)  max (ms)  compile
+==========  ========  ===========  ==========  ===============  ========  ========
+paper       efe, h=1  25           2.95        2.7 / 2.3        95        2.0 s
+paper       si, h=2   25           3.00        63 / 207         274       7.5 s
+lookalike   efe, h=1  600 (joint)  3.15        45 / 58          392       2.5 s
+lookalike   efe, h=1  25 (summed)  3.30        3.2 / 2.7        101       2.0 s
+large       efe, h=1  49 (summed)  4.43        3.8 / 4.3        96        2.2 s
+==========  ========  ===========  ==========  ===============  ========  ========
+
+The maxima are rare (p90 is far below them) on the loaded machine. Not fitting the budget:
+``large`` with its 2352 joint placements (~0.85 s a decision, 5 scenes), and
+sophisticated inference on ``lookalike`` (~1.1 s, 3 scenes) or at horizon 3 on ``paper``
+(~0.35 s, 3 scenes). So ``track_lookalikes`` defaults to automatic
+(``MAX_TRACKED_STATES``) and ``planner`` to ``"efe"``. On the paper level a horizon of 2
+bought nothing measurable (3.00 against 2.95 steps): the one-step plan is already close
+to the Bayes-optimal searcher's 2.96 expected steps (the suite's reference figure).
+
+**Approximations.** The detector is the only source of error the model knows (``eps``).
+With ``track_lookalikes=False`` the look-alike's cell is summed out of ``A`` afresh at
+every view, so seeing the same look-alike twice counts twice (over-confident in it).
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+
+import time  # noqa: E402
+from collections.abc import Callable  # noqa: E402
+from dataclasses import dataclass  # noqa: E402
+from itertools import combinations  # noqa: E402
+from math import comb  # noqa: E402
+from typing import Any, Literal  # noqa: E402
+
+import equinox as eqx  # noqa: E402
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+from pymdp.agent import Agent  # noqa: E402
+from pymdp.planning.si import si_policy_search  # noqa: E402
+
+from baselines.search import ColourHeuristic  # noqa: E402
+from baselines.template import TemplateHeuristic  # noqa: E402
+from envs.config import COLOURS, SearchConfig  # noqa: E402
+from envs.scene import footprints, grid_xy, pose_xy  # noqa: E402
+
+Planner = Literal["efe", "si"]
+
+MAX_A_ENTRIES = 40_000_000
+"""Refuse a joint model whose detection tensor would exceed this many entries."""
+MAX_TRACKED_STATES = 1_000
+"""Largest placement factor kept when ``track_lookalikes`` is automatic: ``lookalike``'s 600
+states cost ~40 ms a decision here, ``large``'s 2352 ~0.85 s (over the 0.25 s budget)."""
+
+
+@dataclass(frozen=True)
+class SearchModel:
+    """The generative model's tensors (numpy, no batch axis) and its bookkeeping."""
+
+    A: list[np.ndarray]
+    """``[A_detection (O, S, P + 1), A_goal (2, S, P + 1)]``."""
+    B: list[np.ndarray]
+    """``[identity (S, S, 1), moves (P + 1, P + 1, P)]``."""
+    C: list[np.ndarray]
+    D: list[np.ndarray]
+    placements: np.ndarray
+    """(S, 1 + k) cells of each placement state: the target's, then its look-alikes'
+    ((S, 1) when the look-alikes are summed out)."""
+    outcomes: tuple[tuple[int, ...], ...]
+    """Detection outcome ``o`` is the subset ``outcomes[o]`` of footprint slots."""
+    slot_of: np.ndarray
+    """(P, N) slot of each cell in each pose's footprint, -1 outside it."""
+    same_colour: int
+    """k: look-alikes of the target's colour in the scene."""
+    error_rate: float
+
+    @property
+    def num_poses(self) -> int:
+        return int(self.slot_of.shape[0])
+
+    @property
+    def start(self) -> int:
+        """Index of the dummy start pose state."""
+        return self.num_poses
+
+    def outcome_index(self, cells: list[int] | tuple[int, ...], pose: int) -> int:
+        """Detection outcome of seeing the target's colour on ``cells`` from ``pose``."""
+        slots = tuple(sorted(int(self.slot_of[pose, c]) for c in cells))
+        if any(s < 0 for s in slots):
+            raise ValueError(f"cells {cells} are not all in pose {pose}'s footprint")
+        return self.outcomes.index(slots)
+
+    def target_marginal(self, q_placement: np.ndarray) -> np.ndarray:
+        """(N,) belief over the target's cell from a belief over placements."""
+        n = self.slot_of.shape[1]
+        return np.bincount(self.placements[:, 0], weights=q_placement, minlength=n)
+
+
+def centre_cells(config: SearchConfig) -> np.ndarray:
+    """(P,) the cell under each pose's view centre (low pose i: cell i), -1 for high poses."""
+    centre = np.full(config.num_poses, -1, dtype=np.int64)
+    centre[: config.num_cells] = np.arange(config.num_cells)
+    # the low poses and the cells share coordinates: pose i sits above cell i
+    assert np.allclose(pose_xy(config)[: config.num_cells], grid_xy(config))
+    return centre
+
+
+def same_colour_lookalikes(config: SearchConfig, target: int) -> int:
+    """How many distractors have the target's colour (look-alikes the colour cannot tell)."""
+    return sum(colour == COLOURS[target] for _, colour in config.distractors)
+
+
+def build_model(
+    config: SearchConfig,
+    same_colour: int = 0,
+    *,
+    track_lookalikes: bool = True,
+    error_rate: float = 0.02,
+    goal_preference: float = 2.0,
+) -> SearchModel:
+    """The A, B, C, D of the search (module docstring), as numpy arrays."""
+    if not 0 < error_rate < 0.5:
+        raise ValueError(f"error_rate must lie in (0, 0.5), got {error_rate}")
+    n, p = config.num_cells, config.num_poses
+    fp = footprints(config)
+    slot_of = np.full((p, n), -1, dtype=np.int64)
+    for pose in range(p):
+        cells = np.flatnonzero(fp[pose])
+        slot_of[pose, cells] = np.arange(len(cells))
+    max_slots = int(fp.sum(axis=1).max())
+    seen = 1 + same_colour  # objects of the target's colour a view can show
+    outcomes = tuple(
+        subset for size in range(seen + 1) for subset in combinations(range(max_slots), size)
+    )
+    index = {subset: o for o, subset in enumerate(outcomes)}
+    scenes = np.array(
+        [
+            (t, *rest)
+            for t in range(n)
+            for rest in combinations([c for c in range(n) if c != t], same_colour)
+        ],
+        dtype=np.int64,
+    ).reshape(-1, seen)
+    num_o = len(outcomes)
+    if num_o * len(scenes) * (p + 1) > MAX_A_ENTRIES:
+        raise ValueError(
+            f"the detection likelihood would hold {num_o * len(scenes) * (p + 1):,} entries "
+            f"({same_colour} look-alikes of the target's colour on {n} cells): too large"
+        )
+    # true outcome of every (scene, pose): the footprint slots holding the target's colour
+    slots = np.where(
+        fp[:, scenes].transpose(1, 0, 2), slot_of[:, scenes].transpose(1, 0, 2), -1
+    )  # (scenes, P, seen)
+    true = np.array(
+        [[index[tuple(sorted(s[s >= 0].tolist()))] for s in row] for row in slots]
+    )  # (scenes, P)
+    wrong = error_rate / (num_o - 1)
+    a_det = np.full((num_o, len(scenes), p + 1), wrong, dtype=np.float64)
+    np.put_along_axis(a_det[:, :, :p], true[None], 1.0 - error_rate, axis=0)
+    a_det[:, :, p] = 0.0
+    a_det[index[()], :, p] = 1.0  # from the start pose nothing is in view
+    placements: np.ndarray = scenes
+    if not track_lookalikes and same_colour > 0:
+        # sum the look-alikes out: each target cell's scenes are equally likely
+        a_det = a_det.reshape(num_o, n, -1, p + 1).mean(axis=2)
+        placements = np.arange(n, dtype=np.int64)[:, None]
+    states = len(placements)
+    centre = centre_cells(config)
+    goal = np.zeros((2, states, p + 1))
+    at_goal = placements[:, :1] == centre[None, :]  # (S, P)
+    goal[1, :, :p] = at_goal
+    goal[0, :, :p] = ~at_goal
+    goal[0, :, p] = 1.0
+    moves = np.zeros((p + 1, p + 1, p))
+    moves[np.arange(p), :, np.arange(p)] = 1.0
+    return SearchModel(
+        A=[a_det.astype(np.float32), goal.astype(np.float32)],
+        B=[np.eye(states, dtype=np.float32)[:, :, None], moves.astype(np.float32)],
+        C=[np.zeros(num_o, np.float32), np.array([0.0, goal_preference], np.float32)],
+        D=[np.full(states, 1.0 / states, np.float32), np.eye(p + 1, dtype=np.float32)[p]],
+        placements=placements,
+        outcomes=outcomes,
+        slot_of=slot_of,
+        same_colour=same_colour,
+        error_rate=error_rate,
+    )
+
+
+def make_agent(model: SearchModel, gamma: float = 16.0, num_iter: int = 3) -> Agent:
+    """The pymdp ``Agent`` of a model: one-step policies, deterministic action selection."""
+    return Agent(
+        A=[jnp.asarray(a) for a in model.A],
+        B=[jnp.asarray(b) for b in model.B],
+        C=[jnp.asarray(c) for c in model.C],
+        D=[jnp.asarray(d) for d in model.D],
+        A_dependencies=[[0, 1], [0, 1]],
+        B_dependencies=[[0], [1]],
+        control_fac_idx=[1],
+        policy_len=1,
+        gamma=gamma,
+        action_selection="deterministic",
+        inference_algo="fpi",
+        num_iter=num_iter,
+    )
+
+
+@eqx.filter_jit
+def _infer(agent: Agent, obs: list[jax.Array], prior: list[jax.Array]) -> list[jax.Array]:
+    """Posterior over (placement, pose) after one observation."""
+    qs = agent.infer_states(obs, prior)
+    assert isinstance(qs, list)
+    return qs
+
+
+@eqx.filter_jit
+def _predict(agent: Agent, action: jax.Array, qs: list[jax.Array]) -> list[jax.Array]:
+    """Empirical prior of the next step: ``B`` applied to the posterior and the action."""
+    return agent.update_empirical_prior(action, qs)
+
+
+@eqx.filter_jit
+def _plan_efe(agent: Agent, qs: list[jax.Array]) -> tuple[jax.Array, jax.Array]:
+    """``(q_pi, neg_efe)`` of the one-step policies."""
+    return agent.infer_policies(qs)
+
+
+SiSearch = Callable[..., tuple[jax.Array, dict[str, Any]]]
+
+
+@dataclass
+class _Slot:
+    """One look-alike count's model, its pymdp agent and (``planner="si"``) its tree search."""
+
+    model: SearchModel
+    agent: Agent
+    search: SiSearch | None
+    build_s: float
+    compile_s: float = 0.0
+
+
+class PymdpSearch:
+    """Active inference with a hand-specified discrete model in pymdp (``Policy``)."""
+
+    name = "aif-pymdp"
+
+    def __init__(
+        self,
+        config: SearchConfig,
+        *,
+        planner: Planner = "efe",
+        error_rate: float = 0.02,
+        goal_preference: float = 2.0,
+        track_lookalikes: bool | None = None,
+        gamma: float = 16.0,
+        si_horizon: int = 2,
+        si_gamma: float = 8.0,
+        si_max_nodes: int = 1024,
+        warm_up: bool = True,
+    ) -> None:
+        """``track_lookalikes=None`` (auto): keep the look-alikes' cells in the state while
+        the placement factor has at most ``MAX_TRACKED_STATES`` states, else sum them out."""
+        if planner not in ("efe", "si"):
+            raise ValueError(f"planner must be 'efe' or 'si', got {planner!r}")
+        if planner == "si" and si_horizon < 2:
+            raise ValueError(f"sophisticated inference needs si_horizon >= 2, got {si_horizon}")
+        self.config = config
+        self.planner = planner
+        self.num_poses = config.num_poses
+        self.colour = ColourHeuristic(config)
+        self.template = TemplateHeuristic(config)
+        # the colour heuristic's geometry is the low poses'; high views go to the template
+        self.use_template = bool(config.distractors) or config.high_grid > 0
+        self._slots: dict[int, _Slot] = {}
+        for k in sorted({same_colour_lookalikes(config, t) for t in range(len(COLOURS))}):
+            t0 = time.perf_counter()
+            track = track_lookalikes
+            if track is None:
+                track = config.num_cells * comb(config.num_cells - 1, k) <= MAX_TRACKED_STATES
+            model = build_model(
+                config,
+                k,
+                track_lookalikes=track,
+                error_rate=error_rate,
+                goal_preference=goal_preference,
+            )
+            agent = make_agent(model, gamma=gamma)
+            search = None
+            if planner == "si":
+                combos = int(np.prod([a.shape[0] for a in model.A]))
+                search = si_policy_search(
+                    horizon=si_horizon,
+                    max_nodes=si_max_nodes,
+                    max_branching=max(agent.policies.num_policies, combos),
+                    gamma=si_gamma,
+                )
+            slot = _Slot(model, agent, search, time.perf_counter() - t0)
+            if warm_up:
+                slot.compile_s = self._warm_up(slot)
+            self._slots[k] = slot
+        self.decision_s: list[float] = []
+        """Wall time of every ``act`` call since construction, seconds."""
+        self.dropped_detections = 0
+        self.reset(0, np.zeros((config.image_size,) * 2 + (3,), np.uint8))
+
+    def _warm_up(self, slot: _Slot) -> float:
+        """Compile every jitted step once (the first calls); returns the seconds it took."""
+        t0 = time.perf_counter()
+        qs = _infer(slot.agent, self._obs(0, 0), slot.agent.D)
+        out: Any = (_plan_efe(slot.agent, qs), _predict(slot.agent, jnp.array([[0, 0]]), qs))
+        if slot.search is not None:
+            out = (out, slot.search(slot.agent, qs)[0])
+        jax.block_until_ready(out)
+        return time.perf_counter() - t0
+
+    @property
+    def build_s(self) -> float:
+        """Seconds spent building the models' tensors and pymdp ``Agent``s."""
+        return sum(slot.build_s for slot in self._slots.values())
+
+    @property
+    def compile_s(self) -> float:
+        """Seconds of the first (compiling) calls of every jitted step, all models."""
+        return sum(slot.compile_s for slot in self._slots.values())
+
+    @staticmethod
+    def _obs(detection: int, goal: int) -> list[jax.Array]:
+        return [jnp.array([detection]), jnp.array([goal])]
+
+    # ------------------------------------------------------------------ episode
+    def reset(self, target: int, preferred: np.ndarray, seed: int = 0) -> None:
+        self.target = int(target)
+        self.colour.reset(self.target, preferred)
+        self.template.reset(self.target, preferred)
+        self.slot = self._slots[same_colour_lookalikes(self.config, self.target)]
+        self.model = self.slot.model
+        self.visited: set[int] = set()
+        self.qs: list[jax.Array] | None = None
+        self.last_neg_efe: np.ndarray | None = None
+        self.last_outcome: int | None = None
+
+    def detect(self, image: np.ndarray, pose: int) -> list[int]:
+        """Cells of ``pose``'s footprint where the detector sees the target's colour."""
+        fp = self.model.slot_of[pose] >= 0
+        if self.use_template:
+            blobs = self.template._blobs(image, pose)
+            ranked = sorted({(not cube, cell) for cell, _, cube in blobs})
+            cells = list(dict.fromkeys(cell for _, cell in ranked))
+        else:
+            found = self.colour.locate(image, pose)
+            xy = grid_xy(self.config)
+            cells = [] if found is None else [int(np.argmin(np.linalg.norm(xy - found, axis=1)))]
+        kept = [c for c in cells if fp[c]][: 1 + self.model.same_colour]
+        self.dropped_detections += len(cells) - len(kept)
+        return kept
+
+    def observe(self, image: np.ndarray, pose: int) -> np.ndarray:
+        """Update the belief with the view from ``pose`` (``num_poses``: the reset view).
+
+        Returns the belief over the target's cell.
+        """
+        if pose == self.num_poses:  # home configuration: nothing in view yet
+            return self.update(0, pose)
+        return self.update(self.model.outcome_index(self.detect(image, pose), pose), pose)
+
+    def update(self, outcome: int, pose: int) -> np.ndarray:
+        """Bayes (pymdp ``infer_states``) with detection ``outcome`` seen from ``pose``, and
+        "not the goal" (the episode went on). Returns the belief over the target's cell."""
+        agent = self.slot.agent
+        if pose == self.num_poses:  # the episode's first observation: the prior D
+            prior = agent.D
+        else:
+            assert self.qs is not None, "a view before the reset observation"
+            prior = _predict(agent, jnp.array([[0, pose]]), self.qs)
+        self.last_outcome = outcome
+        self.qs = _infer(agent, self._obs(outcome, 0), prior)
+        return self.belief()
+
+    def belief(self) -> np.ndarray:
+        """(N,) current belief over the target's cell."""
+        assert self.qs is not None
+        return self.model.target_marginal(np.asarray(self.qs[0][0, -1], dtype=np.float64))
+
+    def choose(self) -> int:
+        """Argmax of q(pi) over poses not yet visited (all, once every pose has been).
+
+        ``efe``: q(pi) = softmax(gamma * neg_efe) with a uniform E, monotone in neg_efe, so
+        the rank is taken on neg_efe (q(pi) may underflow). ``si``: the tree root's q(pi),
+        ties (pruned policies all sit at ~0) broken by the one-step neg_efe.
+        """
+        assert self.qs is not None
+        agent = self.slot.agent
+        _, neg_efe = _plan_efe(agent, self.qs)
+        self.last_neg_efe = np.asarray(neg_efe[0], dtype=np.float64)
+        primary = self.last_neg_efe
+        if self.slot.search is not None:
+            q_pi, _ = self.slot.search(agent, self.qs)
+            primary = np.asarray(q_pi[0], dtype=np.float64)
+        actions = np.asarray(agent.policies.policy_arr[:, 0, 1])
+        allowed = np.array([a not in self.visited for a in actions.tolist()])
+        if not allowed.any():
+            allowed[:] = True
+        order = np.lexsort((-self.last_neg_efe, -np.where(allowed, primary, -np.inf)))
+        return int(actions[order[0]])
+
+    def act(self, obs: dict[str, np.ndarray]) -> int:
+        t0 = time.perf_counter()
+        pose = int(obs["pose_index"])
+        if not 0 <= pose <= self.num_poses:
+            raise ValueError(f"observation pose_index {pose} is outside 0..{self.num_poses}")
+        if pose < self.num_poses:
+            self.visited.add(pose)
+        self.observe(np.asarray(obs["image"]), pose)
+        action = self.choose()
+        self.decision_s.append(time.perf_counter() - t0)
+        return action
+
+
+def build_pymdp_policy(config: SearchConfig, **kwargs: Any) -> PymdpSearch:
+    """The ``aif-pymdp`` agent for a task configuration (``PymdpSearch``'s defaults)."""
+    return PymdpSearch(config, **kwargs)
