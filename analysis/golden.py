@@ -84,11 +84,24 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--level", choices=list(LEVELS), nargs="+", default=list(LEVELS))
     parser.add_argument("--write", action="store_true", help="overwrite the golden file(s)")
+    parser.add_argument(
+        "--agents",
+        nargs="+",
+        help="measure only these (e.g. a new agent); the others keep their pinned steps",
+    )
     args = parser.parse_args()
     for level in args.level:
         path = golden_path(level)
-        now = measure(level=level)
         old = json.loads(path.read_text()) if path.exists() else {}
+        chosen = None
+        if args.agents is not None:
+            chosen = tuple(a for a in args.agents if a in golden_agents(level))
+        now = measure(chosen, level=level)
+        if chosen is not None:  # keep the other pinned agents, drop ones no longer golden
+            kept = {a: v for a, v in old.get("agents", {}).items() if a in golden_agents(level)}
+            now = {
+                a: now.get(a, kept.get(a)) for a in golden_agents(level) if a in now or a in kept
+            }
         for name, data in now.items():
             before = old.get("agents", {}).get(name, {}).get("mean")
             print(f"{level:>9} {name:>18}: mean {data['mean']:.3f} (golden: {before})")

@@ -6,7 +6,9 @@ Prints environment steps per second of
     ``SearchMemory``, ``Monitor``, ``ScaleReward``), still without any network;
   * ppo: ``PPO.learn`` with the default ``TrainConfig`` (rollouts and updates,
     no evaluation), on ``--torch-threads`` threads;
-and the ratios ppo / raw and ppo / memory.
+and the ratios ppo / raw and ppo / memory; then the sb3-contrib variants ``ppo-mask``
+(MaskablePPO) and ``ppo-lstm`` (RecurrentPPO) the same way, each against ``ppo`` measured
+in the same run.
 
     python benchmarks/ppo_throughput.py [--steps 4096] [--bank data/banks/train.npz]
 """
@@ -14,6 +16,7 @@ and the ratios ppo / raw and ppo / memory.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import platform
 import time
@@ -22,10 +25,15 @@ from pathlib import Path
 import numpy as np
 import torch
 from stable_baselines3.common.monitor import Monitor
-from stable_baselines3.common.vec_env import DummyVecEnv
 
 from baselines.ppo.memory import SearchMemory
-from baselines.ppo.train import RandomSceneTarget, ScaleReward, TrainConfig, build_ppo
+from baselines.ppo.train import (
+    RandomSceneTarget,
+    ScaleReward,
+    TrainConfig,
+    build_ppo,
+    training_envs,
+)
 from envs.view_bank import ViewBank, ViewBankSearchEnv
 
 
@@ -61,15 +69,21 @@ def main() -> None:
     raw = env_steps_per_s(raw_env, 20_000)
     memory = env_steps_per_s(wrapped(), 20_000)
 
-    venv = DummyVecEnv([wrapped for _ in range(cfg.n_envs)])  # type: ignore[list-item, return-value]
-    model = build_ppo(cfg, venv, seed=0)
     # a whole number of rollouts, at least --steps
     rollout = cfg.n_envs * cfg.n_steps
     steps = max(rollout, -(-args.steps // rollout) * rollout)
-    model.learn(rollout)  # warm-up: first-call allocations and torch kernel selection
-    t0 = time.perf_counter()
-    model.learn(steps, reset_num_timesteps=False)
-    ppo = steps / (time.perf_counter() - t0)
+
+    def training_steps_per_s(algorithm: str) -> float:
+        variant = dataclasses.replace(cfg, algorithm=algorithm)
+        venv = training_envs(variant, bank, indices)
+        model = build_ppo(variant, venv, seed=0)
+        model.learn(rollout)  # warm-up: first-call allocations and torch kernel selection
+        t0 = time.perf_counter()
+        model.learn(steps, reset_num_timesteps=False)
+        return steps / (time.perf_counter() - t0)
+
+    ppo = training_steps_per_s("ppo")
+    variants = {name: training_steps_per_s(name) for name in ("ppo-mask", "ppo-lstm")}
 
     print(
         f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
@@ -84,6 +98,8 @@ def main() -> None:
     print(f"PPO training:      {ppo:9.0f} steps/s over {steps} steps")
     print(f"ratio ppo / raw:    {ppo / raw:.3f}")
     print(f"ratio ppo / memory: {ppo / memory:.3f}")
+    for name, rate in variants.items():
+        print(f"{name + ' training:':19s}{rate:9.0f} steps/s; ratio to ppo {rate / ppo:.3f}")
 
 
 if __name__ == "__main__":

@@ -321,7 +321,9 @@ def _start_run(
     return run_dir, command
 
 
-def _training_envs(config: TrainConfig, bank: ViewBank, indices: list[int]) -> DummyVecEnv:
+def training_envs(config: TrainConfig, bank: ViewBank, indices: list[int]) -> DummyVecEnv:
+    """The vectorised training envs of ``config`` (its variant's observation; used by the
+    throughput benchmark too)."""
     observe = TaskViewObservation if get_variant(config.algorithm).recurrent else SearchMemory
 
     def make_env() -> gym.Env:
@@ -427,7 +429,7 @@ def train(config: TrainConfig, argv: Sequence[str] | None = None) -> TrainResult
     torch.set_num_threads(config.torch_threads)
     scenes = _load_scenes(config)
     run_dir, command = _start_run(config, scenes.train_bank.config, argv)
-    venv = _training_envs(config, scenes.train_bank, scenes.train_indices)
+    venv = training_envs(config, scenes.train_bank, scenes.train_indices)
     model = build_ppo(config, venv, seed=config.seed, tensorboard_log=str(run_dir / "tb"))
     learned = _learn(config, model, scenes, run_dir)
     venv.close()
