@@ -87,27 +87,13 @@ because the episode went on; all poses are allowed again once all have been visi
 ties go to the lowest pose index. ``reset``'s seed is unused: the agent is deterministic.
 Each ``Agent`` is built and JIT-compiled once, in ``__init__`` (``compile_s``).
 
-**Budget**: 0.25 s a decision on this project's 2-core CPU (shared with training runs).
-Measured there under that load (load average ~5.8), dev banks, 40 scenes each, steady
-state (``decision_s``; each model's first calls compile in ``__init__``, ``compile_s``):
-
-==========  ========  ===========  ==========  ===============  ========  ========
-level       planner   placement    mean steps  mean / p90 (ms)  max (ms)  compile
-==========  ========  ===========  ==========  ===============  ========  ========
-paper       efe, h=1  25           2.95        2.7 / 2.3        95        2.0 s
-paper       si, h=2   25           3.00        63 / 207         274       7.5 s
-lookalike   efe, h=1  600 (joint)  3.15        45 / 58          392       2.5 s
-lookalike   efe, h=1  25 (summed)  3.30        3.2 / 2.7        101       2.0 s
-large       efe, h=1  49 (summed)  4.43        3.8 / 4.3        96        2.2 s
-==========  ========  ===========  ==========  ===============  ========  ========
-
-The maxima are rare (p90 is far below them) on the loaded machine. Not fitting the budget:
-``large`` with its 2352 joint placements (~0.85 s a decision, 5 scenes), and
-sophisticated inference on ``lookalike`` (~1.1 s, 3 scenes) or at horizon 3 on ``paper``
-(~0.35 s, 3 scenes). So ``track_lookalikes`` defaults to automatic
-(``MAX_TRACKED_STATES``) and ``planner`` to ``"efe"``. On the paper level a horizon of 2
-bought nothing measurable (3.00 against 2.95 steps): the one-step plan is already close
-to the Bayes-optimal searcher's 2.96 expected steps (the suite's reference figure).
+**Budget**: 0.25 s a decision. Measured (docs/results.md, "Peers"): 1-step EFE takes a
+few ms a decision on ``paper`` and ``large`` (target cell summed over look-alikes) and
+~45 ms on ``lookalike`` (600 joint placements); ``large``'s 2352 joint placements
+(~0.85 s) and sophisticated inference on ``lookalike`` (~1.1 s) or at horizon 3 on
+``paper`` (~0.35 s) do not fit, so ``track_lookalikes`` is automatic
+(``MAX_TRACKED_STATES``) and ``planner`` defaults to ``"efe"``. On ``paper`` a horizon of
+2 bought nothing measurable (3.00 against 2.95 dev steps).
 
 **Approximations.** The detector is the only source of error the model knows (``eps``).
 With ``track_lookalikes=False`` the look-alike's cell is summed out of ``A`` afresh at
@@ -421,7 +407,6 @@ class PymdpSearch:
     def _obs(detection: int, goal: int) -> list[jax.Array]:
         return [jnp.array([detection]), jnp.array([goal])]
 
-    # ------------------------------------------------------------------ episode
     def reset(self, target: int, preferred: np.ndarray, seed: int = 0) -> None:
         self.target = int(target)
         self.colour.reset(self.target, preferred)
