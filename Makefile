@@ -59,7 +59,7 @@ train-levels: banks-levels
 train-seeds:
 	$(SETUP) && $(PY) -m analysis.sweep train --levels paper --agents aif ppo --training-seeds 1-4 --ship
 
-sweep-test:
+sweep-test: train-seeds
 	$(SETUP) && $(PY) -m analysis.sweep --levels paper --training-seeds 0-4 --scene-seeds test \
 		--agents $(SWEEP_AGENTS) --out results/sweeps/paper_test
 
@@ -95,7 +95,8 @@ train-spatial-model:
 	$(SETUP) && $(PY) -m analysis.sweep train --agents aif --training-seeds 0 --retrain --ship \
 		--engine local
 
-## Retrain the shipped PPO models (ppo, then the sb3-contrib peers ppo-mask and ppo-lstm).
+## Retrain and ship the PPO models: ppo and the sb3-contrib peers ppo-mask and ppo-lstm, as
+## parallel Ray tasks (then regenerate their golden steps on purpose: analysis.golden).
 train-ppo:
 	$(SETUP) && $(PY) -m analysis.sweep train --agents ppo ppo-mask ppo-lstm --training-seeds 0 \
 		--retrain --ship

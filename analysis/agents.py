@@ -147,7 +147,11 @@ def _template(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOption
 def _ppo(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOptions) -> Policy:
     from baselines.ppo.policy import load_ppo
 
-    return load_ppo(_ppo_override(spec, opts) or _shipped(spec, opts), expect=config)
+    override = _ppo_override(spec, opts)
+    policy = load_ppo(override or _shipped(spec, opts), expect=config)
+    if override is None and policy.name != spec.name:
+        raise ValueError(f"the checkpoint shipped for {spec.name} holds a {policy.name} model")
+    return policy
 
 
 def _ppo_override(spec: AgentSpec, opts: BuildOptions) -> Path | None:

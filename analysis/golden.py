@@ -95,6 +95,9 @@ def main() -> None:
         old = json.loads(path.read_text()) if path.exists() else {}
         chosen = None
         if args.agents is not None:
+            unknown = sorted(set(args.agents) - set(AGENTS))
+            if unknown:
+                raise SystemExit(f"unknown agent(s) {unknown}; choose from {list(AGENTS)}")
             chosen = tuple(a for a in args.agents if a in golden_agents(level))
         now = measure(chosen, level=level)
         if chosen is not None:  # keep the other pinned agents, drop ones no longer golden

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 
 import numpy as np
@@ -146,6 +147,8 @@ def seed_interval(seed_means: np.ndarray, level: float = 0.95) -> tuple[float, f
     x = np.asarray(seed_means, dtype=float)
     if len(x) < 2:
         return float("nan"), float("nan")
+    if np.all(x == x[0]):  # no spread: scipy would return NaN
+        return float(x[0]), float(x[0])
     low, high = stats.t.interval(level, len(x) - 1, loc=x.mean(), scale=stats.sem(x))
     return float(low), float(high)
 
@@ -155,49 +158,67 @@ def iqm(values: np.ndarray) -> float:
     return float(stats.trim_mean(np.asarray(values, dtype=float), 0.25, axis=None))
 
 
-def stratified_bootstrap(
+def two_way_bootstrap(
     steps: np.ndarray,
     statistic: Callable[[np.ndarray], float],
     seed: int = 0,
     resamples: int = 2_000,
 ) -> tuple[float, float]:
     """95% percentile interval of ``statistic`` over a (seeds x scenes) array, resampling
-    seeds and, within each resampled seed, scenes (rliable's stratified bootstrap)."""
+    training seeds and scenes with replacement, the same scenes for every seed (they ran the
+    same scenes), so the interval covers both a new training run and new scenes.
+
+    rliable's stratified bootstrap keeps the tasks fixed and resamples runs only; with the
+    scenes as its tasks, that interval would say nothing about other scenes.
+    """
     steps = np.asarray(steps, dtype=float)
     rng = np.random.default_rng(seed)
     n_seeds, n_scenes = steps.shape
     values = np.empty(resamples)
     for b in range(resamples):
         rows = rng.integers(0, n_seeds, n_seeds)
-        cols = rng.integers(0, n_scenes, (n_seeds, n_scenes))
-        values[b] = statistic(steps[rows[:, None], cols])
+        cols = rng.integers(0, n_scenes, n_scenes)
+        values[b] = statistic(steps[np.ix_(rows, cols)])
     return float(np.quantile(values, 0.025)), float(np.quantile(values, 0.975))
 
 
-def steps_matrix(episodes: pd.DataFrame) -> tuple[np.ndarray, list[int]]:
-    """One agent's steps as a (training seeds x scenes) array over the scenes every seed
-    ran, and the seeds in row order. Agents without training are one row."""
-    seeds = episodes["training_seed"].fillna(-1).astype(int)
-    table = episodes.assign(training_seed=seeds).pivot_table(
-        index="training_seed", columns="scene_seed", values="steps", aggfunc="first"
+def steps_matrix(
+    episodes: pd.DataFrame, scenes: list[int] | None = None
+) -> tuple[np.ndarray, list[int], list[int]]:
+    """One agent's steps as a (training seeds x scenes) array, its seeds in row order and
+    its scenes in column order: ``scenes``, or those every seed ran. Agents without
+    training are one row. Raises on a repeated (seed, scene) or a named scene a seed lacks."""
+    seeds = episodes["training_seed"].astype("Float64").fillna(-1).astype(int)
+    table = episodes.assign(training_seed=seeds.to_numpy()).pivot(
+        index="training_seed", columns="scene_seed", values="steps"
     )
-    table = table.dropna(axis=1)
-    return table.to_numpy(dtype=float), [int(s) for s in table.index]
+    if scenes is None:
+        scenes = sorted(int(c) for c in table.columns[table.notna().all(axis=0)])
+    missing = [s for s in scenes if s not in table.columns or table[s].isna().any()]
+    if missing:
+        raise ValueError(f"some training seed lacks scene(s) {missing[:5]}")
+    return table[scenes].to_numpy(dtype=float), [int(s) for s in table.index], scenes
 
 
 def across_seeds(episodes: pd.DataFrame, seed: int = 0) -> pd.DataFrame:
     """Per (level, agent): the mean over training seeds of each seed's mean steps, with a
     t-interval across seeds, the scene-level bootstrap interval of the mean over scenes of
-    the seed-averaged steps, and the IQM with its stratified bootstrap interval."""
+    the seed-averaged steps, and the IQM with its two-way (seeds and scenes) interval.
+    Scenes that not every seed ran are left out, with a warning."""
     rows = []
     for level in episodes["level"].unique():
         on_level = episodes[episodes["level"] == level]
         for agent in [a for a in AGENTS if a in set(on_level["agent"])]:
-            steps, seeds = steps_matrix(on_level[on_level["agent"] == agent])
+            mine = on_level[on_level["agent"] == agent]
+            steps, seeds, scenes = steps_matrix(mine)
+            if len(scenes) < mine["scene_seed"].nunique():
+                warnings.warn(
+                    f"{agent} on {level}: scenes not run by every seed are left out", stacklevel=2
+                )
             means = steps.mean(axis=1)
             seed_low, seed_high = seed_interval(means)
             scene_low, scene_high = bootstrap_ci(steps.mean(axis=0), seed)
-            iqm_low, iqm_high = stratified_bootstrap(steps, iqm, seed)
+            iqm_low, iqm_high = two_way_bootstrap(steps, iqm, seed)
             rows.append(
                 dict(
                     level=level,
@@ -244,9 +265,10 @@ def improvement_table(episodes: pd.DataFrame, reference: str = "aif") -> pd.Data
         ref = on_level[on_level["agent"] == reference]
         for agent in [a for a in AGENTS if a in set(on_level["agent"]) and a != reference]:
             other = on_level[on_level["agent"] == agent]
-            shared = sorted(set(ref["scene_seed"]) & set(other["scene_seed"]))
-            x, _ = steps_matrix(ref[ref["scene_seed"].isin(shared)])
-            y, _ = steps_matrix(other[other["scene_seed"].isin(shared)])
+            # scenes every seed of both agents ran, in one order for both matrices
+            shared = sorted(set(steps_matrix(ref)[2]) & set(steps_matrix(other)[2]))
+            x, _, _ = steps_matrix(ref, shared)
+            y, _, _ = steps_matrix(other, shared)
             rows.append(
                 dict(
                     level=level,

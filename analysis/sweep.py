@@ -122,8 +122,17 @@ def run_shard(shard: Shard, settings: ShardSettings) -> list[dict[str, Any]]:
     import torch
 
     torch.set_num_threads(1)  # one CPU per task: Ray schedules by CPUs
+    # and JAX (aif-pymdp) likewise, if this worker has not imported it yet
+    os.environ.setdefault(
+        "XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+    )
     config = get_level(shard.level).config
     bank = settings.banks.get(shard.level)
+    if bank is not None and not Path(bank).exists():
+        raise FileNotFoundError(
+            f"view bank {bank} is not on this node ({os.uname().nodename}): copy the banks "
+            "to the same path on every node, or use --backend live"
+        )
     env = open_env(
         shard.level,
         settings.backend,
@@ -177,6 +186,8 @@ def plan(args: SweepArgs) -> tuple[list[tuple[str, str, int | None]], list[int]]
         )
         for name in names:
             spec = AGENTS[name]
+            if spec.on_request:
+                raise ValueError(f"{name} needs a user's file; run it with analysis.compare")
             if not spec.runs_on(level):
                 warnings.warn(f"{name} does not run on level {level!r}: skipped", stacklevel=2)
                 continue
@@ -337,10 +348,19 @@ def execute(shards: list[Shard], settings: ShardSettings, args: SweepArgs, out: 
     try:
         remote = ray.remote(num_cpus=1)(run_shard)
         pending = {remote.remote(shard, settings): shard for shard in shards}
+        failed: list[str] = []
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1)
             for ref in ready:
-                finish(pending.pop(ref), ray.get(ref))
+                shard = pending.pop(ref)
+                try:
+                    finish(shard, ray.get(ref))
+                except Exception as exc:  # the others go on; finished shards are kept
+                    failed.append(f"{shard.key}: {str(exc).strip().splitlines()[-1]}")
+        if failed:
+            raise RuntimeError(
+                f"{len(failed)} shard(s) failed (the rest are saved; rerun to retry): {failed[0]}"
+            )
     finally:
         bar.close()
         if started:
@@ -411,7 +431,7 @@ def seeds_table(seeds: pd.DataFrame, improvement: pd.DataFrame, n_scenes: int) -
         "mean over seeds of each seed's mean, 'CI across seeds' a Student-t interval over those "
         "seed means (the seeds are the independent units), 'CI across scenes' a bootstrap of the "
         "mean over scenes of the seed-averaged steps. IQM: interquartile mean of all (seed, scene) "
-        "episodes with a stratified bootstrap interval (seeds, then scenes; 2,000 resamples). "
+        "episodes with a bootstrap interval resampling seeds and scenes (2,000 resamples). "
         "P(aif better): probability that aif needs fewer steps than the agent on a scene (ties "
         "half), over every pair of training seeds, averaged over scenes (Agarwal et al. 2021). "
         "Regret: mean steps minus bayes's (the level's limit) on the same scenes. "

@@ -30,6 +30,8 @@ from envs.runs import parse_args
 from envs.splits import parse_seeds, unique_in_order
 
 RECIPES = Path(__file__).with_name("recipes.toml")
+PYTHON = "{python}"
+"""Stands for the interpreter of the process that runs a job (a cluster node's own)."""
 REPO = Path(__file__).resolve().parent.parent
 
 
@@ -43,6 +45,8 @@ def load_recipes(path: Path = RECIPES) -> dict[str, dict[str, dict[str, Any]]]:
         for level, recipe in levels.items():
             if "command" not in recipe or "runs_dir_flag" not in recipe:
                 raise ValueError(f"{path}: [{agent}.{level}] needs command and runs_dir_flag")
+            if "export_flag" not in recipe and "export_command" not in recipe:
+                raise ValueError(f"{path}: [{agent}.{level}] needs export_flag or export_command")
     return recipes
 
 
@@ -86,6 +90,11 @@ def plan_jobs(args: TrainSweepArgs) -> list[TrainJob]:
     """The training jobs and their exact commands; refuses what cannot run."""
     if args.engine not in ("ray", "local"):
         raise ValueError(f"--engine must be ray or local, got {args.engine!r}")
+    if args.ship and args.address is not None:
+        raise ValueError(
+            "--ship writes into this checkout, but on a cluster a job runs on another node: "
+            "train there without --ship, then export the run folders here"
+        )
     recipes = load_recipes(args.recipes)
     seeds = parse_seeds(args.training_seeds)
     jobs = []
@@ -97,7 +106,7 @@ def plan_jobs(args: TrainSweepArgs) -> list[TrainJob]:
                 have = [f"{a}/{lv}" for a, lvs in recipes.items() for lv in lvs]
                 raise ValueError(f"no training recipe for {agent} on {level!r}; recipes: {have}")
             for path in [a for a in recipe["command"] if a.endswith(".npz")]:
-                if not (REPO / path).exists() and not Path(path).exists():
+                if not (REPO / path).exists():
                     raise ValueError(
                         f"{agent} on {level!r} trains on {path}, which is missing: "
                         "render it first (make banks, make banks-levels)"
@@ -119,7 +128,7 @@ def job(
     runs = (args.runs_dir / level).resolve()
     stem = target.with_suffix("") if target.suffix == ".zip" else target
     train = [
-        sys.executable,
+        PYTHON,
         "-m",
         *recipe["command"],
         "--seed",
@@ -133,7 +142,7 @@ def job(
     elif args.ship:
         # the run folder is only known after training: "{run}" is the newest of this seed
         commands.append(
-            [sys.executable, "-m", *recipe["export_command"], "--run", "{run}", "--to", str(stem)]
+            [PYTHON, "-m", *recipe["export_command"], "--run", "{run}", "--to", str(stem)]
         )
     log = runs / f"{agent}__seed{seed}.log"
     return TrainJob(agent, level, seed, commands, log)
@@ -143,14 +152,19 @@ def run_job(job: TrainJob) -> str:
     """Run one job's commands (in a Ray worker or here); its output goes to ``job.log``."""
     job.log.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
+    pattern = f"*__{job.agent}__{job.seed}__*"
+    before = set(job.log.parent.glob(pattern))
     with job.log.open("a") as log:
         for command in job.commands:
-            if "{run}" in command:
-                runs = sorted(
-                    job.log.parent.glob(f"*__{job.agent}__{job.seed}__*"),
-                    key=lambda p: p.stat().st_mtime,
-                )
-                command = [str(runs[-1]) if a == "{run}" else a for a in command]
+            if "{run}" in command:  # the one run folder this job's training made
+                new = sorted(set(job.log.parent.glob(pattern)) - before)
+                if len(new) != 1:
+                    raise RuntimeError(
+                        f"{job.agent}/{job.level}/seed {job.seed}: expected one new run folder "
+                        f"{pattern} in {job.log.parent}, found {len(new)}; export it by hand"
+                    )
+                command = [str(new[0]) if a == "{run}" else a for a in command]
+            command = [sys.executable if a == PYTHON else a for a in command]
             log.write(" ".join(command) + "\n")
             log.flush()
             done = subprocess.run(command, cwd=REPO, stdout=log, stderr=subprocess.STDOUT)
@@ -163,7 +177,12 @@ def train_sweep(args: TrainSweepArgs) -> list[str]:
     """Run the jobs; returns one line per finished job."""
     jobs = plan_jobs(args)
     if args.dry_run:
-        return [" && ".join(" ".join(c) for c in j.commands) for j in jobs]
+        return [
+            " && ".join(
+                " ".join(sys.executable if a == PYTHON else a for a in c) for c in j.commands
+            )
+            for j in jobs
+        ]
     done: list[str] = []
     bar = tqdm(total=len(jobs), desc="training runs", unit="run")
     if args.engine == "local":
@@ -180,10 +199,17 @@ def train_sweep(args: TrainSweepArgs) -> list[str]:
     try:
         remote = ray.remote(num_cpus=1)(run_job)
         pending = [remote.remote(j) for j in jobs]
+        failed: list[str] = []
         while pending:
             ready, pending = ray.wait(pending, num_returns=1)
-            done.extend(ray.get(ready))
+            for ref in ready:
+                try:
+                    done.append(ray.get(ref))
+                except Exception as exc:  # the other runs go on
+                    failed.append(str(exc).strip().splitlines()[-1])
             bar.update(len(ready))
+        if failed:
+            raise RuntimeError(f"{len(failed)} training run(s) failed: {'; '.join(failed)}")
     finally:
         bar.close()
         if started:

@@ -43,9 +43,14 @@ def test_validation_targets_are_fixed_and_mixed() -> None:
     assert set(targets) == {0, 1, 2}
 
 
+PINNED_TEST_TARGETS = [0, 2, 1, 2, 0, 1, 2, 2]
+"""The first test scenes' target colours (``target_for``: drawn from each scene's seed)."""
+
+
 def test_test_targets_are_fixed_and_balanced() -> None:
     targets = np.array([target_for(s) for s in SPLITS["test"]])
-    assert targets.tolist() == [target_for(s) for s in SPLITS["test"]]
+    # pinned: a change of the rule would silently change every test-split table
+    assert targets[:8].tolist() == PINNED_TEST_TARGETS
     counts = np.bincount(targets, minlength=3)
     assert counts.min() >= 80, counts  # about 100 each of red, green, blue
 

@@ -9,11 +9,19 @@ import pytest
 
 from analysis.agents import AGENTS as REGISTRY
 from analysis.compare import CompareArgs, compare
-from analysis.stats import iqm, probability_of_improvement, seed_interval, steps_matrix
+from analysis.stats import (
+    improvement_table,
+    iqm,
+    probability_of_improvement,
+    seed_interval,
+    steps_matrix,
+    two_way_bootstrap,
+)
 from analysis.sweep import SweepArgs, plan, sweep
 
 SCENES = "10000-10003"
 AGENTS = ["grid", "heuristic", "aif", "bayes"]
+SEEDS = "0-1"  # the learned agents' shipped training seeds 0 and 1
 
 
 @pytest.fixture(scope="module")
@@ -30,7 +38,8 @@ def banks(tmp_path_factory: pytest.TempPathFactory, small_bank):
 def ray_sweep(tmp_path_factory: pytest.TempPathFactory, banks):
     out = tmp_path_factory.mktemp("sweep")
     args = SweepArgs(
-        agents=AGENTS,
+        agents=[*AGENTS, "ppo"],
+        training_seeds=SEEDS,
         scene_seeds=SCENES,
         out=out,
         banks=banks,
@@ -45,12 +54,22 @@ def ray_sweep(tmp_path_factory: pytest.TempPathFactory, banks):
 def test_ray_sweep_equals_compare(ray_sweep, small_bank, tmp_path) -> None:
     args, table = ray_sweep
     shards = sorted(p.name for p in (args.out / "shards").glob("*.csv"))
-    assert len(shards) == 2 * len(AGENTS)  # two shards of two scenes per agent
-    episodes = pd.read_csv(args.out / "episodes.csv")
-    assert len(episodes) == 4 * len(AGENTS)
-    assert set(episodes["level"]) == {"paper"}
-    assert episodes[episodes["agent"] == "aif"]["training_seed"].tolist() == [0] * 4
-    assert episodes[episodes["agent"] == "grid"]["training_seed"].isna().all()
+    # two shards of two scenes per run: grid, heuristic, bayes once; aif and ppo per seed
+    assert len(shards) == 2 * (3 + 2 + 2)
+    every = pd.read_csv(args.out / "episodes.csv")
+    assert len(every) == 4 * 7 and set(every["level"]) == {"paper"}
+    assert every[every["agent"] == "aif"]["training_seed"].tolist() == [0] * 4 + [1] * 4
+    assert every[every["agent"] == "grid"]["training_seed"].isna().all()
+    seeds = pd.read_csv(args.out / "seeds.csv").set_index("agent")
+    assert seeds.loc["ppo", "n_seeds"] == 2 and len(seeds.loc["ppo", "seed_means"].split()) == 2
+    ppo = every[every["agent"] == "ppo"]
+    assert seeds.loc["ppo", "mean_of_means"] == pytest.approx(ppo["steps"].mean())
+    improvement = pd.read_csv(args.out / "improvement.csv").set_index("agent")
+    assert set(improvement.index) == {"grid", "heuristic", "bayes", "ppo"}
+    assert improvement.loc["grid", "p_reference_better"] > 0.5  # aif beats grid search
+    # what analysis.compare runs: the default checkpoints (training seed 0)
+    episodes = every[every["training_seed"].fillna(0) == 0]
+    episodes = episodes[episodes["agent"] != "ppo"]
     _, bank = small_bank
     compare(
         CompareArgs(
@@ -69,11 +88,10 @@ def test_ray_sweep_equals_compare(ray_sweep, small_bank, tmp_path) -> None:
     mine = episodes.set_index(key).sort_index()[cols]
     theirs = reference.set_index(key).sort_index()[cols]
     pd.testing.assert_frame_equal(mine, theirs)
-    seeds = pd.read_csv(args.out / "seeds.csv").set_index("agent")
-    for agent in AGENTS:
+    for agent in ["grid", "heuristic", "bayes"]:
         expected = theirs.loc[agent]["steps"].mean()
         assert seeds.loc[agent, "mean_of_means"] == pytest.approx(expected)
-    assert "| paper | aif | 1 |" in table
+    assert "| paper | aif | 2 |" in table and "| paper | grid | 1 |" in table
 
 
 def test_resume_reruns_only_what_is_missing(ray_sweep, tmp_path) -> None:
@@ -107,6 +125,8 @@ def test_resume_with_other_conditions_is_refused(ray_sweep, tmp_path) -> None:
     extended = SweepArgs(**{**vars(args), "out": out, "engine": "local", "agents": ["random"]})
     sweep(extended, [])  # a new agent in the same folder is an extension, not a mismatch
     assert set(pd.read_csv(out / "episodes.csv")["agent"]) == {"random"}
+    with pytest.raises(ValueError, match="analysis.compare"):
+        plan(SweepArgs(agents=["zoo"], scene_seeds=SCENES))
 
 
 def test_plan_refuses_bad_input(banks) -> None:
@@ -140,8 +160,29 @@ def test_across_seed_statistics_on_analytic_cases() -> None:
     episodes = pd.DataFrame(
         dict(training_seed=[0, 0, 1, 1, 1], scene_seed=[5, 6, 5, 6, 7], steps=[1, 2, 3, 4, 9])
     )
-    steps, seeds = steps_matrix(episodes)
+    steps, seeds, scenes = steps_matrix(episodes)
     assert seeds == [0, 1] and steps.tolist() == [[1, 2], [3, 4]]  # scene 7: not every seed
+    assert scenes == [5, 6]
+    with pytest.raises(ValueError, match="lacks scene"):
+        steps_matrix(episodes, [5, 6, 7])
+    with pytest.raises(ValueError):
+        steps_matrix(pd.concat([episodes, episodes.iloc[:1]]))  # a repeated episode
+    # two agents whose missing episodes differ are compared on the scenes both ran fully
+    twin = episodes.assign(steps=[1, 2, 3, 4, 1])
+    table = improvement_table(
+        pd.concat(
+            [
+                episodes.assign(agent="aif", level="paper"),
+                twin.drop(index=4).assign(agent="ppo", level="paper"),
+            ]
+        )
+    )
+    assert table["n_scenes"].tolist() == [2] and table["p_reference_better"].tolist() == [0.5]
+    # the two-way bootstrap of a constant is that constant; of one seed, a scene bootstrap
+    assert two_way_bootstrap(np.full((3, 4), 2.0), iqm) == (2.0, 2.0)
+    low, high = two_way_bootstrap(np.array([[1.0, 2.0, 3.0, 10.0]]), np.mean)
+    assert 1.0 <= low < 4.0 < high <= 10.0
+    assert seed_interval(np.array([3.0, 3.0])) == (3.0, 3.0)
 
 
 def test_train_sweep_runs_the_recipe_per_seed_on_ray(small_bank, tmp_path) -> None:
