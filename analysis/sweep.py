@@ -64,8 +64,9 @@ class SweepArgs:
     """Agents (default: every agent of ``analysis.agents`` that runs on each level); an
     agent that does not run on a level is skipped there, with a warning."""
     training_seeds: str = "0"
-    """Training seeds of the learned agents: '0-4' or '0,2'; each must be shipped
-    (``AgentSpec.checkpoint_for``). Agents without training run once."""
+    """Training seeds of the learned agents: '0-4' or '0,2' (``AgentSpec.checkpoint_for``);
+    an agent with fewer shipped seeds runs those it has, with a warning. Agents without
+    training run once."""
     scene_seeds: str = "test"
     """Scenes: a split name (test, validation, dev), a range 'a-b' or a list; never train."""
     out: Path = Path("results/sweep")
@@ -195,13 +196,20 @@ def plan(args: SweepArgs) -> tuple[list[tuple[str, str, int | None]], list[int]]
                 runs.append((level, name, None))
                 continue
             shipped = spec.training_seeds(level)
-            missing = [s for s in training_seeds if s not in shipped]
-            if missing:
+            have = [s for s in training_seeds if s in shipped]
+            if not have:
                 raise ValueError(
-                    f"{name} on level {level!r} has no checkpoint of training seed(s) {missing} "
-                    f"(shipped: {shipped}); make them with python -m analysis.sweep train"
+                    f"{name} on level {level!r} has no checkpoint of training seed(s) "
+                    f"{training_seeds} (shipped: {shipped}); make them with python -m "
+                    "analysis.sweep train"
                 )
-            runs.extend((level, name, s) for s in training_seeds)
+            if len(have) < len(training_seeds):
+                warnings.warn(
+                    f"{name} on level {level!r} has only training seeds {have} of "
+                    f"{training_seeds}: it runs those",
+                    stacklevel=2,
+                )
+            runs.extend((level, name, s) for s in have)
     if not runs:
         raise ValueError("nothing to run: no agent runs on the chosen levels")
     return runs, scenes

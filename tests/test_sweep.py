@@ -131,7 +131,10 @@ def test_resume_with_other_conditions_is_refused(ray_sweep, tmp_path) -> None:
 
 def test_plan_refuses_bad_input(banks) -> None:
     with pytest.raises(ValueError, match="training seed"):
-        plan(SweepArgs(agents=["aif"], training_seeds="0-99", scene_seeds=SCENES))
+        plan(SweepArgs(agents=["aif"], training_seeds="50-99", scene_seeds=SCENES))
+    with pytest.warns(UserWarning, match="has only training seeds"):
+        runs, _ = plan(SweepArgs(agents=["ppo"], training_seeds="0-99", scene_seeds=SCENES))
+    assert [seed for _, _, seed in runs] == REGISTRY["ppo"].training_seeds("paper")
     with pytest.raises(ValueError, match="'train' split"):
         plan(SweepArgs(agents=["grid"], scene_seeds="0-3"))
     with pytest.raises(ValueError, match="shard-size"):
