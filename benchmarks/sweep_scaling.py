@@ -5,7 +5,7 @@ one after another in this process, ``--engine local``) and the speed-up of 2 wor
 plus the measured cost per shard, from which it extrapolates the full sweep (levels x
 agents x training seeds x 300 test scenes) on this machine and on N workers.
 
-    python benchmarks/sweep_scaling.py [--scenes 30000-30199] [--agents aif heuristic]
+    python benchmarks/sweep_scaling.py [--scenes 30000-30059] [--agents aif heuristic ppo]
 
 Each configuration writes a fresh folder (nothing is resumed); the banks are rendered
 before the clock starts.
@@ -33,9 +33,9 @@ def timed(args: SweepArgs) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scenes", default="30000-30199", help="scene seeds of the sweep")
+    parser.add_argument("--scenes", default="30000-30059", help="scene seeds of the sweep")
     parser.add_argument("--agents", nargs="+", default=["aif", "heuristic", "ppo"])
-    parser.add_argument("--shard-size", type=int, default=25)
+    parser.add_argument("--shard-size", type=int, default=10)
     args = parser.parse_args()
     base = SweepArgs(
         agents=args.agents, scene_seeds=args.scenes, shard_size=args.shard_size, progress_bar=False
