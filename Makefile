@@ -6,7 +6,7 @@ SETUP := bash scripts/setup.sh
 
 LEVELS := lookalike large zoom
 ## The agents of the across-seed table (analysis.sweep; learned ones over 5 training seeds).
-SWEEP_AGENTS := aif ppo random grid heuristic heuristic-template bayes oracle
+SWEEP_AGENTS := aif-pymdp ppo ppo-mask ppo-lstm random grid heuristic heuristic-template bayes oracle aif
 setup:
 	$(SETUP)
 
