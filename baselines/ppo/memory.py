@@ -125,10 +125,14 @@ class SearchMemory(gym.Wrapper):
     action history give the same observation on the live task and on a view bank.
     """
 
+    builder: Any = MemoryCanvas
+    """The observation builder (``reset(target)``, ``update(obs)``, ``observation()``,
+    ``space``); ``variants.TaskViewObservation`` swaps in ``TaskView``."""
+
     def __init__(self, env: gym.Env, cell_px: int = 8) -> None:
         super().__init__(env)
         base: Any = env.unwrapped
-        self.memory = MemoryCanvas(base.search_config, cell_px)
+        self.memory = self.builder(base.search_config, cell_px)
         self.observation_space = self.memory.space
 
     def reset(

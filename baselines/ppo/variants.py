@@ -25,7 +25,7 @@ from stable_baselines3.common.buffers import DictRolloutBuffer
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
-from baselines.ppo.memory import MemoryCanvas, downsample
+from baselines.ppo.memory import MemoryCanvas, SearchMemory, downsample
 from baselines.ppo.network import GridActorCriticPolicy, GridMemoryExtractor, cell_head
 from envs.config import COLOURS, SearchConfig
 
@@ -96,27 +96,10 @@ class TaskView:
         return self._visited.copy()
 
 
-class TaskViewObservation(gym.Wrapper):
+class TaskViewObservation(SearchMemory):
     """Gives an env with the task's spaces the ``TaskView`` observation (``ppo-lstm``)."""
 
-    def __init__(self, env: gym.Env, cell_px: int = 8) -> None:
-        super().__init__(env)
-        base: Any = env.unwrapped
-        self.view = TaskView(base.search_config, cell_px)
-        self.observation_space = self.view.space
-
-    def reset(
-        self, *, seed: int | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-        obs, info = self.env.reset(seed=seed, options=options)
-        self.view.reset(int(obs["target"]))
-        self.view.update(obs)
-        return self.view.observation(), info
-
-    def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        self.view.update(obs)
-        return self.view.observation(), float(reward), terminated, truncated, info
+    builder = TaskView
 
 
 class TaskViewExtractor(BaseFeaturesExtractor):
