@@ -5,6 +5,12 @@ product of Gaussians). Each decision scores every candidate pose at once: sample
 the belief, decode every (candidate, sample) pair, re-encode the imagined views,
 and evaluate epistemic and instrumental values, all batched.
 
+With ``reuse_unchanged`` (on for ``aif``) a decision decodes only the poses whose view can
+have changed: a spatial model's view reads only its own cells, so after a real view the
+predictions of poses that share none of its cells are the same distribution as before,
+and their last imagined views are kept; the opening decision, from the prior alone, is
+computed once per agent and kept for every episode.
+
 Modes:
 * ``explore``: epistemic term only (paper, Section 4.1).
 * ``paper``: Eq. 2 with the paper's uniform pixel likelihood (Section 4.2, Appendix A).
@@ -28,7 +34,7 @@ from aif.efe import (
     log_likelihood_centred,
     log_likelihood_uniform,
 )
-from aif.model import GenerativeModel, check_map_fits_task, images_to_tensor
+from aif.model import GenerativeModel, check_map_fits_task, images_to_tensor, model_footprints
 from envs.config import COLOURS, SearchConfig
 from envs.scene import camera_poses
 
@@ -60,6 +66,13 @@ class AgentConfig:
     the preference (G = +inf there until every pose has been visited). Without it a same-coloured
     look-alike whose real view matches the preferred image holds the agent at its pose
     for good (measured on the large level: 15 of 30 episodes at the step limit)."""
+    reuse_unchanged: bool = False
+    """Decode only the poses whose cells got evidence since the last decision (and no pose
+    already seen, whose terms the recorded view gives), keeping the others' imagined views;
+    the opening decision's views come from one prior draw made once per agent. The same
+    distribution of scores at a fraction of the decoding on large grids (module doc). Off:
+    every decision redraws every pose (the paper's way). A GQN model's single latent is
+    read by every view, so there every pose changes with each view."""
     threads: int = 2
     """torch CPU threads."""
 
@@ -108,6 +121,15 @@ class ActiveInferenceAgent:
         self.preferred = torch.zeros(3, search_config.image_size, search_config.image_size)
         self.generator = torch.Generator().manual_seed(0)
         self.last: DecisionTerms | None = None
+        if model.config.architecture == "spatial":
+            cells = torch.from_numpy(model_footprints(model.config, self.viewpoints))
+            self.shares_cells = (cells.float() @ cells.float().T) > 0  # (N, N)
+        else:
+            self.shares_cells = torch.ones(self.num_poses, self.num_poses, dtype=torch.bool)
+        self._opening: tuple[torch.Tensor, torch.Tensor] | None = None
+        self._views = torch.zeros(0)  # (N, K, 3, H, W) imagined views kept by reuse_unchanged
+        self._epistemic = torch.zeros(0)  # (N,) their epistemic values
+        self._stale = torch.ones(self.num_poses, dtype=torch.bool)
 
     def with_config(self, name: str, **changes: Any) -> ActiveInferenceAgent:
         """A copy of this agent named ``name``, with some configuration fields changed."""
@@ -130,6 +152,33 @@ class ActiveInferenceAgent:
         self.preferred = images_to_tensor(torch.from_numpy(preferred))
         self.generator = torch.Generator().manual_seed(int(seed))
         self.last = None
+        if self.config.reuse_unchanged:
+            self._views, self._epistemic = (t.clone() for t in self.opening())
+            self._stale.fill_(False)
+
+    @torch.inference_mode()
+    def opening(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Imagined views (N, K, 3, H, W) and epistemic values (N,) under the prior, from one
+        draw made the first time (generator seed 0): what every episode's first decision reads."""
+        if self._opening is None:
+            torch.set_num_threads(self.config.threads)
+            belief = prior(self.model.config.latent_dim)
+            latents = sample(belief, self.config.num_samples, torch.Generator().manual_seed(0))
+            self._opening = self._imagine(belief, latents, torch.arange(self.num_poses))
+        return self._opening
+
+    def _imagine(
+        self, belief: Belief, latents: torch.Tensor, poses: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Imagined views (P, K, 3, H, W) at ``poses`` from belief samples ``latents`` (K, D),
+        and each pose's epistemic value (P,), averaged over the samples."""
+        p, k = len(poses), len(latents)
+        z = latents.unsqueeze(0).expand(p, k, -1).reshape(p * k, -1)
+        v = self.viewpoints[poses].unsqueeze(1).expand(p, k, -1).reshape(p * k, -1)
+        imagined = self.model.decoder(z, v)  # (P*K, 3, H, W)
+        obs_mu, obs_var = self.model.encoder(imagined, v)
+        epistemic = epistemic_value(belief, obs_mu, obs_var, self.config.min_var)
+        return imagined.view(p, k, *imagined.shape[1:]), epistemic.view(p, k).mean(1)
 
     @torch.inference_mode()
     def observe(self, image: np.ndarray, pose_index: int) -> None:
@@ -146,6 +195,7 @@ class ActiveInferenceAgent:
         mu, var = self.model.encoder(view[None], self.viewpoints[pose_index][None])
         self.recorded[int(pose_index)] = view
         self.belief = fuse(self.belief, mu[0], var[0])
+        self._stale |= self.shares_cells[int(pose_index)]
 
     @torch.inference_mode()
     def score_poses(self) -> DecisionTerms:
@@ -154,12 +204,25 @@ class ActiveInferenceAgent:
         cfg = self.config
         n, k = self.num_poses, cfg.num_samples
         latents = sample(self.belief, k, self.generator)  # (K, D)
-        z = latents.unsqueeze(0).expand(n, k, -1).reshape(n * k, -1)
-        v = self.viewpoints.unsqueeze(1).expand(n, k, -1).reshape(n * k, -1)
-        imagined = self.model.decoder(z, v)  # (N*K, 3, H, W)
-        obs_mu, obs_var = self.model.encoder(imagined, v)
-        epistemic = epistemic_value(self.belief, obs_mu, obs_var, cfg.min_var).view(n, k).mean(1)
-        instrumental = self._instrumental(imagined).view(n, k).mean(1)
+        if cfg.reuse_unchanged:
+            if not self._views.numel():  # scored before any reset: nothing kept yet
+                size = self.search_config.image_size
+                self._views = torch.zeros(n, k, 3, size, size)
+                self._epistemic = torch.zeros(n)
+                self._stale.fill_(True)
+            todo = self._stale.clone()
+            if cfg.remember_views:
+                todo[sorted(self.recorded)] = False  # the recorded view gives their terms
+            poses = torch.nonzero(todo).flatten()
+            if len(poses):
+                self._views[poses], self._epistemic[poses] = self._imagine(
+                    self.belief, latents, poses
+                )
+            self._stale.fill_(False)
+            views, epistemic = self._views, self._epistemic.clone()
+        else:
+            views, epistemic = self._imagine(self.belief, latents, torch.arange(n))
+        instrumental = self._instrumental(views.flatten(0, 1)).view(n, k).mean(1)
         if cfg.remember_views and self.recorded:
             seen = sorted(self.recorded)
             epistemic[seen] = 0.0
@@ -170,7 +233,7 @@ class ActiveInferenceAgent:
         if cfg.visited_not_goal and self.recorded and len(self.recorded) < n:
             g[sorted(self.recorded)] = torch.inf  # log P(o) = -inf, kept out of the 0 * inf
         action = int(torch.argmin(g))
-        mean_view = imagined.view(n, k, *imagined.shape[1:]).mean(1)
+        mean_view = views.mean(1)
         uint8 = (mean_view.movedim(1, -1) * 255).round().clamp(0, 255).to(torch.uint8).numpy()
         return DecisionTerms(uint8, epistemic.numpy(), instrumental.numpy(), g.numpy(), action)
 

@@ -20,6 +20,13 @@ grid cell of the table, a ``map_rows x map_cols`` map. A view from a pose writes
 no evidence from it (variance ``OUT_OF_VIEW_VAR``). The belief then knows, cell by
 cell, what it has not seen, which the paper's single 32-D latent does not learn
 (README, "The generative model of ``aif``").
+
+With ``high_side`` > 0 (the zoom level) a second encoder/decoder pair serves the views
+from above ``high_above_m``: each reads and writes the ``high_side x high_side`` cells
+around its pose, into the same map, so one belief fuses evidence seen at two
+resolutions (a high view's cells are coarse: its encoder learns to give shape little
+precision). Which cells each view covers is checked against the camera's geometry
+(``check_map_fits_task``).
 """
 
 from __future__ import annotations
@@ -35,7 +42,7 @@ from torch.nn import functional as F
 
 from aif.belief import Belief, fuse_many
 from envs.config import SearchConfig
-from envs.scene import view_reach_m
+from envs.scene import camera_poses, footprints, view_reach_m
 
 VIEWPOINT_DIM = 7
 OUT_OF_VIEW_VAR = 1e8
@@ -76,6 +83,14 @@ class ModelConfig:
     """Spatial map: cells along y (the task's grid columns); 0 for 'gqn'."""
     cell_dim: int = 0
     """Spatial map: latent numbers per cell; ``latent_dim`` must be rows x cols x this."""
+    high_side: int = 0
+    """Spatial map: side of the square of cells a high view reads and writes (odd; 0: the
+    model has no high branch and reads low views only)."""
+    high_above_m: float = 0.0
+    """Spatial map: views from a camera height (raw viewpoint z, metres) above this are high
+    views; set from the task by ``aif.train`` (halfway between the two heights)."""
+    high_view_half_width: float = 0.0
+    """Like ``view_half_width``, for the high views (set from the task by ``aif.train``)."""
 
     def __post_init__(self) -> None:
         if self.image_size % 16:
@@ -90,6 +105,10 @@ class ModelConfig:
                     f"map_rows * map_cols * cell_dim; got {self.map_rows} x {self.map_cols} x "
                     f"{self.cell_dim} = {cells} and latent_dim {self.latent_dim}"
                 )
+        if self.high_side and (self.architecture != "spatial" or self.high_side % 2 == 0):
+            raise ValueError(
+                f"high_side needs a spatial model and an odd side, got {self.high_side}"
+            )
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -266,12 +285,15 @@ class Decoder(nn.Module):
         return torch.sigmoid(F.pixel_shuffle(self.out(x), 2))
 
 
-def neighbourhood_cells(viewpoint: torch.Tensor, config: ModelConfig) -> torch.Tensor:
-    """(B, 9) flat map index of the 3 x 3 cells around each (B, 7) raw viewpoint; -1 off the map.
+def neighbourhood_cells(
+    viewpoint: torch.Tensor, config: ModelConfig, side: int = 3
+) -> torch.Tensor:
+    """(B, side**2) flat map index of the side x side cells around each (B, 7) raw viewpoint;
+    -1 off the map.
 
     Cells are laid out like the poses (``envs.scene.grid_xy``: row 0 at the largest x,
-    column 0 at the largest y), so cell ``p`` lies under pose ``p``. Slot
-    ``3 * (di + 1) + (dj + 1)`` holds the cell at offset (di, dj). The cell under a
+    column 0 at the largest y), so cell ``p`` lies under pose ``p``. With ``h = side // 2``,
+    slot ``side * (di + h) + (dj + h)`` holds the cell at offset (di, dj). The cell under a
     viewpoint comes from its normalised xy, which spans [-1, 1] over the grid
     (``viewpoint_normalisation``), so the map needs normalised viewpoints.
     """
@@ -281,19 +303,39 @@ def neighbourhood_cells(viewpoint: torch.Tensor, config: ModelConfig) -> torch.T
     xy = (viewpoint[:, :2] - centre) / scale
     i = torch.round((1 - xy[:, 0]) / 2 * (rows - 1)).long().clamp(0, rows - 1)
     j = torch.round((1 - xy[:, 1]) / 2 * (cols - 1)).long().clamp(0, cols - 1)
-    offsets = torch.tensor([-1, 0, 1])
+    offsets = torch.arange(side) - side // 2
     ni = i[:, None, None] + offsets[None, :, None]
     nj = j[:, None, None] + offsets[None, None, :]
     inside = (ni >= 0) & (ni < rows) & (nj >= 0) & (nj < cols)
     return torch.where(inside, ni * cols + nj, -1).flatten(1)
 
 
+def is_high(viewpoint: torch.Tensor, config: ModelConfig) -> torch.Tensor:
+    """(B,) bool: which (B, 7) raw viewpoints the high branch serves (none without one)."""
+    if not config.high_side:
+        return torch.zeros(len(viewpoint), dtype=torch.bool)
+    return viewpoint[:, 2] > config.high_above_m
+
+
+def model_footprints(config: ModelConfig, viewpoints: torch.Tensor) -> np.ndarray:
+    """(B, map cells) bool: which cells the model reads and writes for each raw viewpoint."""
+    high = is_high(viewpoints, config)
+    out = np.zeros((len(viewpoints), config.map_rows * config.map_cols), dtype=bool)
+    for b in range(len(viewpoints)):
+        side = config.high_side if bool(high[b]) else 3
+        cells = neighbourhood_cells(viewpoints[b : b + 1], config, side)[0]
+        out[b, cells[cells >= 0].numpy()] = True
+    return out
+
+
 def check_map_fits_task(config: ModelConfig, task: SearchConfig) -> None:
     """Refuse a spatial model whose map does not match the task's grid and camera.
 
-    The map assumes one cell per grid pose and views that show exactly the 3 x 3
-    cells around their pose: a cube one cell away is in view, one two cells away is
-    not (``envs.scene.view_reach_m``, as for ``baselines.search.ColourHeuristic.covers``).
+    The map has one cell per low grid pose; for every pose of the task, the cells the
+    model reads and writes must be the cells whose objects its view shows, from the
+    camera's geometry alone (``envs.scene.footprints``): a low view's 3 x 3 cells and,
+    with a high branch, a high view's ``high_side x high_side`` cells cut at the table's
+    edge (``baselines.search.ColourHeuristic.covers`` reads the same footprints).
     """
     if config.architecture != "spatial":
         return
@@ -302,37 +344,47 @@ def check_map_fits_task(config: ModelConfig, task: SearchConfig) -> None:
             f"spatial model map is {config.map_rows} x {config.map_cols} cells but the task's "
             f"grid is {task.grid_rows} x {task.grid_cols}"
         )
-    if task.high_grid:
+    if task.high_grid and not config.high_side:
         raise ValueError(
-            "a spatial model reads low views of 3 x 3 cells only; this task has high poses "
-            "(the zoom level), whose views show more cells at a lower resolution"
+            "this spatial model reads low views of 3 x 3 cells only; this task has high poses "
+            "(the zoom level), whose views show more cells at a lower resolution: train one "
+            "with --model.high-side"
         )
-    reach_m = view_reach_m(task)
-    if not task.spacing_m <= reach_m < 2 * task.spacing_m:
+    viewpoints = torch.from_numpy(camera_poses(task))
+    wrong = np.flatnonzero((model_footprints(config, viewpoints) != footprints(task)).any(1))
+    if len(wrong):
+        pose = int(wrong[0])
+        high = pose >= task.num_cells
+        side = config.high_side if high else 3
         raise ValueError(
-            f"a spatial model needs views that show the 3 x 3 cells around their pose; this "
-            f"camera reaches {reach_m:.3f} m for cells {task.spacing_m} m apart"
+            f"a spatial model needs {'high' if high else 'low'} views that show the {side} x "
+            f"{side} cells around their pose; pose {pose}'s view shows "
+            f"{int(footprints(task)[pose].sum())} cells (camera reach "
+            f"{view_reach_m(task, float(viewpoints[pose, 2])):.3f} m, cells {task.spacing_m} m apart)"
         )
 
 
-def slot_index(viewpoint: torch.Tensor, config: ModelConfig) -> torch.Tensor:
-    """(B, 9, cell_dim) map index of each view's 3 x 3 slots; off-map slots point at a spare
+def slot_index(viewpoint: torch.Tensor, config: ModelConfig, side: int = 3) -> torch.Tensor:
+    """(B, side**2, cell_dim) map index of each view's slots; off-map slots point at a spare
     cell ``map_rows * map_cols`` that the encoder drops and the decoder reads as zeros."""
     cells = config.map_rows * config.map_cols
-    index = neighbourhood_cells(viewpoint, config)
+    index = neighbourhood_cells(viewpoint, config, side)
     index = torch.where(index < 0, cells, index)
-    return index[:, :, None].expand(len(viewpoint), 9, config.cell_dim)
+    return index[:, :, None].expand(len(viewpoint), side * side, config.cell_dim)
 
 
-def local_config(config: ModelConfig) -> ModelConfig:
-    """The plain encoder/decoder config behind a spatial model: one latent for 3 x 3 cells."""
+def local_config(config: ModelConfig, side: int = 3) -> ModelConfig:
+    """The plain encoder/decoder config behind a spatial model's branch: one latent for the
+    side x side cells a view reads (3: low views; ``high_side``: high views)."""
     return dataclasses.replace(
         config,
         architecture="gqn",
         map_rows=0,
         map_cols=0,
         cell_dim=0,
-        latent_dim=9 * config.cell_dim,
+        high_side=0,
+        latent_dim=side * side * config.cell_dim,
+        view_half_width=config.view_half_width if side == 3 else config.high_view_half_width,
     )
 
 
@@ -343,35 +395,70 @@ class SpatialEncoder(nn.Module):
         super().__init__()
         self.config = config
         self.local = Encoder(local_config(config))
+        self.high = Encoder(local_config(config, config.high_side)) if config.high_side else None
+
+    def _branch(
+        self, encoder: Encoder, side: int, image: torch.Tensor, viewpoint: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        cfg = self.config
+        b, cells = len(image), cfg.map_rows * cfg.map_cols
+        mu_local, var_local = encoder(image, viewpoint)
+        index = slot_index(viewpoint, cfg, side)
+        mu = mu_local.new_zeros(b, cells + 1, cfg.cell_dim)
+        var = var_local.new_full((b, cells + 1, cfg.cell_dim), OUT_OF_VIEW_VAR)
+        mu = mu.scatter(1, index, mu_local.view(b, side * side, -1))[:, :cells]
+        var = var.scatter(1, index, var_local.view(b, side * side, -1))[:, :cells]
+        return mu.flatten(1), var.flatten(1)
 
     def forward(
         self, image: torch.Tensor, viewpoint: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        cfg = self.config
-        b, cells = len(image), cfg.map_rows * cfg.map_cols
-        mu9, var9 = self.local(image, viewpoint)
-        index = slot_index(viewpoint, cfg)
-        mu = mu9.new_zeros(b, cells + 1, cfg.cell_dim)
-        var = var9.new_full((b, cells + 1, cfg.cell_dim), OUT_OF_VIEW_VAR)
-        mu = mu.scatter(1, index, mu9.view(b, 9, -1))[:, :cells]
-        var = var.scatter(1, index, var9.view(b, 9, -1))[:, :cells]
-        return mu.flatten(1), var.flatten(1)
+        if self.high is None:
+            return self._branch(self.local, 3, image, viewpoint)
+        high = is_high(viewpoint, self.config)
+        mu = image.new_zeros(len(image), self.config.latent_dim)
+        var = image.new_full((len(image), self.config.latent_dim), OUT_OF_VIEW_VAR)
+        for encoder, side, rows in (
+            (self.local, 3, ~high),
+            (self.high, self.config.high_side, high),
+        ):
+            if rows.any():
+                mu[rows], var[rows] = self._branch(encoder, side, image[rows], viewpoint[rows])
+        return mu, var
 
 
 class SpatialDecoder(nn.Module):
-    """(map latent, viewpoint) -> image, from the 3 x 3 cells around the viewpoint only."""
+    """(map latent, viewpoint) -> image, from the cells around the viewpoint only (3 x 3 for a
+    low view, ``high_side`` squared for a high one)."""
 
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
         self.config = config
         self.local = Decoder(local_config(config))
+        self.high = Decoder(local_config(config, config.high_side)) if config.high_side else None
 
-    def forward(self, latent: torch.Tensor, viewpoint: torch.Tensor) -> torch.Tensor:
+    def _branch(
+        self, decoder: Decoder, side: int, latent: torch.Tensor, viewpoint: torch.Tensor
+    ) -> torch.Tensor:
         cfg = self.config
         b, cells = len(latent), cfg.map_rows * cfg.map_cols
         grid = latent.view(b, cells, cfg.cell_dim)
         grid = torch.cat([grid, grid.new_zeros(b, 1, cfg.cell_dim)], dim=1)  # off-map: zeros
-        return self.local(grid.gather(1, slot_index(viewpoint, cfg)).flatten(1), viewpoint)
+        return decoder(grid.gather(1, slot_index(viewpoint, cfg, side)).flatten(1), viewpoint)
+
+    def forward(self, latent: torch.Tensor, viewpoint: torch.Tensor) -> torch.Tensor:
+        if self.high is None:
+            return self._branch(self.local, 3, latent, viewpoint)
+        high = is_high(viewpoint, self.config)
+        size = self.config.image_size
+        out = latent.new_zeros(len(latent), 3, size, size)
+        for decoder, side, rows in (
+            (self.local, 3, ~high),
+            (self.high, self.config.high_side, high),
+        ):
+            if rows.any():
+                out[rows] = self._branch(decoder, side, latent[rows], viewpoint[rows])
+        return out
 
 
 class GenerativeModel(nn.Module):

@@ -104,10 +104,18 @@ LOG_FIELDS = [
 def normalised_model_config(
     model: ModelConfig, task: SearchConfig, poses: np.ndarray
 ) -> ModelConfig:
-    """``model`` with viewpoints centred and scaled from the train grid's poses."""
+    """``model`` with viewpoints centred and scaled from the train grid's poses (and, with a
+    high branch, where high views start and how wide they are, from the task's heights)."""
+    tan = float(np.tan(task.fov_rad / 2))
+    norm = viewpoint_normalisation(poses, task.height_m * tan)
+    if model.high_side:
+        if not task.high_grid:
+            raise ValueError("--model.high-side needs a task with high poses (the zoom level)")
+        norm["high_above_m"] = (task.height_m + task.high_height_m) / 2
+        norm["high_view_half_width"] = task.high_height_m * tan / norm["viewpoint_scale"][0]
+    model = dataclasses.replace(model, **norm)
     check_map_fits_task(model, task)
-    half_width_m = task.height_m * float(np.tan(task.fov_rad / 2))
-    return dataclasses.replace(model, **viewpoint_normalisation(poses, half_width_m))
+    return model
 
 
 def start_state(cfg: TrainConfig, run_dir: Path, task: SearchConfig) -> TrainingState:

@@ -205,3 +205,33 @@ def test_visited_not_goal_keeps_aif_off_a_lookalike(tmp_path) -> None:
                 break
     assert len(set(poses[False])) < len(poses[False]), poses  # it revisits
     assert len(set(poses[True])) == len(poses[True]), poses  # never twice
+
+
+def test_reuse_unchanged_decodes_only_the_poses_a_view_can_change(
+    spatial_model, live_env: gym.Env
+) -> None:
+    """A corner view (cells 0, 1, 5, 6) can change only the 3 x 3 block of poses around it:
+    with reuse_unchanged the next decision decodes those 8 unvisited poses, keeps every other
+    pose's scores, and every episode opens from the same prior draw."""
+    config = AgentConfig(num_samples=4, reuse_unchanged=True, visited_not_goal=True)
+    agent = ActiveInferenceAgent(spatial_model, SearchConfig(), config, "aif")
+    assert agent.shares_cells[0].nonzero().flatten().tolist() == [0, 1, 2, 5, 6, 7, 10, 11, 12]
+    obs, _ = live_env.reset(seed=10_004)
+    batches: list[int] = []
+    hook = spatial_model.decoder.register_forward_hook(lambda m, i, o: batches.append(len(i[0])))
+    try:
+        agent.reset(int(obs["target"]), obs["preferred"], seed=3)
+        opening = agent.score_poses()
+        agent.reset(int(obs["target"]), obs["preferred"], seed=4)
+        np.testing.assert_array_equal(agent.score_poses().epistemic, opening.epistemic)
+        assert batches == [25 * 4]  # the opening is decoded once per agent
+        _observe(agent, live_env, 10_004, pose=0)
+        after = agent.score_poses()
+    finally:
+        hook.remove()
+    assert batches == [25 * 4, 8 * 4]
+    far = [p for p in range(25) if not agent.shares_cells[0, p]]
+    np.testing.assert_array_equal(after.epistemic[far], opening.epistemic[far])
+    near = [1, 2, 5, 6, 7, 10, 11, 12]
+    assert np.abs(after.epistemic[near] - opening.epistemic[near]).min() > 0
+    assert after.free_energy[0] == np.inf
