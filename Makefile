@@ -47,12 +47,13 @@ banks-levels:
 	for l in lookalike large; do $(PY) -m envs.view_bank --level $$l --split train || exit 1; done
 	$(PY) -m envs.view_bank --level lookalike --split train-large --chunk-size 100
 	$(PY) -m envs.view_bank --level large --split 0-999 --chunk-size 100
+	$(PY) -m envs.view_bank --level zoom --split train-large --chunk-size 100
 
-## Retrain every level's learned agents (PPO and aif's map model, analysis/recipes.toml) and
-## ship them under <checkpoints>/<level>/, as Ray tasks. The zoom level has neither.
+## Retrain every level's learned agents (aif's map model, PPO and MaskablePPO;
+## analysis/recipes.toml) and ship them under <checkpoints>/<level>/, as Ray tasks.
 train-levels: banks-levels
-	$(PY) -m analysis.sweep train --levels lookalike large --agents aif ppo --training-seeds 0 \
-		--retrain --ship
+	$(PY) -m analysis.sweep train --levels lookalike large zoom --agents aif ppo ppo-mask \
+		--training-seeds 0 --retrain --ship
 
 ## The multi-seed checkpoints (training seeds 1-4 on the paper level; seed 0 is the default),
 ## then the across-seed table on the 300 test scenes -> results/sweeps/paper_test/.

@@ -142,3 +142,37 @@ def test_template_heuristic_tells_the_cube_from_its_lookalikes(level_bank) -> No
 def test_lookalike_level_holds_the_six_lookalikes() -> None:
     assert LEVELS["lookalike"].config.distractors == LOOKALIKES
     assert LEVELS["paper"].config == SearchConfig()
+
+
+def test_ppo_canvas_projects_a_high_view_onto_the_cells_it_shows(tmp_path) -> None:
+    """On zoom, PPO's canvas shows after the centre high view, cell by cell, what that cell's
+    own low view shows at coarse resolution: each projected cell is nearest to its own
+    low view (not a neighbour's) for most cells; a later low view replaces its cell."""
+    from baselines.ppo.memory import MemoryCanvas, downsample
+    from baselines.ppo.network import CellLogits
+
+    config = get_level("zoom").config
+    bank = render_bank([10_004, 10_005], config, tmp_path / "zoom.npz", progress=False)
+    centre_high = config.num_cells + 4
+    for scene in range(2):
+        views = bank.images[scene]
+        memory = MemoryCanvas(config, cell_px=8)
+        memory.reset(0)
+        memory.update({"pose_index": centre_high, "image": views[centre_high]})
+        obs = memory.observation()
+        np.testing.assert_array_equal(obs["above"] > 0, footprints(config)[centre_high])
+        canvas = obs["canvas"].astype(int)
+        lows = [downsample(views[p], 8).transpose(2, 0, 1).astype(int) for p in range(25)]
+        own = 0
+        for cell in range(25):
+            r, c = divmod(cell, 5)
+            block = canvas[:, 8 * r : 8 * r + 8, 8 * c : 8 * c + 8]
+            inside = memory._inside[4, cell]
+            distance = [np.abs(block - low)[:, inside].mean() for low in lows]
+            own += int(np.argmin(distance) == cell)
+        assert own >= 18, own  # measured 22 and 22; flipped upside down: 1 and 2
+        memory.update({"pose_index": 7, "image": views[7]})
+        np.testing.assert_array_equal(
+            memory.observation()["canvas"][:, 8:16, 16:24], lows[7].astype(np.uint8)
+        )
+    assert CellLogits(4, 5, 5, num_high=9).high_cells == [6, 7, 8, 11, 12, 13, 16, 17, 18]

@@ -284,3 +284,44 @@ def test_spatial_map_must_fit_the_task() -> None:
         check_map_fits_task(cfg, dataclasses.replace(SearchConfig(), grid_rows=4))
     with pytest.raises(ValueError, match="3 x 3 cells"):
         check_map_fits_task(cfg, dataclasses.replace(SearchConfig(), fov_rad=2.0))
+
+
+@torch.no_grad()
+def test_high_branch_reads_and_writes_the_cells_a_high_view_shows() -> None:
+    """On the zoom level a high view's cells (16 to 25, from the camera's geometry) are the
+    ones its branch writes; low views keep their 3 x 3; a model without the branch, or whose
+    high side disagrees with the camera, is refused."""
+    from aif.train import normalised_model_config
+    from envs.levels import LEVELS
+    from envs.scene import footprints
+
+    task = LEVELS["zoom"].config
+    base = ModelConfig(
+        architecture="spatial",
+        map_rows=5,
+        map_cols=5,
+        cell_dim=2,
+        latent_dim=50,
+        encoder_channels=(8, 8, 8, 8),
+        decoder_channels=(8, 8, 8, 8),
+        high_side=5,
+    )
+    cfg = normalised_model_config(base, task, camera_poses(task))
+    torch.manual_seed(0)
+    model = GenerativeModel(cfg)
+    poses = torch.from_numpy(camera_poses(task))
+    _, var = model.encoder(torch.rand(len(poses), 3, 64, 64), poses)
+    informed = (var.view(len(poses), -1, cfg.cell_dim) < OUT_OF_VIEW_VAR).all(-1).numpy()
+    np.testing.assert_array_equal(informed, footprints(task))
+    assert informed[25:].sum(1).tolist() == [16, 20, 16, 20, 25, 20, 16, 20, 16]
+    # the corner high view (pose 25) decodes from its 16 cells only
+    latent = torch.randn(1, cfg.latent_dim)
+    moved = latent.clone().view(1, -1, cfg.cell_dim)
+    moved[:, 4] += 5.0  # cell 4: row 0, column 4, outside pose 25's view
+    torch.testing.assert_close(
+        model.decoder(moved.view(1, -1), poses[25:26]), model.decoder(latent, poses[25:26])
+    )
+    with pytest.raises(ValueError, match="high-side"):
+        check_map_fits_task(dataclasses.replace(cfg, high_side=0), task)
+    with pytest.raises(ValueError, match="pose 25"):
+        check_map_fits_task(dataclasses.replace(cfg, high_side=3), task)

@@ -14,6 +14,7 @@ import gymnasium as gym
 import numpy as np
 
 from envs.config import COLOURS, SearchConfig
+from envs.scene import footprints, grid_xy, high_grid_xy
 
 __all__ = ["MemoryCanvas", "SearchMemory", "downsample"]
 
@@ -59,6 +60,12 @@ class MemoryCanvas:
     inside the view is kept to ~0.03 m, finer than the 0.1 m grid spacing. A fixed-size image keeps the policy a plain CNN
     (no recurrent PPO), and the one-hot target carries what the preferred image
     carries (it is fully determined by the colour).
+
+    With high poses (the zoom level) a high view is projected onto the canvas: each cell
+    not yet seen from its own low pose gets what the high view shows of the area that low
+    view would show, resampled to ``cell_px`` (at 16 x 16 px a high view has about 8
+    pixels across that area: colour, not shape). ``above`` (rows * cols,) marks the cells
+    some high view has shown; ``visited`` then holds the low poses, then the high ones.
     """
 
     def __init__(self, config: SearchConfig, cell_px: int = 8) -> None:
@@ -74,15 +81,34 @@ class MemoryCanvas:
         )
         self._visited = np.zeros(self.num_poses, dtype=np.float32)
         self._target = np.zeros(len(COLOURS), dtype=np.float32)
+        self.num_cells = config.num_cells
+        self._above = np.zeros(self.num_cells, dtype=np.float32)
+        if config.high_grid:
+            g, rows, cols = config.high_grid, config.grid_rows, config.grid_cols
+            centre = [
+                ((rows - g) // 2 + i) * cols + (cols - g) // 2 + j
+                for i in range(g)
+                for j in range(g)
+            ]
+            if not np.allclose(high_grid_xy(config), grid_xy(config)[centre]):
+                raise ValueError(
+                    "PPO's canvas needs the high poses above the centre cells of the grid "
+                    "(high_spacing_m = spacing_m, as on the zoom level)"
+                )
+            self._rows, self._cols, self._inside = _high_projection(config, cell_px)
+            self._shows = footprints(config)[self.num_cells :]
 
     @property
     def space(self) -> gym.spaces.Dict:
         """The observation space of ``observation()`` (what PPO's policy is built for)."""
-        return gym.spaces.Dict(
+        spaces = dict(
             canvas=gym.spaces.Box(0, 255, self._canvas.shape, dtype=np.uint8),
             visited=gym.spaces.Box(0.0, 1.0, (self.num_poses,), dtype=np.float32),
             target=gym.spaces.Box(0.0, 1.0, (len(COLOURS),), dtype=np.float32),
         )
+        if self.config.high_grid:
+            spaces["above"] = gym.spaces.Box(0.0, 1.0, (self.num_cells,), dtype=np.float32)
+        return gym.spaces.Dict(spaces)
 
     def reset(self, target: int) -> None:
         """Forget everything; remember which colour to find."""
@@ -90,6 +116,7 @@ class MemoryCanvas:
             raise ValueError(f"target must be a colour index 0..{len(COLOURS) - 1}, got {target}")
         self._canvas.fill(0)
         self._visited.fill(0.0)
+        self._above.fill(0.0)
         self._target.fill(0.0)
         self._target[int(target)] = 1.0
 
@@ -101,10 +128,26 @@ class MemoryCanvas:
         if not 0 <= index < self.num_poses:
             raise ValueError(f"pose_index {index} is outside 0..{self.num_poses}")
         px = self.cell_px
-        r, c = divmod(index, self.config.grid_cols)
-        small = downsample(np.asarray(obs["image"]), px)
-        self._canvas[:, r * px : (r + 1) * px, c * px : (c + 1) * px] = small.transpose(2, 0, 1)
+        if index >= self.num_cells:
+            self._paste_high(np.asarray(obs["image"]), index - self.num_cells)
+        else:
+            r, c = divmod(index, self.config.grid_cols)
+            small = downsample(np.asarray(obs["image"]), px)
+            self._canvas[:, r * px : (r + 1) * px, c * px : (c + 1) * px] = small.transpose(2, 0, 1)
         self._visited[index] = 1.0
+
+    def _paste_high(self, image: np.ndarray, high: int) -> None:
+        """Project high view ``high`` onto the cells not yet seen from their own low pose."""
+        px, cols = self.cell_px, self.config.grid_cols
+        self._above[self._shows[high]] = 1.0
+        for cell in np.flatnonzero(self._visited[: self.num_cells] == 0):
+            inside = self._inside[high, cell]
+            if not inside.any():
+                continue
+            r, c = divmod(int(cell), cols)
+            target = self._canvas[:, r * px : (r + 1) * px, c * px : (c + 1) * px]
+            seen = image[self._rows[high, cell], self._cols[high, cell]].transpose(2, 0, 1)
+            target[:] = np.where(inside[None], seen, target)  # keep what other views showed
 
     @property
     def visited(self) -> np.ndarray:
@@ -113,9 +156,39 @@ class MemoryCanvas:
 
     def observation(self) -> dict[str, np.ndarray]:
         """A copy of the memory, as a ``space`` sample."""
-        return dict(
+        obs = dict(
             canvas=self._canvas.copy(), visited=self._visited.copy(), target=self._target.copy()
         )
+        if self.config.high_grid:
+            obs["above"] = self._above.copy()
+        return obs
+
+
+def _high_projection(config: SearchConfig, cell_px: int) -> tuple[np.ndarray, ...]:
+    """For each (high pose, cell) the high view's pixel (row, column) that each of the cell's
+    cell_px x cell_px canvas pixels shows, and whether it lies inside the high view.
+
+    A canvas cell holds its low pose's whole view, so its pixel (a, b) stands for world
+    point ``cell_xy - low_half_width * (u_a, v_b)`` (image up is world +x, image left world
+    +y; ``envs.scene``); the high view shows that point at its own ``(u, v)``. Nearest pixel.
+    """
+    tan = float(np.tan(config.fov_rad / 2))
+    low_half, high_half = config.height_m * tan, config.high_height_m * tan
+    size = config.image_size
+    u = -1 + (2 * np.arange(cell_px) + 1) / cell_px  # canvas pixel centres in [-1, 1]
+    cells, highs = grid_xy(config), high_grid_xy(config)
+    x = cells[:, 0, None] - low_half * u[None, :]  # (cells, px): world x of each canvas row
+    y = cells[:, 1, None] - low_half * u[None, :]  # world y of each canvas column
+    row_u = (highs[:, None, None, 0] - x[None]) / high_half  # (highs, cells, px) in the view
+    col_v = (highs[:, None, None, 1] - y[None]) / high_half
+    rows = np.floor((row_u + 1) / 2 * size).astype(np.int64)
+    cols = np.floor((col_v + 1) / 2 * size).astype(np.int64)
+    inside = ((rows >= 0) & (rows < size))[..., :, None] & ((cols >= 0) & (cols < size))[
+        ..., None, :
+    ]
+    rows = np.broadcast_to(rows.clip(0, size - 1)[..., :, None], inside.shape)
+    cols = np.broadcast_to(cols.clip(0, size - 1)[..., None, :], inside.shape)
+    return rows, cols, inside
 
 
 class SearchMemory(gym.Wrapper):

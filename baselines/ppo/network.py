@@ -63,12 +63,17 @@ class GridMemoryExtractor(BaseFeaturesExtractor):
         canvas_shape = tuple(observation_space["canvas"].shape or ())
         n_poses = int(np.prod(observation_space["visited"].shape or ()))
         n_colours = int(np.prod(observation_space["target"].shape or ()))
-        super().__init__(observation_space, channels * n_poses)
         if len(canvas_shape) != 3 or canvas_shape[1] % cell_px or canvas_shape[2] % cell_px:
             raise ValueError(f"canvas shape {canvas_shape} is not a grid of {cell_px} px cells")
         self.rows, self.cols = canvas_shape[1] // cell_px, canvas_shape[2] // cell_px
-        if self.rows * self.cols != n_poses:
-            raise ValueError(f"canvas grid {self.rows}x{self.cols} does not match {n_poses} poses")
+        self.num_high = n_poses - self.rows * self.cols
+        self.above = "above" in observation_space.spaces
+        if self.num_high < 0 or bool(self.num_high) != self.above:
+            raise ValueError(
+                f"canvas grid {self.rows}x{self.cols} does not match {n_poses} poses "
+                f"({'with' if self.above else 'without'} high views)"
+            )
+        super().__init__(observation_space, channels * self.rows * self.cols)
         self.channels = channels
         first = 4 if cell_px % 4 == 0 else 2  # MemoryCanvas guarantees cell_px >= 4
         second = cell_px // first
@@ -79,7 +84,7 @@ class GridMemoryExtractor(BaseFeaturesExtractor):
             nn.ReLU(),
         )
         self.grid = nn.Sequential(
-            nn.Conv2d(channels + 1 + n_colours, channels, kernel_size=3, padding=1),
+            nn.Conv2d(channels + 1 + self.above + n_colours, channels, kernel_size=3, padding=1),
             nn.ReLU(),
             nn.Conv2d(channels, channels, kernel_size=3, padding=1),
             nn.ReLU(),
@@ -89,22 +94,42 @@ class GridMemoryExtractor(BaseFeaturesExtractor):
     def forward(self, observations: dict[str, torch.Tensor]) -> torch.Tensor:
         cells = self.cells(observations["canvas"])  # SB3 already scaled uint8 to [0, 1]
         batch = cells.shape[0]
-        visited = observations["visited"].reshape(batch, 1, self.rows, self.cols)
+        low = observations["visited"][:, : self.rows * self.cols]
+        grid = [cells, low.reshape(batch, 1, self.rows, self.cols)]
+        if self.above:  # which cells a high view has shown (the zoom level)
+            grid.append(observations["above"].reshape(batch, 1, self.rows, self.cols))
         target = observations["target"][:, :, None, None].expand(-1, -1, self.rows, self.cols)
-        return self.grid(torch.cat([cells, visited, target], dim=1))
+        return self.grid(torch.cat([*grid, target], dim=1))
 
 
 class CellLogits(nn.Module):
-    """One logit per grid cell from that cell's feature vector (a 1 x 1 convolution)."""
+    """One logit per grid cell from that cell's feature vector (a 1 x 1 convolution).
 
-    def __init__(self, channels: int, rows: int, cols: int) -> None:
+    With ``num_high`` high poses (a square grid centred over the table, one above each of
+    the centre cells, as on the zoom level) each also gets a logit, from a second 1 x 1
+    convolution read at the cell under it: its features already see the 5 x 5 cells a high
+    view shows.
+    """
+
+    def __init__(self, channels: int, rows: int, cols: int, num_high: int = 0) -> None:
         super().__init__()
         self.channels, self.rows, self.cols = channels, rows, cols
         self.score = nn.Conv2d(channels, 1, kernel_size=1)
+        self.high_score = nn.Conv2d(channels, 1, kernel_size=1) if num_high else None
+        side = int(round(num_high**0.5))
+        if num_high and (side * side != num_high or side > min(rows, cols) or (rows - side) % 2):
+            raise ValueError(f"{num_high} high poses are not a square grid over the centre cells")
+        start = (rows - side) // 2, (cols - side) // 2
+        self.high_cells = [
+            (start[0] + i) * cols + start[1] + j for i in range(side) for j in range(side)
+        ]
 
     def forward(self, latent: torch.Tensor) -> torch.Tensor:
         grid = latent.reshape(-1, self.channels, self.rows, self.cols)
-        return self.score(grid).flatten(1)
+        logits = self.score(grid).flatten(1)
+        if self.high_score is None:
+            return logits
+        return torch.cat([logits, self.high_score(grid).flatten(1)[:, self.high_cells]], dim=1)
 
 
 class GridActorCriticPolicy(MultiInputActorCriticPolicy):
@@ -135,7 +160,9 @@ def cell_head(policy: Any, lr_schedule: Schedule) -> None:
     extractor = policy.features_extractor
     if not isinstance(extractor, GridMemoryExtractor) or policy.mlp_extractor.policy_net:
         raise ValueError("the per-cell head needs GridMemoryExtractor features and net_arch pi=[]")
-    policy.action_net = CellLogits(extractor.channels, extractor.rows, extractor.cols)
+    policy.action_net = CellLogits(
+        extractor.channels, extractor.rows, extractor.cols, extractor.num_high
+    )
     if policy.ortho_init:  # SB3's small output gain: a near-uniform policy at start
         policy.action_net.apply(partial(policy.init_weights, gain=0.01))
     # rebuilt because the optimizer was created over the replaced head
