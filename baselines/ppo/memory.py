@@ -101,7 +101,7 @@ class MemoryCanvas:
     @property
     def space(self) -> gym.spaces.Dict:
         """The observation space of ``observation()`` (what PPO's policy is built for)."""
-        spaces = dict(
+        spaces: dict[str, gym.Space[Any]] = dict(
             canvas=gym.spaces.Box(0, 255, self._canvas.shape, dtype=np.uint8),
             visited=gym.spaces.Box(0.0, 1.0, (self.num_poses,), dtype=np.float32),
             target=gym.spaces.Box(0.0, 1.0, (len(COLOURS),), dtype=np.float32),
@@ -156,7 +156,7 @@ class MemoryCanvas:
 
     def observation(self) -> dict[str, np.ndarray]:
         """A copy of the memory, as a ``space`` sample."""
-        obs = dict(
+        obs: dict[str, np.ndarray] = dict(
             canvas=self._canvas.copy(), visited=self._visited.copy(), target=self._target.copy()
         )
         if self.config.high_grid:
