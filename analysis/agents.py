@@ -213,8 +213,12 @@ _SPECS = (
         "target colour, preferred image",
         _aif,
         DEFAULT_MODEL,
-        # the paper's clamp 0.25 (dev, GQN model: 4.88 steps; 0.05: 5.08; 0.01: 4.93)
-        AgentConfig(mode="centre", remember_views=True, visited_not_goal=True),
+        # the paper's clamp 0.25 (dev, GQN model: 4.88 steps; 0.05: 5.08; 0.01: 4.93);
+        # reuse_unchanged, dev 40 scenes, off / on: paper 2.98 / 2.98, lookalike 3.52 / 3.40,
+        # large 5.10 / 4.97, decisions 3.9x faster on large (docs/levels.md)
+        AgentConfig(
+            mode="centre", remember_views=True, visited_not_goal=True, reuse_unchanged=True
+        ),
         paper_steps=3.7,
         golden=True,
     ),
@@ -263,7 +267,7 @@ _SPECS = (
         "target colour, preferred image",
         _pymdp,
         golden=True,
-        only_levels=("paper", "lookalike", "large"),  # high poses (zoom) are untested
+        only_levels=("paper", "lookalike", "large"),  # its detector reads low views only
     ),
     AgentSpec(
         "ppo",

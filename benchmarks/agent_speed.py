@@ -2,11 +2,11 @@
 
     python benchmarks/agent_speed.py [--samples 8 32 125] [--scenes dev]
 
-For each sample count: mean wall time of one decision (25 candidates, all samples,
-decode + re-encode + KL + likelihood, batched) and mean steps-to-goal of the named agents (``aif``
-and ``aif-paper`` by default) on the dev view bank (validation scenes stay for the final table).
-The decoder and encoder share the decision; a forward pass of each alone is timed
-as the reference.
+For each sample count: mean and largest wall time of the decisions taken in the episodes
+(every candidate pose, all samples, decode + re-encode + KL + likelihood, batched) and mean
+steps-to-goal of the named agents (``aif`` and ``aif-paper`` by default) on the level's dev
+view bank (validation scenes stay for the final table). An agent with ``reuse_unchanged``
+is run a second time without it on the same episodes, as the reference.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ import argparse
 import dataclasses
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -57,31 +58,54 @@ def main() -> None:
         f"{len(seeds)} {args.scenes} scenes"
     )
     print(
-        f"{'agent':>13} {'samples':>7} {'decision_s':>10} {'mean_steps':>10} {'success':>7} {'revisits/ep':>11}"
+        f"{'agent':>20} {'samples':>7} {'decision_s':>10} {'max_s':>7} {'mean_steps':>10} "
+        f"{'success':>7} {'revisits/ep':>11}"
     )
     for name in args.agents:
         spec = AGENTS[name]
         assert spec.aif is not None and spec.checkpoint is not None
         stem = args.model or spec.checkpoint_for(args.level)
+        if stem is None:
+            raise SystemExit(f"{name} has no model on level {args.level}")
         model, _ = load_model(stem, expect=config)
         print(f"{name}: model {stem}")
         for k in args.samples:
-            agent_config = dataclasses.replace(spec.aif, num_samples=k, threads=args.threads)
-            agent = ActiveInferenceAgent(model, config, agent_config, name)
-            agent.reset(0, bank.preferred[0], seed=0)
-            agent.score_poses()  # warm up
-            t0 = time.perf_counter()
-            reps = 5
-            for _ in range(reps):
-                agent.score_poses()
-            latency = (time.perf_counter() - t0) / reps
-            results = [run_episode(env, agent, s, policy_seed=episode_seed(s)) for s in seeds]
-            steps = np.array([r.steps for r in results])
-            revisits = np.mean([len(r.poses) - len(set(r.poses)) for r in results])
-            success = np.mean([r.success for r in results])
-            print(
-                f"{name:>13} {k:>7} {latency:>10.3f} {steps.mean():>10.2f} {success:>7.0%} {revisits:>11.2f}"
-            )
+            rows = [dataclasses.replace(spec.aif, num_samples=k, threads=args.threads)]
+            if rows[0].reuse_unchanged:  # the reference: every pose redrawn every decision
+                rows.append(dataclasses.replace(rows[0], reuse_unchanged=False))
+            mean_s: list[float] = []
+            for agent_config in rows:
+                agent = ActiveInferenceAgent(model, config, agent_config, name)
+                times = timed_decisions(agent)
+                results = [run_episode(env, agent, s, policy_seed=episode_seed(s)) for s in seeds]
+                steps = np.array([r.steps for r in results])
+                revisits = np.mean([len(r.poses) - len(set(r.poses)) for r in results])
+                success = np.mean([r.success for r in results])
+                mean_s.append(float(np.mean(times)))
+                label = f"{name}{'' if agent_config.reuse_unchanged else ' (full)'}"
+                print(
+                    f"{label:>20} {k:>7} {np.mean(times):>10.3f} {np.max(times):>7.3f} "
+                    f"{steps.mean():>10.2f} {success:>7.0%} {revisits:>11.2f}"
+                )
+            if len(mean_s) == 2:
+                print(f"{'':>20} reuse_unchanged: {mean_s[1] / mean_s[0]:.2f}x faster per decision")
+
+
+def timed_decisions(agent: ActiveInferenceAgent) -> list[float]:
+    """Wall time of each of ``agent``'s decisions from now on (seconds), as they happen in
+    episodes: with ``reuse_unchanged`` a decision's cost depends on what the last view
+    changed, so timing repeated decisions on one belief would measure nothing."""
+    times: list[float] = []
+    score = agent.score_poses
+
+    def timed() -> Any:
+        start = time.perf_counter()
+        terms = score()
+        times.append(time.perf_counter() - start)
+        return terms
+
+    agent.score_poses = timed  # type: ignore[method-assign]
+    return times
 
 
 if __name__ == "__main__":
