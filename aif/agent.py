@@ -81,7 +81,8 @@ class DecisionTerms(NamedTuple):
     """What one decision computed, per candidate pose (for figures and tests)."""
 
     imagined: np.ndarray
-    """(N, H, W, 3) uint8 mean imagined observation per pose."""
+    """(N, H, W, 3) uint8 mean imagined observation per pose (with view memory, the recorded
+    view at a pose already seen)."""
     epistemic: np.ndarray
     """(N,) epistemic value (nats)."""
     instrumental: np.ndarray
@@ -234,6 +235,9 @@ class ActiveInferenceAgent:
             g[sorted(self.recorded)] = torch.inf  # log P(o) = -inf, kept out of the 0 * inf
         action = int(torch.argmin(g))
         mean_view = views.mean(1)
+        if cfg.remember_views and self.recorded:  # a seen pose's view is the recorded one
+            seen = sorted(self.recorded)
+            mean_view[seen] = torch.stack([self.recorded[i] for i in seen])
         uint8 = (mean_view.movedim(1, -1) * 255).round().clamp(0, 255).to(torch.uint8).numpy()
         return DecisionTerms(uint8, epistemic.numpy(), instrumental.numpy(), g.numpy(), action)
 

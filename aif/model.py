@@ -351,15 +351,16 @@ def check_map_fits_task(config: ModelConfig, task: SearchConfig) -> None:
             "with --model.high-side"
         )
     viewpoints = torch.from_numpy(camera_poses(task))
-    wrong = np.flatnonzero((model_footprints(config, viewpoints) != footprints(task)).any(1))
+    model_cells = model_footprints(config, viewpoints)
+    wrong = np.flatnonzero((model_cells != footprints(task)).any(1))
     if len(wrong):
         pose = int(wrong[0])
-        high = pose >= task.num_cells
-        side = config.high_side if high else 3
+        side = config.high_side if bool(is_high(viewpoints[pose : pose + 1], config)[0]) else 3
         raise ValueError(
-            f"a spatial model needs {'high' if high else 'low'} views that show the {side} x "
-            f"{side} cells around their pose; pose {pose}'s view shows "
-            f"{int(footprints(task)[pose].sum())} cells (camera reach "
+            f"a spatial model reads and writes the {side} x {side} cells around a view's pose; "
+            f"for pose {pose} (camera {float(viewpoints[pose, 2]):.3f} m up) that is "
+            f"{int(model_cells[pose].sum())} cells, but its view shows "
+            f"{int(footprints(task)[pose].sum())} (camera reach "
             f"{view_reach_m(task, float(viewpoints[pose, 2])):.3f} m, cells {task.spacing_m} m apart)"
         )
 

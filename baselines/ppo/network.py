@@ -73,6 +73,7 @@ class GridMemoryExtractor(BaseFeaturesExtractor):
                 f"canvas grid {self.rows}x{self.cols} does not match {n_poses} poses "
                 f"({'with' if self.above else 'without'} high views)"
             )
+        self.high_cells = high_pose_cells(self.rows, self.cols, self.num_high)
         super().__init__(observation_space, channels * self.rows * self.cols)
         self.channels = channels
         first = 4 if cell_px % 4 == 0 else 2  # MemoryCanvas guarantees cell_px >= 4
@@ -84,7 +85,9 @@ class GridMemoryExtractor(BaseFeaturesExtractor):
             nn.ReLU(),
         )
         self.grid = nn.Sequential(
-            nn.Conv2d(channels + 1 + self.above + n_colours, channels, kernel_size=3, padding=1),
+            nn.Conv2d(
+                channels + 1 + 2 * self.above + n_colours, channels, kernel_size=3, padding=1
+            ),
             nn.ReLU(),
             nn.Conv2d(channels, channels, kernel_size=3, padding=1),
             nn.ReLU(),
@@ -96,10 +99,26 @@ class GridMemoryExtractor(BaseFeaturesExtractor):
         batch = cells.shape[0]
         low = observations["visited"][:, : self.rows * self.cols]
         grid = [cells, low.reshape(batch, 1, self.rows, self.cols)]
-        if self.above:  # which cells a high view has shown (the zoom level)
+        if self.above:  # the zoom level: which cells a high view has shown, and which high
+            # poses were visited, each at the cell under it
             grid.append(observations["above"].reshape(batch, 1, self.rows, self.cols))
+            high = low.new_zeros(batch, self.rows * self.cols)
+            high[:, self.high_cells] = observations["visited"][:, self.rows * self.cols :]
+            grid.append(high.reshape(batch, 1, self.rows, self.cols))
         target = observations["target"][:, :, None, None].expand(-1, -1, self.rows, self.cols)
         return self.grid(torch.cat([*grid, target], dim=1))
+
+
+def high_pose_cells(rows: int, cols: int, num_high: int) -> list[int]:
+    """The cell under each high pose: a square grid of them centred over the table, one
+    above each of the centre cells, row-major (``MemoryCanvas`` checks the task has it)."""
+    side = int(round(num_high**0.5))
+    if num_high and (
+        side * side != num_high or side > min(rows, cols) or (rows - side) % 2 or (cols - side) % 2
+    ):
+        raise ValueError(f"{num_high} high poses are not a square grid over the centre cells")
+    top, left = (rows - side) // 2, (cols - side) // 2
+    return [(top + i) * cols + left + j for i in range(side) for j in range(side)]
 
 
 class CellLogits(nn.Module):
@@ -116,13 +135,7 @@ class CellLogits(nn.Module):
         self.channels, self.rows, self.cols = channels, rows, cols
         self.score = nn.Conv2d(channels, 1, kernel_size=1)
         self.high_score = nn.Conv2d(channels, 1, kernel_size=1) if num_high else None
-        side = int(round(num_high**0.5))
-        if num_high and (side * side != num_high or side > min(rows, cols) or (rows - side) % 2):
-            raise ValueError(f"{num_high} high poses are not a square grid over the centre cells")
-        start = (rows - side) // 2, (cols - side) // 2
-        self.high_cells = [
-            (start[0] + i) * cols + start[1] + j for i in range(side) for j in range(side)
-        ]
+        self.high_cells = high_pose_cells(rows, cols, num_high)
 
     def forward(self, latent: torch.Tensor) -> torch.Tensor:
         grid = latent.reshape(-1, self.channels, self.rows, self.cols)
