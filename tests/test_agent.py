@@ -191,7 +191,8 @@ def test_visited_not_goal_keeps_aif_off_a_lookalike(tmp_path) -> None:
     model, _ = load_model(spec.checkpoint_for("large"), expect=config)
     poses = {}
     for flag in (False, True):
-        scoring = dataclasses.replace(spec.aif, visited_not_goal=flag)
+        # the episode measured before reuse_unchanged (which draws this scene's views otherwise)
+        scoring = dataclasses.replace(spec.aif, visited_not_goal=flag, reuse_unchanged=False)
         agent = ActiveInferenceAgent(model, config, scoring, "aif")
         env = ViewBankSearchEnv(bank)
         obs, _ = env.reset(seed=20_002, options={"target": target_for(20_002)})
