@@ -262,20 +262,23 @@ def plot_ecdf(episodes: pd.DataFrame, path: Path, caption: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.5, 4))
-    for agent in [a for a in AGENTS if a in set(episodes["agent"])]:
+    fig, ax = plt.subplots(figsize=(8, 4))
+    colours = plt.get_cmap("tab20").colors  # 15+ agents: ten colours would repeat
+    for i, agent in enumerate(a for a in AGENTS if a in set(episodes["agent"])):
         steps = np.sort(episodes[episodes["agent"] == agent]["steps"].to_numpy())
         ax.step(
             steps,
             np.arange(1, len(steps) + 1) / len(steps),
             where="post",
+            color=colours[(2 * i) % 20 + (2 * i) // 20 % 2],
+            linestyle=("-", "--", ":")[i % 3],
             label=f"{agent} (mean {steps.mean():.2f})",
         )
     ax.set_xscale("log")
     ax.set_xlabel("steps to goal (log scale; failures at the step limit)")
     ax.set_ylabel("fraction of scenes")
     ax.set_title(caption, fontsize=8)
-    ax.legend(fontsize=7, loc="lower right")
+    ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
     ax.grid(alpha=0.3)
     fig.tight_layout()
     atomic_write(path, lambda p: fig.savefig(p, format="png", dpi=110))
