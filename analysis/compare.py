@@ -263,7 +263,8 @@ def plot_ecdf(episodes: pd.DataFrame, path: Path, caption: str) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(8, 4))
-    colours = plt.get_cmap("tab20").colors  # 15+ agents: ten colours would repeat
+    tab20 = plt.get_cmap("tab20")  # 15+ agents: ten colours would repeat
+    colours = [tab20(i) for i in range(20)]
     for i, agent in enumerate(a for a in AGENTS if a in set(episodes["agent"])):
         steps = np.sort(episodes[episodes["agent"] == agent]["steps"].to_numpy())
         ax.step(
