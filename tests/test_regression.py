@@ -8,7 +8,6 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from analysis.agents import AGENTS
 from analysis.golden import checkpoint_fingerprints, golden_agents, golden_path, measure
 from baselines.search import GridSearch, Oracle, privileged_goal
 from envs.levels import LEVELS
@@ -53,15 +52,14 @@ def test_golden_file_matches_shipped_checkpoints_and_agents(level: str) -> None:
 
 
 def _golden_cases() -> list:
-    """(level, agent) of every pinned agent; the learned agents on the new levels are
-    marked slow (each decision of aif scores 25-49 poses; ``make test-all`` runs them)."""
-    cases = []
-    for level in LEVELS:
-        for agent in golden_agents(level):
-            slow = level != "paper" and AGENTS[agent].checkpoint is not None
-            marks = [pytest.mark.slow] if slow else []
-            cases.append(pytest.param(level, agent, marks=marks, id=f"{level}-{agent}"))
-    return cases
+    """(level, agent) of every pinned agent on every level, all in the default run: with
+    ``reuse_unchanged`` the learned agents on the new levels take about 3 minutes together
+    (they were marked slow while each aif decision redrew 25-49 poses)."""
+    return [
+        pytest.param(level, agent, id=f"{level}-{agent}")
+        for level in LEVELS
+        for agent in golden_agents(level)
+    ]
 
 
 @pytest.mark.parametrize(("case_level", "agent"), _golden_cases())
