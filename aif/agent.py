@@ -224,19 +224,18 @@ class ActiveInferenceAgent:
         else:
             views, epistemic = self._imagine(self.belief, latents, torch.arange(n))
         instrumental = self._instrumental(views.flatten(0, 1)).view(n, k).mean(1)
-        if cfg.remember_views and self.recorded:
-            seen = sorted(self.recorded)
+        seen = sorted(self.recorded)
+        if cfg.remember_views and seen:
             epistemic[seen] = 0.0
             instrumental[seen] = self._instrumental(torch.stack([self.recorded[i] for i in seen]))
         g = expected_free_energy(
             epistemic, instrumental, cfg.epistemic_weight, cfg.instrumental_weight
         )
-        if cfg.visited_not_goal and self.recorded and len(self.recorded) < n:
-            g[sorted(self.recorded)] = torch.inf  # log P(o) = -inf, kept out of the 0 * inf
+        if cfg.visited_not_goal and seen and len(seen) < n:
+            g[seen] = torch.inf  # log P(o) = -inf, kept out of the 0 * inf
         action = int(torch.argmin(g))
         mean_view = views.mean(1)
-        if cfg.remember_views and self.recorded:  # a seen pose's view is the recorded one
-            seen = sorted(self.recorded)
+        if cfg.remember_views and seen:  # a seen pose's view is the recorded one
             mean_view[seen] = torch.stack([self.recorded[i] for i in seen])
         uint8 = (mean_view.movedim(1, -1) * 255).round().clamp(0, 255).to(torch.uint8).numpy()
         return DecisionTerms(uint8, epistemic.numpy(), instrumental.numpy(), g.numpy(), action)

@@ -16,7 +16,7 @@ import numpy as np
 from envs.config import COLOURS, SearchConfig
 from envs.scene import footprints, grid_xy, high_grid_xy
 
-__all__ = ["MemoryCanvas", "SearchMemory", "downsample"]
+__all__ = ["MemoryCanvas", "SearchMemory", "downsample", "high_pose_cells"]
 
 
 def downsample(image: np.ndarray, cell_px: int) -> np.ndarray:
@@ -36,6 +36,18 @@ def downsample(image: np.ndarray, cell_px: int) -> np.ndarray:
     rows = image.astype(np.uint16).reshape(cell_px, k, size * 3).sum(axis=1)
     blocks = rows.reshape(cell_px, cell_px, k, 3).sum(axis=2)
     return ((blocks + (k * k) // 2) // (k * k)).astype(np.uint8)
+
+
+def high_pose_cells(rows: int, cols: int, num_high: int) -> list[int]:
+    """The cell under each high pose: a square grid of them centred over the table, one
+    above each of the centre cells, row-major (``MemoryCanvas`` checks the task has it)."""
+    side = int(round(num_high**0.5))
+    if num_high and (
+        side * side != num_high or side > min(rows, cols) or (rows - side) % 2 or (cols - side) % 2
+    ):
+        raise ValueError(f"{num_high} high poses are not a square grid over the centre cells")
+    top, left = (rows - side) // 2, (cols - side) // 2
+    return [(top + i) * cols + left + j for i in range(side) for j in range(side)]
 
 
 class MemoryCanvas:
@@ -84,12 +96,7 @@ class MemoryCanvas:
         self.num_cells = config.num_cells
         self._above = np.zeros(self.num_cells, dtype=np.float32)
         if config.high_grid:
-            g, rows, cols = config.high_grid, config.grid_rows, config.grid_cols
-            centre = [
-                ((rows - g) // 2 + i) * cols + (cols - g) // 2 + j
-                for i in range(g)
-                for j in range(g)
-            ]
+            centre = high_pose_cells(config.grid_rows, config.grid_cols, config.high_grid**2)
             if not np.allclose(high_grid_xy(config), grid_xy(config)[centre]):
                 raise ValueError(
                     "PPO's canvas needs the high poses above the centre cells of the grid "

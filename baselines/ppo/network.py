@@ -22,6 +22,8 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
+from baselines.ppo.memory import high_pose_cells
+
 
 class NetworkSettings(Protocol):
     """The fields of PPO's ``TrainConfig`` that shape the network (also read from a
@@ -107,18 +109,6 @@ class GridMemoryExtractor(BaseFeaturesExtractor):
             grid.append(high.reshape(batch, 1, self.rows, self.cols))
         target = observations["target"][:, :, None, None].expand(-1, -1, self.rows, self.cols)
         return self.grid(torch.cat([*grid, target], dim=1))
-
-
-def high_pose_cells(rows: int, cols: int, num_high: int) -> list[int]:
-    """The cell under each high pose: a square grid of them centred over the table, one
-    above each of the centre cells, row-major (``MemoryCanvas`` checks the task has it)."""
-    side = int(round(num_high**0.5))
-    if num_high and (
-        side * side != num_high or side > min(rows, cols) or (rows - side) % 2 or (cols - side) % 2
-    ):
-        raise ValueError(f"{num_high} high poses are not a square grid over the centre cells")
-    top, left = (rows - side) // 2, (cols - side) // 2
-    return [(top + i) * cols + left + j for i in range(side) for j in range(side)]
 
 
 class CellLogits(nn.Module):
