@@ -267,7 +267,6 @@ _SPECS = (
         "target colour, preferred image",
         _pymdp,
         golden=True,
-        only_levels=("paper", "lookalike", "large"),  # its detector reads low views only
     ),
     AgentSpec(
         "ppo",

@@ -57,16 +57,26 @@ about the centre cell is added to the detection modality's, which also covers th
 a small extra pull towards poses whose centre is likely, inherent to pymdp's sum.
 
 **Perception front-end** (the rendered 64 x 64 image to ``o0``). Levels without
-distractors (``config.distractors == ()``, the paper level):
+distractors or high poses (the paper level):
 ``baselines.search.ColourHeuristic.locate`` (target-channel dominance, centroid to world
-xy through the pinhole geometry), whose nearest cell is the detection. Levels with
-distractors: ``baselines.template.TemplateHeuristic._blobs``, which finds each blob of the
+xy through the pinhole geometry), whose nearest cell is the detection. The other levels:
+``baselines.template.TemplateHeuristic._blobs``, which finds each blob of the
 target's colour (chromaticity direction taken from the preferred image, so nearby hues
-such as orange are rejected) and its cell. Its shape test (cube or look-alike) can judge
+such as orange are rejected) and its cell, through the pinhole geometry of the pose's
+own height. Its shape test (cube or look-alike) can judge
 only a blob wholly in view, which with these cameras is the centre cell's object alone,
 and that cell's outcome is already known from the episode going on (``o1``); so shape
 adds nothing here and a blob of the target's colour becomes a colour detection, which
-``A`` explains as the target or a look-alike of its colour. More detected cells than
+``A`` explains as the target or a look-alike of its colour.
+
+**High views** (``zoom``: 9 poses at 0.37 m, each showing 16 to 25 cells at about 13 x 13
+pixels a cell). Nothing changes in the model: a high pose's slots are the cells of its
+(larger) footprint, so its detection outcomes are the subsets of at most ``1 + k`` of up
+to 25 slots (326 outcomes on ``zoom``), with the same ``eps``, and it has no goal cell
+(``o1`` is "not goal" there by construction). Colour survives the height and shape does
+not, which is what the model already assumes of every off-centre cell. On ``zoom`` the
+one-step EFE picks the centre high pose first on every dev scene: its footprint covers
+the whole table, so its expected information gain about the placement is the largest. More detected cells than
 ``1 + k`` (never seen on the dev banks) keep the cube-shaped ones first, then the lowest
 cell indices; a detection mapped outside the footprint is dropped. Both are counted
 (``self.dropped_detections``).
@@ -88,8 +98,9 @@ ties go to the lowest pose index. ``reset``'s seed is unused: the agent is deter
 Each ``Agent`` is built and JIT-compiled once, in ``__init__`` (``compile_s``).
 
 **Budget**: 0.25 s a decision. Measured (docs/results.md, "Peers"): 1-step EFE takes a
-few ms a decision on ``paper`` and ``large`` (target cell summed over look-alikes) and
-~45 ms on ``lookalike`` (600 joint placements); ``large``'s 2352 joint placements
+few ms a decision on ``paper`` and ``large`` (target cell summed over look-alikes),
+~45 ms on ``lookalike`` (600 joint placements) and ~0.1 s on ``zoom`` (600 placements,
+326 outcomes); ``large``'s 2352 joint placements
 (~0.85 s) and sophisticated inference on ``lookalike`` (~1.1 s) or at horizon 3 on
 ``paper`` (~0.35 s) do not fit, so ``track_lookalikes`` is automatic
 (``MAX_TRACKED_STATES``) and ``planner`` defaults to ``"efe"``. On ``paper`` a horizon of

@@ -133,3 +133,33 @@ def test_sophisticated_inference_plans_and_solves(small_bank) -> None:
     assert r.success and len(set(r.poses)) == len(r.poses) and r.steps <= 6
     with pytest.raises(ValueError, match="si_horizon"):
         PymdpSearch(bank.config, planner="si", si_horizon=1, warm_up=False)
+
+
+def test_zoom_looks_from_above_first_and_reads_both_candidates(tmp_path) -> None:
+    """On zoom the one-step EFE picks the centre high pose (its footprint is the whole table);
+    its real 0.37 m view puts the belief on the target's and its look-alike's cells alone,
+    and a low look at one of the two then ends the search in at most three steps."""
+    from baselines.bayes import object_cells
+    from envs.scene import object_colours, sample_scene
+    from envs.view_bank import render_bank
+
+    config = get_level("zoom").config
+    seeds = [10_004, 10_005]
+    bank = render_bank(seeds, config, tmp_path / "zoom.npz", progress=False)
+    agent = build_pymdp_policy(config)
+    centre_high = config.num_cells + 4
+    assert footprints(config)[centre_high].all()
+    env = ViewBankSearchEnv(bank)
+    colours = object_colours(config)
+    for s, seed in enumerate(seeds):
+        target = target_for(seed)
+        cells = object_cells(sample_scene(seed, config), config)
+        same = sorted(int(c) for k, c in enumerate(cells) if colours[k] == colours[target])
+        assert len(same) == 2  # the cube and its one look-alike of the same colour
+        r = run_episode(env, agent, seed, target=target, policy_seed=episode_seed(seed))
+        assert r.poses[0] == centre_high and r.success and r.steps <= 3, r.poses
+        agent.reset(target, bank.preferred[target])
+        assert sorted(agent.detect(bank.images[s, centre_high], centre_high)) == same
+        agent.observe(np.zeros_like(GREY), config.num_poses)  # the home view shows nothing
+        belief = agent.observe(bank.images[s, centre_high], centre_high)
+        assert belief[same].sum() > 0.95 and belief[same].min() > 0.3
