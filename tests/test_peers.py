@@ -93,7 +93,10 @@ def test_recurrent_ppo_forgets_between_episodes(lstm_run, small_bank):
     assert set(obs) == {"image", "pose", "target"} and obs["image"].shape == (3, 8, 8)
 
 
-def test_rl_zoo_trains_on_the_bank_env_and_compare_evaluates_it(small_bank, tmp_path):
+@pytest.mark.parametrize(("algo", "variant"), [("ppo", "ppo"), ("ppo_lstm", "ppo-lstm")])
+def test_rl_zoo_trains_on_the_bank_env_and_compare_evaluates_it(
+    small_bank, tmp_path, algo: str, variant: str
+):
     _, bank = small_bank
     logs = tmp_path / "logs"
     command = [
@@ -101,13 +104,13 @@ def test_rl_zoo_trains_on_the_bank_env_and_compare_evaluates_it(small_bank, tmp_
         "-m",
         "rl_zoo3.train",
         "--algo",
-        "ppo",
+        algo,
         "--env",
         "PandaActiveSearchBank-v1",
         "--gym-packages",
         "envs",
         "--conf-file",
-        "baselines/zoo/ppo.yml",
+        f"baselines/zoo/{algo}.yml",
         "--seed",
         "0",
         "-n",
@@ -121,10 +124,10 @@ def test_rl_zoo_trains_on_the_bank_env_and_compare_evaluates_it(small_bank, tmp_
     ]
     done = subprocess.run(command, cwd=REPO_ROOT, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
-    model = logs / "ppo" / "PandaActiveSearchBank-v1_1" / "PandaActiveSearchBank-v1.zip"
+    model = logs / algo / "PandaActiveSearchBank-v1_1" / "PandaActiveSearchBank-v1.zip"
     assert model.is_file()
     policy = load_zoo(model, small_bank[0].config)
-    assert policy.name == "zoo"
+    assert policy.name == "zoo" and policy.variant.name == variant
     with pytest.raises(PPOCheckpointError, match="does not fit this task"):
         load_zoo(model, get_level("large").config)  # a 5 x 5 model on the 7 x 7 level
     summary, table = compare(

@@ -8,6 +8,7 @@ for another task configuration.
 
 from __future__ import annotations
 
+import io
 import json
 import zipfile
 from pathlib import Path
@@ -16,6 +17,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import torch
 from stable_baselines3.common.utils import ConstantSchedule
 
 from baselines.ppo.variants import Variant, get_variant
@@ -204,18 +206,31 @@ ZOO_NETWORK = dict(channels=32, value_hidden=64, clip_range=0.2, learning_rate=3
 """The network settings of ``baselines/zoo/ppo.yml`` (``GridActorCriticPolicy``'s defaults)."""
 
 
+def zoo_variant(path: Path) -> Variant:
+    """The variant of an rl-zoo model zip, from its weights' names (``weights_only``, nothing
+    unpickled): RecurrentPPO (``ppo_lstm.yml``) has an actor LSTM, PPO (``ppo.yml``) none."""
+    try:
+        with zipfile.ZipFile(path) as archive, archive.open("policy.pth") as fh:
+            weights = torch.load(io.BytesIO(fh.read()), map_location="cpu", weights_only=True)
+    except Exception as exc:
+        raise PPOCheckpointError(f"rl-zoo model {path} is damaged or unreadable: {exc}") from exc
+    recurrent = any(name.startswith("lstm_actor.") for name in weights)
+    return get_variant("ppo-lstm" if recurrent else "ppo")
+
+
 def load_zoo(path: str | Path, config: SearchConfig) -> PPOPolicy:
-    """A PPO model trained by rl-baselines3-zoo with ``baselines/zoo/ppo.yml`` (its
-    ``<env>.zip``), as a ``PPOPolicy``; nothing is unpickled, as in ``load_ppo``.
+    """A model trained by rl-baselines3-zoo with ``baselines/zoo/ppo.yml`` (PPO) or
+    ``ppo_lstm.yml`` (RecurrentPPO), its ``<env>.zip``, as a ``PPOPolicy``; nothing is
+    unpickled, as in ``load_ppo``.
 
     A zoo model has no ``model.json``: the caller's task configuration is assumed, and only
     the observation shape is checked (a model for another grid is refused).
     """
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"no rl-zoo model at {path} (logs/ppo/<env>_<n>/<env>.zip)")
+        raise FileNotFoundError(f"no rl-zoo model at {path} (logs/<algo>/<env>_<n>/<env>.zip)")
     meta = dict(train_config=ZOO_NETWORK)
-    variant = get_variant("ppo")
+    variant = zoo_variant(path)
     try:
         custom = _custom_objects(path, meta, config, 8, variant)
         model = variant.algorithm().load(
@@ -229,6 +244,6 @@ def load_zoo(path: str | Path, config: SearchConfig) -> PPOPolicy:
             f"rl-zoo model {path} does not fit this task ({config.grid_rows} x "
             f"{config.grid_cols} poses) or is damaged: {first}"
         ) from exc
-    policy = PPOPolicy(model, config, 8, "ppo")
+    policy = PPOPolicy(model, config, 8, variant.name)
     policy.name = "zoo"
     return policy

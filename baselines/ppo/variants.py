@@ -15,6 +15,7 @@ unpickling it, ``policy.load_ppo``).
 
 from __future__ import annotations
 
+from functools import cache
 from typing import Any, NamedTuple
 
 import gymnasium as gym
@@ -123,6 +124,32 @@ class TaskViewExtractor(BaseFeaturesExtractor):
         return torch.cat([features, observations["pose"], observations["target"]], dim=1)
 
 
+@cache
+def _task_view_lstm_policy() -> type:
+    from sb3_contrib.common.recurrent.policies import RecurrentMultiInputActorCriticPolicy
+
+    class TaskViewLstmPolicy(RecurrentMultiInputActorCriticPolicy):
+        """``ppo-lstm``'s network (``TaskViewExtractor``, the LSTM, a 64-unit policy layer)
+        whose unset arguments are the training command's defaults (``TrainConfig``), so
+        rl-zoo can name it as a class (``baselines/zoo/ppo_lstm.yml``)."""
+
+        def __init__(self, *args: Any, **kwargs: Any) -> None:
+            from baselines.ppo.train import TrainConfig  # train.py imports this module
+
+            defaults = VARIANTS["ppo-lstm"].policy_kwargs(TrainConfig())
+            super().__init__(*args, **{**defaults, **kwargs})
+
+    return TaskViewLstmPolicy
+
+
+def __getattr__(name: str) -> type:
+    """``TaskViewLstmPolicy`` on first use: sb3-contrib is imported only when it is needed."""
+    if name == "TaskViewLstmPolicy":
+        return _task_view_lstm_policy()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+@cache
 def _maskable_policy() -> type:
     from sb3_contrib.common.maskable.policies import MaskableMultiInputActorCriticPolicy
 
@@ -168,9 +195,7 @@ class Variant(NamedTuple):
         if self.name == "ppo-mask":
             return _maskable_policy()
         if self.name == "ppo-lstm":
-            from sb3_contrib.common.recurrent.policies import RecurrentMultiInputActorCriticPolicy
-
-            return RecurrentMultiInputActorCriticPolicy
+            return _task_view_lstm_policy()
         return GridActorCriticPolicy
 
     def policy_kwargs(self, settings: Any) -> dict[str, Any]:
