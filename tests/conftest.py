@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import pytest
@@ -37,3 +38,27 @@ def small_bank(tmp_path_factory: pytest.TempPathFactory, config: SearchConfig):
     return render_bank(
         [10_000, 10_001, 10_002, 10_003], config, path, chunk_size=2, progress=False
     ), path
+
+
+def tiny_train_config(bank: Path, out: Path, algorithm: str = "ppo", **overrides: Any) -> Any:
+    """A few hundred training steps of a PPO variant: train on two scenes of ``bank``,
+    evaluate on two others (the small bank's dev scenes)."""
+    from baselines.ppo.train import TrainConfig
+
+    settings: dict[str, Any] = dict(
+        algorithm=algorithm,
+        seed=3,
+        total_timesteps=256,
+        n_envs=2,
+        n_steps=64,
+        batch_size=64,
+        n_epochs=1,
+        eval_freq=128,
+        train_scenes="10000-10001",
+        eval_scenes="10002-10003",
+        train_bank=bank,
+        dev_bank=bank,
+        output_dir=out,
+        progress_bar=False,
+    )
+    return TrainConfig(**{**settings, **overrides})

@@ -12,40 +12,21 @@ import pytest
 from analysis.compare import CompareArgs, compare
 from baselines.ppo.evaluation import evaluate_on_bank
 from baselines.ppo.policy import PPOCheckpointError, load_ppo, load_zoo
-from baselines.ppo.train import TrainConfig, train
+from baselines.ppo.train import train
 from envs.levels import get_level
 from envs.policy import run_episode
 from envs.view_bank import ViewBankSearchEnv
-from tests.conftest import REPO_ROOT
-
-
-def _tiny(algorithm: str, bank, out) -> TrainConfig:
-    return TrainConfig(
-        algorithm=algorithm,
-        seed=3,
-        total_timesteps=256,
-        n_envs=2,
-        n_steps=64,
-        batch_size=64,
-        n_epochs=1,
-        eval_freq=128,
-        train_scenes="10000-10001",
-        eval_scenes="10002-10003",
-        train_bank=bank,
-        dev_bank=bank,
-        output_dir=out,
-        progress_bar=False,
-    )
+from tests.conftest import REPO_ROOT, tiny_train_config
 
 
 @pytest.fixture(scope="module")
 def mask_run(small_bank, tmp_path_factory):
-    return train(_tiny("ppo-mask", small_bank[1], tmp_path_factory.mktemp("runs")))
+    return train(tiny_train_config(small_bank[1], tmp_path_factory.mktemp("runs"), "ppo-mask"))
 
 
 @pytest.fixture(scope="module")
 def lstm_run(small_bank, tmp_path_factory):
-    return train(_tiny("ppo-lstm", small_bank[1], tmp_path_factory.mktemp("runs")))
+    return train(tiny_train_config(small_bank[1], tmp_path_factory.mktemp("runs"), "ppo-lstm"))
 
 
 @pytest.mark.parametrize("algorithm", ["ppo-mask", "ppo-lstm"])

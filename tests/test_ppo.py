@@ -29,6 +29,7 @@ from envs.config import SearchConfig
 from envs.policy import run_episode
 from envs.splits import split_of
 from envs.view_bank import ViewBankSearchEnv
+from tests.conftest import tiny_train_config
 
 torch.set_num_threads(1)
 
@@ -91,21 +92,7 @@ def test_memory_pastes_each_view_at_its_grid_cell(small_bank) -> None:
 def tiny_run(small_bank, tmp_path_factory):
     """A few hundred PPO steps, end to end (train on two dev-bank scenes, evaluate on two others)."""
     _, path = small_bank
-    config = TrainConfig(
-        seed=3,
-        total_timesteps=256,
-        n_envs=2,
-        n_steps=64,
-        batch_size=64,
-        n_epochs=1,
-        eval_freq=128,
-        train_scenes="10000-10001",
-        eval_scenes="10002-10003",
-        train_bank=path,
-        dev_bank=path,
-        output_dir=tmp_path_factory.mktemp("runs"),
-        progress_bar=False,
-    )
+    config = tiny_train_config(path, tmp_path_factory.mktemp("runs"))
     return train(config)
 
 

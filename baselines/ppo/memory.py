@@ -16,7 +16,16 @@ import numpy as np
 from envs.config import COLOURS, SearchConfig
 from envs.scene import footprints, grid_xy, high_grid_xy
 
-__all__ = ["MemoryCanvas", "SearchMemory", "downsample", "high_pose_cells"]
+__all__ = ["MemoryCanvas", "SearchMemory", "check_cell_px", "downsample", "high_pose_cells"]
+
+
+def check_cell_px(config: SearchConfig, cell_px: int) -> None:
+    """Refuse a view size that cannot block-average the task's images (below 4 px, views
+    are colour dots; a size that does not divide the image leaves pixels out)."""
+    if cell_px < 4 or config.image_size % cell_px:
+        raise ValueError(
+            f"cell_px must be >= 4 and divide image_size {config.image_size}, got {cell_px}"
+        )
 
 
 def downsample(image: np.ndarray, cell_px: int) -> np.ndarray:
@@ -81,10 +90,7 @@ class MemoryCanvas:
     """
 
     def __init__(self, config: SearchConfig, cell_px: int = 8) -> None:
-        if cell_px < 4 or config.image_size % cell_px:
-            raise ValueError(
-                f"cell_px must be >= 4 and divide image_size {config.image_size}, got {cell_px}"
-            )
+        check_cell_px(config, cell_px)
         self.config = config
         self.cell_px = cell_px
         self.num_poses = config.num_poses

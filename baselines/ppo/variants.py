@@ -26,7 +26,7 @@ from stable_baselines3.common.buffers import DictRolloutBuffer
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
-from baselines.ppo.memory import MemoryCanvas, SearchMemory, downsample
+from baselines.ppo.memory import MemoryCanvas, SearchMemory, check_cell_px, downsample
 from baselines.ppo.network import GridActorCriticPolicy, GridMemoryExtractor, cell_head
 from envs.config import COLOURS, SearchConfig
 
@@ -45,10 +45,7 @@ class TaskView:
     """
 
     def __init__(self, config: SearchConfig, cell_px: int = 8) -> None:
-        if cell_px < 4 or config.image_size % cell_px:
-            raise ValueError(
-                f"cell_px must be >= 4 and divide image_size {config.image_size}, got {cell_px}"
-            )
+        check_cell_px(config, cell_px)
         self.config = config
         self.cell_px = cell_px
         self.num_poses = config.num_poses
