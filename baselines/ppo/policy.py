@@ -8,6 +8,7 @@ for another task configuration.
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 import zipfile
@@ -202,10 +203,6 @@ def load_ppo(
     return PPOPolicy(model, config, cell_px, variant.name)
 
 
-ZOO_NETWORK = dict(channels=32, value_hidden=64, clip_range=0.2, learning_rate=3e-4)
-"""The network settings of ``baselines/zoo/ppo.yml`` (``GridActorCriticPolicy``'s defaults)."""
-
-
 def zoo_variant(path: Path) -> Variant:
     """The variant of an rl-zoo model zip, from its weights' names (``weights_only``, nothing
     unpickled): RecurrentPPO (``ppo_lstm.yml``) has an actor LSTM, PPO (``ppo.yml``) none."""
@@ -229,10 +226,14 @@ def load_zoo(path: str | Path, config: SearchConfig) -> PPOPolicy:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no rl-zoo model at {path} (logs/<algo>/<env>_<n>/<env>.zip)")
-    meta = dict(train_config=ZOO_NETWORK)
+    from baselines.ppo.train import TrainConfig  # train.py imports this module
+
+    # the zoo files hold the training command's defaults (network, view size, clip, rate)
+    defaults = TrainConfig()
+    meta = dict(train_config=dataclasses.asdict(defaults))
     variant = zoo_variant(path)
     try:
-        custom = _custom_objects(path, meta, config, 8, variant)
+        custom = _custom_objects(path, meta, config, defaults.cell_px, variant)
         model = variant.algorithm().load(
             path, device="cpu", print_system_info=False, custom_objects=custom
         )
@@ -244,6 +245,6 @@ def load_zoo(path: str | Path, config: SearchConfig) -> PPOPolicy:
             f"rl-zoo model {path} does not fit this task ({config.grid_rows} x "
             f"{config.grid_cols} poses) or is damaged: {first}"
         ) from exc
-    policy = PPOPolicy(model, config, 8, variant.name)
+    policy = PPOPolicy(model, config, defaults.cell_px, variant.name)
     policy.name = "zoo"
     return policy
