@@ -35,7 +35,8 @@ class BuildOptions:
     num_samples: int | None = None
     """Belief samples per candidate pose of the active-inference agents."""
     zoo_model: Path | None = None
-    """An rl-baselines3-zoo PPO model (``baselines/zoo/ppo.yml``) for the ``zoo`` agent."""
+    """An rl-baselines3-zoo PPO or RecurrentPPO model (``baselines/zoo/ppo.yml`` or
+    ``ppo_lstm.yml``) for the ``zoo`` agent."""
     training_seed: int = 0
     """Which training seed's shipped checkpoint a learned agent loads (0: the default
     one; ``AgentSpec.checkpoint_for``). Agents without training ignore it."""
@@ -178,7 +179,9 @@ def _zoo(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOptions) ->
     from baselines.ppo.policy import load_zoo
 
     if opts.zoo_model is None:
-        raise ValueError("the zoo agent needs --zoo-model PATH (an rl-zoo PPO model zip)")
+        raise ValueError(
+            "the zoo agent needs --zoo-model PATH (an rl-zoo PPO or RecurrentPPO model zip)"
+        )
     return load_zoo(opts.zoo_model, config)
 
 
@@ -294,7 +297,8 @@ _SPECS = (
     ),
     AgentSpec(
         "zoo",
-        "a PPO model trained by rl-baselines3-zoo with baselines/zoo/ppo.yml (--zoo-model)",
+        "a PPO or RecurrentPPO model trained by rl-baselines3-zoo with baselines/zoo/ppo.yml "
+        "or ppo_lstm.yml (--zoo-model)",
         "target colour",
         _zoo,
         on_request=True,

@@ -87,7 +87,8 @@ class CompareArgs:
     ppo: Path | None = None
     """PPO checkpoint zip (default: the shipped baselines/checkpoints/ppo_default.zip)."""
     zoo_model: Path | None = None
-    """rl-baselines3-zoo PPO model for ``--agents zoo`` (trained with baselines/zoo/ppo.yml)."""
+    """rl-baselines3-zoo model for ``--agents zoo`` (PPO or RecurrentPPO, trained with
+    baselines/zoo/ppo.yml or ppo_lstm.yml)."""
     num_samples: int | None = None
     """Override the active-inference agents' belief samples per candidate."""
     figures: bool = True

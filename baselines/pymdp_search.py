@@ -12,7 +12,7 @@ task's rules, and a fixed detector turns each rendered view into a discrete outc
   look-alikes of the target's colour (another shape, same colour: the colour detector
   cannot tell them from the cube off the view's centre) each state is the target's cell
   *and* the set of cells of those look-alikes, ``num_cells * C(num_cells - 1, k)`` states
-  (600 on ``lookalike``, 2352 on ``large``, both ``k = 1``); with ``track_lookalikes=False``
+  (600 on ``lookalike`` and ``zoom``, 2352 on ``large``, all ``k = 1``); with ``track_lookalikes=False``
   the state is the target's cell alone and the look-alikes are summed out of ``A`` (see
   *Approximations*). The target's marginal is ``belief()``.
 * ``s1``, the *camera pose*: ``config.num_poses`` poses plus one dummy ``start`` state
@@ -69,8 +69,8 @@ and that cell's outcome is already known from the episode going on (``o1``); so 
 adds nothing here and a blob of the target's colour becomes a colour detection, which
 ``A`` explains as the target or a look-alike of its colour.
 
-**High views** (``zoom``: 9 poses at 0.37 m, each showing 16 to 25 cells at about 13 x 13
-pixels a cell). Nothing changes in the model: a high pose's slots are the cells of its
+**High views** (``zoom``: 9 poses at 0.37 m, each showing 16 to 25 cells, rendered at
+16 x 16 pixels and shown at 64 x 64, so about 3 x 3 real pixels a cell). Nothing changes in the model: a high pose's slots are the cells of its
 (larger) footprint, so its detection outcomes are the subsets of at most ``1 + k`` of up
 to 25 slots (326 outcomes on ``zoom``), with the same ``eps``, and it has no goal cell
 (``o1`` is "not goal" there by construction). Colour survives the height and shape does

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import pytest
@@ -13,6 +13,9 @@ os.environ.setdefault("OMP_NUM_THREADS", "2")
 
 import envs  # noqa: E402,F401  (registers PandaActiveSearch-v1)
 from envs.config import SearchConfig  # noqa: E402
+
+if TYPE_CHECKING:
+    from baselines.ppo.train import TrainConfig
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
@@ -40,7 +43,9 @@ def small_bank(tmp_path_factory: pytest.TempPathFactory, config: SearchConfig):
     ), path
 
 
-def tiny_train_config(bank: Path, out: Path, algorithm: str = "ppo", **overrides: Any) -> Any:
+def tiny_train_config(
+    bank: Path, out: Path, algorithm: str = "ppo", **overrides: Any
+) -> TrainConfig:
     """A few hundred training steps of a PPO variant: train on two scenes of ``bank``,
     evaluate on two others (the small bank's dev scenes)."""
     from baselines.ppo.train import TrainConfig

@@ -6,6 +6,7 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
@@ -13,6 +14,7 @@ from analysis.compare import CompareArgs, compare
 from baselines.ppo.evaluation import evaluate_on_bank
 from baselines.ppo.policy import PPOCheckpointError, load_ppo, load_zoo
 from baselines.ppo.train import train
+from envs.config import SearchConfig
 from envs.levels import get_level
 from envs.policy import run_episode
 from envs.view_bank import ViewBankSearchEnv
@@ -144,3 +146,27 @@ def test_zoo_agent_needs_its_model(small_bank, tmp_path):
             ),
             [],
         )
+
+
+def test_task_view_lstm_policy_defaults_are_the_shipped_network() -> None:
+    """rl-zoo builds ``TaskViewLstmPolicy`` from its defaults alone: the same network, weight
+    for weight in shape, as the training command's shipped ppo-lstm checkpoint."""
+    from baselines.ppo.variants import TaskView, TaskViewLstmPolicy
+
+    shipped = load_ppo(REPO_ROOT / "baselines/checkpoints/ppo_lstm_default.zip").model.policy
+    config = SearchConfig()
+    space = TaskView(config).space
+    built = TaskViewLstmPolicy(space, gym.spaces.Discrete(config.num_poses), lambda _: 3e-4)
+    shapes = {k: tuple(v.shape) for k, v in built.state_dict().items()}
+    assert shapes == {k: tuple(v.shape) for k, v in shipped.state_dict().items()}
+    assert built.lstm_actor.hidden_size == 128
+
+
+@pytest.mark.parametrize("cell_px", [3, 7])
+def test_a_view_size_that_cannot_tile_the_image_is_refused(cell_px: int) -> None:
+    from baselines.ppo.memory import MemoryCanvas
+    from baselines.ppo.variants import TaskView
+
+    for builder in (MemoryCanvas, TaskView):
+        with pytest.raises(ValueError, match=f"cell_px must be >= 4 and divide .* got {cell_px}"):
+            builder(SearchConfig(), cell_px)

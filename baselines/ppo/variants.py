@@ -15,12 +15,16 @@ unpickling it, ``policy.load_ppo``).
 
 from __future__ import annotations
 
-from functools import cache
 from typing import Any, NamedTuple
 
 import gymnasium as gym
 import numpy as np
 import torch
+from sb3_contrib import MaskablePPO, RecurrentPPO
+from sb3_contrib.common.maskable.buffers import MaskableDictRolloutBuffer
+from sb3_contrib.common.maskable.policies import MaskableMultiInputActorCriticPolicy
+from sb3_contrib.common.recurrent.buffers import RecurrentDictRolloutBuffer
+from sb3_contrib.common.recurrent.policies import RecurrentMultiInputActorCriticPolicy
 from stable_baselines3 import PPO
 from stable_baselines3.common.buffers import DictRolloutBuffer
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
@@ -30,7 +34,15 @@ from baselines.ppo.memory import MemoryCanvas, SearchMemory, check_cell_px, down
 from baselines.ppo.network import GridActorCriticPolicy, GridMemoryExtractor, cell_head
 from envs.config import COLOURS, SearchConfig
 
-__all__ = ["VARIANTS", "TaskView", "TaskViewExtractor", "TaskViewObservation", "Variant"]
+__all__ = [
+    "VARIANTS",
+    "MaskableGridPolicy",
+    "TaskView",
+    "TaskViewExtractor",
+    "TaskViewLstmPolicy",
+    "TaskViewObservation",
+    "Variant",
+]
 
 
 class TaskView:
@@ -121,48 +133,29 @@ class TaskViewExtractor(BaseFeaturesExtractor):
         return torch.cat([features, observations["pose"], observations["target"]], dim=1)
 
 
-@cache
-def _task_view_lstm_policy() -> type:
-    from sb3_contrib.common.recurrent.policies import RecurrentMultiInputActorCriticPolicy
+class TaskViewLstmPolicy(RecurrentMultiInputActorCriticPolicy):
+    """``ppo-lstm``'s network (``TaskViewExtractor``, the LSTM, a 64-unit policy layer)
+    whose unset arguments are the training command's defaults (``TrainConfig``), so
+    rl-zoo can name it as a class (``baselines/zoo/ppo_lstm.yml``)."""
 
-    class TaskViewLstmPolicy(RecurrentMultiInputActorCriticPolicy):
-        """``ppo-lstm``'s network (``TaskViewExtractor``, the LSTM, a 64-unit policy layer)
-        whose unset arguments are the training command's defaults (``TrainConfig``), so
-        rl-zoo can name it as a class (``baselines/zoo/ppo_lstm.yml``)."""
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        from baselines.ppo.train import TrainConfig  # train.py imports this module
 
-        def __init__(self, *args: Any, **kwargs: Any) -> None:
-            from baselines.ppo.train import TrainConfig  # train.py imports this module
-
-            defaults = VARIANTS["ppo-lstm"].policy_kwargs(TrainConfig())
-            super().__init__(*args, **{**defaults, **kwargs})
-
-    return TaskViewLstmPolicy
+        defaults = VARIANTS["ppo-lstm"].policy_kwargs(TrainConfig())
+        super().__init__(*args, **{**defaults, **kwargs})
 
 
-def __getattr__(name: str) -> type:
-    """``TaskViewLstmPolicy`` on first use: sb3-contrib is imported only when it is needed."""
-    if name == "TaskViewLstmPolicy":
-        return _task_view_lstm_policy()
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+class MaskableGridPolicy(MaskableMultiInputActorCriticPolicy):
+    """``GridActorCriticPolicy``'s network (canvas CNN, per-cell logits) for MaskablePPO."""
 
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("features_extractor_class", GridMemoryExtractor)
+        kwargs.setdefault("net_arch", dict(pi=[], vf=[64]))
+        super().__init__(*args, **kwargs)
 
-@cache
-def _maskable_policy() -> type:
-    from sb3_contrib.common.maskable.policies import MaskableMultiInputActorCriticPolicy
-
-    class MaskableGridPolicy(MaskableMultiInputActorCriticPolicy):
-        """``GridActorCriticPolicy``'s network (canvas CNN, per-cell logits) for MaskablePPO."""
-
-        def __init__(self, *args: Any, **kwargs: Any) -> None:
-            kwargs.setdefault("features_extractor_class", GridMemoryExtractor)
-            kwargs.setdefault("net_arch", dict(pi=[], vf=[64]))
-            super().__init__(*args, **kwargs)
-
-        def _build(self, lr_schedule: Any) -> None:
-            super()._build(lr_schedule)
-            cell_head(self, lr_schedule)
-
-    return MaskableGridPolicy
+    def _build(self, lr_schedule: Any) -> None:
+        super()._build(lr_schedule)
+        cell_head(self, lr_schedule)
 
 
 class Variant(NamedTuple):
@@ -178,22 +171,12 @@ class Variant(NamedTuple):
     """Whether the policy carries an LSTM state (and sees ``TaskView``, not the canvas)."""
 
     def algorithm(self) -> Any:
-        if self.name == "ppo-mask":
-            from sb3_contrib import MaskablePPO
-
-            return MaskablePPO
-        if self.name == "ppo-lstm":
-            from sb3_contrib import RecurrentPPO
-
-            return RecurrentPPO
-        return PPO
+        return {"ppo-mask": MaskablePPO, "ppo-lstm": RecurrentPPO}.get(self.name, PPO)
 
     def policy_class(self) -> type:
-        if self.name == "ppo-mask":
-            return _maskable_policy()
-        if self.name == "ppo-lstm":
-            return _task_view_lstm_policy()
-        return GridActorCriticPolicy
+        return {"ppo-mask": MaskableGridPolicy, "ppo-lstm": TaskViewLstmPolicy}.get(
+            self.name, GridActorCriticPolicy
+        )
 
     def policy_kwargs(self, settings: Any) -> dict[str, Any]:
         if self.recurrent:
@@ -212,15 +195,10 @@ class Variant(NamedTuple):
         return TaskView(config, cell_px) if self.recurrent else MemoryCanvas(config, cell_px)
 
     def rollout_buffer_class(self) -> type:
-        if self.name == "ppo-mask":
-            from sb3_contrib.common.maskable.buffers import MaskableDictRolloutBuffer
-
-            return MaskableDictRolloutBuffer
-        if self.name == "ppo-lstm":
-            from sb3_contrib.common.recurrent.buffers import RecurrentDictRolloutBuffer
-
-            return RecurrentDictRolloutBuffer
-        return DictRolloutBuffer
+        return {
+            "ppo-mask": MaskableDictRolloutBuffer,
+            "ppo-lstm": RecurrentDictRolloutBuffer,
+        }.get(self.name, DictRolloutBuffer)
 
 
 VARIANTS: dict[str, Variant] = {
