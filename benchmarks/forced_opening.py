@@ -67,9 +67,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--threads", type=int, default=2, help="torch threads")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
-    config = get_level(args.level).config
-    agents = check_agent_names(args.agents or [a for a in agents_for(args.level)])
+    try:
+        config = get_level(args.level).config
+        agents = check_agent_names(args.agents or agents_for(args.level))
+    except ValueError as exc:
+        raise SystemExit(str(exc)) from None
     agents = [a for a in agents if a not in PRIVILEGED]
+    if not agents:
+        raise SystemExit(f"no agent left to run: {list(PRIVILEGED)} are told the scene")
     pose = widest_pose(args.level) if args.pose is None else args.pose
     if not 0 <= pose < config.num_poses:
         raise SystemExit(f"--pose must lie in 0..{config.num_poses - 1}, got {pose}")
