@@ -148,13 +148,20 @@ class GridActorCriticPolicy(MultiInputActorCriticPolicy):
     """
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
-        kwargs.setdefault("features_extractor_class", GridMemoryExtractor)
-        kwargs.setdefault("net_arch", dict(pi=[], vf=[64]))
-        super().__init__(*args, **kwargs)
+        super().__init__(*args, **grid_defaults(kwargs))
 
     def _build(self, lr_schedule: Schedule) -> None:
         super()._build(lr_schedule)
         cell_head(self, lr_schedule)
+
+
+def grid_defaults(kwargs: dict[str, Any]) -> dict[str, Any]:
+    """A grid policy's arguments with its unset ones filled in: the canvas CNN, no policy
+    layers before the per-cell head, a 64-unit value layer (``ppo`` and ``ppo-mask``)."""
+    return {
+        "features_extractor_class": GridMemoryExtractor,
+        "net_arch": dict(pi=[], vf=[64]),
+    } | kwargs
 
 
 def cell_head(policy: Any, lr_schedule: Schedule) -> None:

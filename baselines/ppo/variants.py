@@ -31,7 +31,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
 from baselines.ppo.memory import MemoryCanvas, SearchMemory, check_cell_px, downsample
-from baselines.ppo.network import GridActorCriticPolicy, GridMemoryExtractor, cell_head
+from baselines.ppo.network import GridActorCriticPolicy, cell_head, grid_defaults
 from envs.config import COLOURS, SearchConfig
 
 __all__ = [
@@ -149,9 +149,7 @@ class MaskableGridPolicy(MaskableMultiInputActorCriticPolicy):
     """``GridActorCriticPolicy``'s network (canvas CNN, per-cell logits) for MaskablePPO."""
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
-        kwargs.setdefault("features_extractor_class", GridMemoryExtractor)
-        kwargs.setdefault("net_arch", dict(pi=[], vf=[64]))
-        super().__init__(*args, **kwargs)
+        super().__init__(*args, **grid_defaults(kwargs))
 
     def _build(self, lr_schedule: Any) -> None:
         super()._build(lr_schedule)
