@@ -21,15 +21,12 @@ import numpy as np
 import torch
 from scipy.stats import wilcoxon
 
-from analysis.agents import BuildOptions, agents_for, build_policy, check_agent_names
+from analysis.agents import AGENTS, BuildOptions, agents_for, build_policy, check_agent_names
 from envs.levels import bank_path, get_level
 from envs.policy import Policy, episode_seed, run_episode
 from envs.scene import footprints
 from envs.splits import target_for
 from envs.view_bank import ViewBank, ViewBankSearchEnv
-
-PRIVILEGED = ("bayes", "oracle")
-"""Agents told the scene: forcing their opening shows nothing about perception."""
 
 
 class ForcedOpening:
@@ -72,9 +69,10 @@ def main(argv: list[str] | None = None) -> None:
         agents = check_agent_names(args.agents or agents_for(args.level))
     except ValueError as exc:
         raise SystemExit(str(exc)) from None
-    agents = [a for a in agents if a not in PRIVILEGED]
+    # agents told the scene or goal: forcing their opening says nothing about perception
+    agents = [a for a in agents if "privileged" not in AGENTS[a].told]
     if not agents:
-        raise SystemExit(f"no agent left to run: {list(PRIVILEGED)} are told the scene")
+        raise SystemExit("no agent left to run: the privileged agents are left out")
     pose = widest_pose(args.level) if args.pose is None else args.pose
     if not 0 <= pose < config.num_poses:
         raise SystemExit(f"--pose must lie in 0..{config.num_poses - 1}, got {pose}")

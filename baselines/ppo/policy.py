@@ -138,11 +138,11 @@ def _custom_objects(
         lstm_hidden=int(train.get("lstm_hidden", 128)),
     )
     return dict(
-        policy_class=variant.policy_class(),
+        policy_class=variant.policy_class,
         policy_kwargs=variant.policy_kwargs(settings),
         observation_space=variant.observation(config, cell_px).space,
         action_space=gym.spaces.Discrete(config.num_poses),
-        rollout_buffer_class=variant.rollout_buffer_class(),
+        rollout_buffer_class=variant.rollout_buffer_class,
         _last_lstm_states=None,
         clip_range=ConstantSchedule(float(train["clip_range"])),
         lr_schedule=ConstantSchedule(float(train["learning_rate"])),
@@ -193,7 +193,7 @@ def load_ppo(
         expect.require_same(config, f"PPO checkpoint {path}", remedy, PPOCheckpointError)
     try:
         custom = _custom_objects(path, meta, config, cell_px, variant)
-        model = variant.algorithm().load(
+        model = variant.algorithm.load(
             path, device="cpu", print_system_info=False, custom_objects=custom
         )
     except PPOCheckpointError:
@@ -234,7 +234,7 @@ def load_zoo(path: str | Path, config: SearchConfig) -> PPOPolicy:
     variant = zoo_variant(path)
     try:
         custom = _custom_objects(path, meta, config, defaults.cell_px, variant)
-        model = variant.algorithm().load(
+        model = variant.algorithm.load(
             path, device="cpu", print_system_info=False, custom_objects=custom
         )
     except PPOCheckpointError:

@@ -237,8 +237,8 @@ def build_ppo(config: TrainConfig, venv: Any, seed: int, tensorboard_log: str | 
     """The model of ``config`` (PPO, MaskablePPO or RecurrentPPO) on ``venv`` (shared by
     training and the benchmark)."""
     variant = get_variant(config.algorithm)
-    return variant.algorithm()(
-        variant.policy_class(),
+    return variant.algorithm(
+        variant.policy_class,
         venv,
         learning_rate=config.learning_rate,
         n_steps=config.n_steps,

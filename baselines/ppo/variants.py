@@ -32,6 +32,7 @@ from torch import nn
 
 from baselines.ppo.memory import MemoryCanvas, SearchMemory, check_cell_px, downsample
 from baselines.ppo.network import GridActorCriticPolicy, cell_head, grid_defaults
+from baselines.ppo.network import policy_kwargs as grid_policy_kwargs
 from envs.config import COLOURS, SearchConfig
 
 __all__ = [
@@ -167,14 +168,12 @@ class Variant(NamedTuple):
     """Whether actions are masked to unvisited poses."""
     recurrent: bool
     """Whether the policy carries an LSTM state (and sees ``TaskView``, not the canvas)."""
-
-    def algorithm(self) -> Any:
-        return {"ppo-mask": MaskablePPO, "ppo-lstm": RecurrentPPO}.get(self.name, PPO)
-
-    def policy_class(self) -> type:
-        return {"ppo-mask": MaskableGridPolicy, "ppo-lstm": TaskViewLstmPolicy}.get(
-            self.name, GridActorCriticPolicy
-        )
+    algorithm: Any
+    """Its SB3 algorithm class (``PPO``, ``MaskablePPO``, ``RecurrentPPO``)."""
+    policy_class: type
+    """Its policy network class."""
+    rollout_buffer_class: type
+    """Its rollout buffer (needed to load a checkpoint without unpickling it)."""
 
     def policy_kwargs(self, settings: Any) -> dict[str, Any]:
         if self.recurrent:
@@ -184,27 +183,43 @@ class Variant(NamedTuple):
                 net_arch=dict(pi=[64], vf=[int(settings.value_hidden)]),
                 lstm_hidden_size=int(settings.lstm_hidden),
             )
-        from baselines.ppo.network import policy_kwargs
-
-        return policy_kwargs(settings)
+        return grid_policy_kwargs(settings)
 
     def observation(self, config: SearchConfig, cell_px: int) -> MemoryCanvas | TaskView:
         """A fresh builder of the observation this variant's policy reads."""
         return TaskView(config, cell_px) if self.recurrent else MemoryCanvas(config, cell_px)
 
-    def rollout_buffer_class(self) -> type:
-        return {
-            "ppo-mask": MaskableDictRolloutBuffer,
-            "ppo-lstm": RecurrentDictRolloutBuffer,
-        }.get(self.name, DictRolloutBuffer)
-
 
 VARIANTS: dict[str, Variant] = {
     v.name: v
     for v in (
-        Variant("ppo", "stable-baselines3 PPO", masked=False, recurrent=False),
-        Variant("ppo-mask", "sb3-contrib MaskablePPO", masked=True, recurrent=False),
-        Variant("ppo-lstm", "sb3-contrib RecurrentPPO", masked=False, recurrent=True),
+        Variant(
+            name="ppo",
+            library="stable-baselines3 PPO",
+            masked=False,
+            recurrent=False,
+            algorithm=PPO,
+            policy_class=GridActorCriticPolicy,
+            rollout_buffer_class=DictRolloutBuffer,
+        ),
+        Variant(
+            name="ppo-mask",
+            library="sb3-contrib MaskablePPO",
+            masked=True,
+            recurrent=False,
+            algorithm=MaskablePPO,
+            policy_class=MaskableGridPolicy,
+            rollout_buffer_class=MaskableDictRolloutBuffer,
+        ),
+        Variant(
+            name="ppo-lstm",
+            library="sb3-contrib RecurrentPPO",
+            masked=False,
+            recurrent=True,
+            algorithm=RecurrentPPO,
+            policy_class=TaskViewLstmPolicy,
+            rollout_buffer_class=RecurrentDictRolloutBuffer,
+        ),
     )
 }
 """Every PPO variant the training command and ``load_ppo`` know, by agent name."""
