@@ -8,8 +8,10 @@ and evaluate epistemic and instrumental values, all batched.
 With ``reuse_unchanged`` (on for ``aif``) a decision decodes only the poses whose view can
 have changed: a spatial model's view reads only its own cells, so after a real view the
 predictions of poses that share none of its cells are the same distribution as before,
-and their last imagined views are kept; the opening decision, from the prior alone, is
-computed once per agent and kept for every episode.
+and their last imagined views are kept. The opening decision, from the prior alone, decodes
+every pose from the episode's own draws, as an uncached decision does: one draw kept for
+every episode fixed every first pose (``docs/experiments.md``). Every draw an episode makes
+comes from the generator ``reset`` seeds with the episode seed.
 
 Modes:
 * ``explore``: epistemic term only (paper, Section 4.1).
@@ -69,10 +71,10 @@ class AgentConfig:
     reuse_unchanged: bool = False
     """Decode only the poses whose cells got evidence since the last decision (and no pose
     already seen, whose terms the recorded view gives), keeping the others' imagined views;
-    the opening decision's views come from one prior draw made once per agent. The same
-    distribution of scores at a fraction of the decoding on large grids (module doc). Off:
-    every decision redraws every pose (the paper's way). A GQN model's single latent is
-    read by every view, so there every pose changes with each view."""
+    the opening decision decodes every pose from the episode's own draws, so it is the
+    uncached decision itself. The same distribution of scores at a fraction of the decoding on
+    large grids (module doc). Off: every decision redraws every pose (the paper's way). A GQN
+    model's single latent is read by every view, so there every pose changes with each view."""
     threads: int = 2
     """torch CPU threads."""
 
@@ -127,9 +129,8 @@ class ActiveInferenceAgent:
             self.shares_cells = (cells.float() @ cells.float().T) > 0  # (N, N)
         else:
             self.shares_cells = torch.ones(self.num_poses, self.num_poses, dtype=torch.bool)
-        self._opening: tuple[torch.Tensor, torch.Tensor] | None = None
         self._views = torch.zeros(0)  # (N, K, 3, H, W) imagined views kept by reuse_unchanged
-        self._epistemic = torch.zeros(0)  # (N,) their epistemic values
+        self._epistemic = torch.zeros(0)  # (N,) their epistemic values (mean over the K)
         self._stale = torch.ones(self.num_poses, dtype=torch.bool)
 
     def with_config(self, name: str, **changes: Any) -> ActiveInferenceAgent:
@@ -153,33 +154,22 @@ class ActiveInferenceAgent:
         self.preferred = images_to_tensor(torch.from_numpy(preferred))
         self.generator = torch.Generator().manual_seed(int(seed))
         self.last = None
-        if self.config.reuse_unchanged:
-            self._views, self._epistemic = (t.clone() for t in self.opening())
-            self._stale.fill_(False)
-
-    @torch.inference_mode()
-    def opening(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """Imagined views (N, K, 3, H, W) and epistemic values (N,) under the prior, from one
-        draw made the first time (generator seed 0): what every episode's first decision reads."""
-        if self._opening is None:
-            torch.set_num_threads(self.config.threads)
-            belief = prior(self.model.config.latent_dim)
-            latents = sample(belief, self.config.num_samples, torch.Generator().manual_seed(0))
-            self._opening = self._imagine(belief, latents, torch.arange(self.num_poses))
-        return self._opening
+        # every pose is decoded at the opening from this episode's draws: views kept from
+        # another episode (or one draw kept for all, as before) would fix its first pose
+        self._stale.fill_(True)
 
     def _imagine(
         self, belief: Belief, latents: torch.Tensor, poses: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Imagined views (P, K, 3, H, W) at ``poses`` from belief samples ``latents`` (K, D),
-        and each pose's epistemic value (P,), averaged over the samples."""
+        and the epistemic value (P, K) of each view."""
         p, k = len(poses), len(latents)
         z = latents.unsqueeze(0).expand(p, k, -1).reshape(p * k, -1)
         v = self.viewpoints[poses].unsqueeze(1).expand(p, k, -1).reshape(p * k, -1)
         imagined = self.model.decoder(z, v)  # (P*K, 3, H, W)
         obs_mu, obs_var = self.model.encoder(imagined, v)
         epistemic = epistemic_value(belief, obs_mu, obs_var, self.config.min_var)
-        return imagined.view(p, k, *imagined.shape[1:]), epistemic.view(p, k).mean(1)
+        return imagined.view(p, k, *imagined.shape[1:]), epistemic.view(p, k)
 
     @torch.inference_mode()
     def observe(self, image: np.ndarray, pose_index: int) -> None:
@@ -206,7 +196,7 @@ class ActiveInferenceAgent:
         n, k = self.num_poses, cfg.num_samples
         latents = sample(self.belief, k, self.generator)  # (K, D)
         if cfg.reuse_unchanged:
-            if not self._views.numel():  # scored before any reset: nothing kept yet
+            if not self._views.numel():  # the agent's first decision: nothing kept yet
                 size = self.search_config.image_size
                 self._views = torch.zeros(n, k, 3, size, size)
                 self._epistemic = torch.zeros(n)
@@ -216,13 +206,13 @@ class ActiveInferenceAgent:
                 todo[sorted(self.recorded)] = False  # the recorded view gives their terms
             poses = torch.nonzero(todo).flatten()
             if len(poses):
-                self._views[poses], self._epistemic[poses] = self._imagine(
-                    self.belief, latents, poses
-                )
+                views, epistemic = self._imagine(self.belief, latents, poses)
+                self._views[poses], self._epistemic[poses] = views, epistemic.mean(1)
             self._stale.fill_(False)
             views, epistemic = self._views, self._epistemic.clone()
         else:
-            views, epistemic = self._imagine(self.belief, latents, torch.arange(n))
+            views, per_view = self._imagine(self.belief, latents, torch.arange(n))
+            epistemic = per_view.mean(1)
         instrumental = self._instrumental(views.flatten(0, 1)).view(n, k).mean(1)
         seen = sorted(self.recorded)
         if cfg.remember_views and seen:

@@ -9,8 +9,9 @@ records two SHA-256 checksums, verified on every load:
 * ``config_sha256``: of ``model_config`` and ``search_config`` in canonical JSON
   (sorted keys), so an edited number (``viewpoint_scale``, ``min_var``) is refused.
 
-Loading one made for another configuration, a damaged file, or one without checksums
-fails with a clear message. A checkpoint saved before checksums were recorded is
+Loading one made for another configuration, a damaged file, one without checksums, or
+one whose weights hold NaN or infinite values fails with a clear message (and such
+weights are never saved). A checkpoint saved before checksums were recorded is
 sealed once, by whoever trusts its files, with::
 
     python -m aif.checkpoint --seal aif/checkpoints/NAME
@@ -31,7 +32,7 @@ from safetensors.torch import save as save_safetensors
 
 from aif.model import GenerativeModel, ModelConfig
 from envs.config import SearchConfig
-from envs.io import atomic_write, atomic_write_json, sha256_bytes
+from envs.io import atomic_write, atomic_write_json, refuse_non_finite, sha256_bytes
 from envs.runs import check_format, json_sha256, run_cli
 
 CHECKPOINT_FORMAT = 1
@@ -98,6 +99,12 @@ def save_model(
     pair is refused on load rather than read as mismatched halves.
     """
     stem = _stem(stem)
+    refuse_non_finite(
+        model.state_dict(),
+        f"the model to be saved as {stem}",
+        "refusing to write it (training diverged: lower the learning rate)",
+        CheckpointError,
+    )
     weights = tensors_to_bytes(model.state_dict())
     write_bytes(stem.with_suffix(".safetensors"), weights)
     meta: dict[str, Any] = json.loads(
@@ -172,6 +179,9 @@ def _build(stem: Path, meta: dict[str, Any], weights: bytes) -> GenerativeModel:
             f"weights in {stem}.safetensors do not match its architecture: missing {missing[:3]}, "
             f"unexpected {unexpected[:3]}, wrong shape {wrong[:3]}"
         )
+    # checksums only prove the file is the one saved; a NaN model would still run
+    remedy = "the model is unusable (its training diverged): retrain it"
+    refuse_non_finite(tensors, f"{stem}.safetensors", remedy, CheckpointError)
     model.load_state_dict(tensors)
     return model.eval()
 

@@ -62,13 +62,14 @@ from aif.train_data import Banks, batch_loss, dev_error, load_banks, sample_batc
 from aif.train_state import CHECKPOINT_NAME, TrainingState, saved_iteration
 from envs.active_search import ENV_ID
 from envs.config import SearchConfig
-from envs.io import atomic_write_json, atomic_write_text
+from envs.io import atomic_write_json, atomic_write_text, non_finite_counts
 from envs.levels import task_id
 from envs.runs import (
     append_command,
     exclusive_folder,
     new_run_dir,
     parse_args,
+    read_run_config,
     run_cli,
     write_run_files,
 )
@@ -144,6 +145,26 @@ def open_log(path: Path, start_iter: int) -> None:
         writer.writerows(kept)
 
 
+class TrainingDivergedError(RuntimeError):
+    """The loss or the weights became NaN or infinite: training stops, nothing is saved."""
+
+
+DIVERGED_REMEDY = (
+    "lower --learning-rate or set --max-grad-norm; nothing of a diverged run is saved "
+    "(the run folder's last checkpoint, if any, is kept)"
+)
+
+
+def check_finite_weights(state: TrainingState) -> None:
+    """Stop training once a weight is NaN or infinite (it never recovers, and would be saved)."""
+    bad = non_finite_counts(state.model.state_dict())
+    if bad:
+        raise TrainingDivergedError(
+            f"training diverged at iteration {state.iteration}: {sum(bad.values())} model "
+            f"weights are NaN or infinite (first: {sorted(bad)[0]}); {DIVERGED_REMEDY}"
+        )
+
+
 def train_step(
     cfg: TrainConfig, state: TrainingState, bank: Any, poses: torch.Tensor, tol: float
 ) -> dict[str, float]:
@@ -160,6 +181,10 @@ def train_step(
     )
     constraint = sse.mean() - tol
     loss = kl.mean() + state.geco.lagrange * constraint
+    if not torch.isfinite(loss):  # a step on a NaN loss would make every weight NaN
+        raise TrainingDivergedError(
+            f"training diverged at iteration {it}: the loss is {loss.item()}; {DIVERGED_REMEDY}"
+        )
     state.optimizer.zero_grad(set_to_none=True)
     loss.backward()
     if cfg.max_grad_norm is not None:
@@ -188,6 +213,7 @@ def record_dev_error(
     writer: Any,
 ) -> dict[str, float]:
     """Dev error, one CSV row and the training checkpoint at ``state.iteration``."""
+    check_finite_weights(state)
     dev = dev_error(state.model, banks.dev)
     if state.time_to_tolerance_s is None and dev["dev_sse"] <= tol:
         state.time_to_tolerance_s = state.elapsed_s
@@ -225,24 +251,26 @@ def run_loop(
     )
     t0 = time.perf_counter() - state.elapsed_s
     state.model.train()
-    while state.iteration < cfg.iterations:
-        losses = train_step(cfg, state, banks.train, poses, tol)
-        step = state.iteration
-        bar.update(1)
-        if step % 50 == 0:
-            bar.set_postfix(
-                sse=f"{losses['sse']:.1f}",
-                kl=f"{losses['kl']:.1f}",
-                lam=f"{state.geco.lagrange:.2f}",
-            )
-            writer.add_scalar("train/sse", losses["sse"], step)
-            writer.add_scalar("train/kl", losses["kl"], step)
-            writer.add_scalar("train/lagrange", state.geco.lagrange, step)
-        if step % cfg.eval_every == 0 or step == cfg.iterations:
-            state.elapsed_s = time.perf_counter() - t0
-            dev = record_dev_error(state, banks, run_dir, tol, losses, writer)
-    bar.close()
-    writer.close()
+    try:
+        while state.iteration < cfg.iterations:
+            losses = train_step(cfg, state, banks.train, poses, tol)
+            step = state.iteration
+            bar.update(1)
+            if step % 50 == 0:
+                bar.set_postfix(
+                    sse=f"{losses['sse']:.1f}",
+                    kl=f"{losses['kl']:.1f}",
+                    lam=f"{state.geco.lagrange:.2f}",
+                )
+                writer.add_scalar("train/sse", losses["sse"], step)
+                writer.add_scalar("train/kl", losses["kl"], step)
+                writer.add_scalar("train/lagrange", state.geco.lagrange, step)
+            if step % cfg.eval_every == 0 or step == cfg.iterations:
+                state.elapsed_s = time.perf_counter() - t0
+                dev = record_dev_error(state, banks, run_dir, tol, losses, writer)
+    finally:  # also when training diverged: its error then starts a line of its own
+        bar.close()
+        writer.close()
     state.elapsed_s = time.perf_counter() - t0
     return dev
 
@@ -253,6 +281,7 @@ def finish(
     """Write the run's model and metrics, and the exported copy with ``--export``."""
     if state.iteration < 1:
         raise ValueError("refusing to write an untrained model (0 iterations)")
+    check_finite_weights(state)
     if not dev:  # resumed at the end: still report the held-out error
         dev = dev_error(state.model, banks.dev)
     metrics = dict(
@@ -292,10 +321,9 @@ def train(cfg: TrainConfig, run_dir: Path, progress: bool = True) -> dict[str, A
 
 
 def resumed_config(cli: TrainConfig, run_dir: Path) -> TrainConfig:
-    """The run folder's config with ``--stop-at`` and ``--export`` from the command line."""
-    if not (run_dir / "config.json").exists():
-        raise FileNotFoundError(f"{run_dir} is not a run folder (no config.json)")
-    saved = config_from_json(json.loads((run_dir / "config.json").read_text()))
+    """The run folder's config with ``--stop-at`` and ``--export`` from the command line
+    (an edited ``config.json`` is refused, its changed fields named: ``read_run_config``)."""
+    saved = config_from_json(read_run_config(run_dir))
     done = saved_iteration(run_dir)
     if cli.stop_at is not None and cli.stop_at < done:
         raise ValueError(

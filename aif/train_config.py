@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -81,7 +82,8 @@ def tolerance_sse(cfg: TrainConfig) -> float:
 
 
 def check_config(cfg: TrainConfig) -> None:
-    """Refuse budgets and batch shapes that cannot train (e.g. 0 iterations)."""
+    """Refuse budgets, batch shapes and step sizes that cannot train (e.g. 0 iterations,
+    a learning rate of 0, a NaN gradient norm)."""
     if cfg.iterations < 1:
         raise ValueError(f"--iterations must be at least 1, got {cfg.iterations}")
     if cfg.eval_every < 1:
@@ -96,6 +98,21 @@ def check_config(cfg: TrainConfig) -> None:
         raise ValueError(f"--warmup-iterations must be >= 0, got {cfg.warmup_iterations}")
     if cfg.stop_at is not None and cfg.stop_at < 1:
         raise ValueError(f"--stop-at must be at least 1, got {cfg.stop_at}")
+    # a NaN or infinite setting trains without complaint and ends in a NaN model
+    values = {f.name: getattr(cfg, f.name) for f in fields(cfg)}
+    bad = [
+        f"--{name.replace('_', '-')} {value}"
+        for name, value in values.items()
+        if isinstance(value, float) and not math.isfinite(value)
+    ]
+    if bad:
+        raise ValueError(f"these options must be finite numbers: {', '.join(bad)}")
+    if cfg.learning_rate <= 0:
+        raise ValueError(f"--learning-rate must be above 0, got {cfg.learning_rate}")
+    if cfg.max_grad_norm is not None and cfg.max_grad_norm <= 0:
+        raise ValueError(
+            f"--max-grad-norm must be above 0 (or left unset: no clipping), got {cfg.max_grad_norm}"
+        )
 
 
 def config_to_json(cfg: TrainConfig) -> dict[str, Any]:

@@ -23,6 +23,7 @@ from aif.checkpoint import CheckpointError, tensors_from_bytes, tensors_to_bytes
 from aif.geco import GecoState
 from aif.model import GenerativeModel, ModelConfig
 from aif.train_config import TrainConfig
+from envs.io import refuse_non_finite
 from envs.runs import check_format
 
 STATE_FORMAT = 2
@@ -97,8 +98,15 @@ class TrainingState:
         )
 
     def save(self, path: Path) -> None:
-        """Write the whole state into one safetensors file, atomically."""
+        """Write the whole state into one safetensors file, atomically; a model with NaN or
+        infinite weights is refused (the previous checkpoint is kept, to resume from)."""
         tensors = {f"model.{k}": v for k, v in self.model.state_dict().items()}
+        refuse_non_finite(
+            tensors,
+            f"the training state at iteration {self.iteration}",
+            f"refusing to overwrite the checkpoint {path} (training diverged)",
+            CheckpointError,
+        )
         tensors.update(_optimizer_tensors(self.optimizer))
         tensors["rng.noise"] = self.noise.get_state()
         scalars = dict(
@@ -117,6 +125,7 @@ class TrainingState:
         """Overwrite this state with the one saved at ``path`` (refused if damaged)."""
         scalars, tensors = read_checkpoint(path)
         model = {k[len("model.") :]: v for k, v in tensors.items() if k.startswith("model.")}
+        refuse_non_finite(model, f"training checkpoint {path}", "start a new run", CheckpointError)
         try:
             self.model.load_state_dict(model)
             _load_optimizer(self.optimizer, tensors)

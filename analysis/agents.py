@@ -150,7 +150,14 @@ def _ppo(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOptions) ->
 
     override = _ppo_override(spec, opts)
     policy = load_ppo(override or _shipped(spec, opts), expect=config)
-    if override is None and policy.name != spec.name:
+    # a variant's model run under another's name gets the wrong observation and masking
+    # (and its steps land in the other's row of the table)
+    if policy.name != spec.name:
+        if override is not None:
+            raise ValueError(
+                f"--ppo {override} holds a {policy.name} model, not a {spec.name} one: --ppo "
+                f"replaces the {spec.name} agent's checkpoint only"
+            )
         raise ValueError(f"the checkpoint shipped for {spec.name} holds a {policy.name} model")
     return policy
 

@@ -76,9 +76,7 @@ def main() -> None:
             mean_s: list[float] = []
             for agent_config in rows:
                 agent = ActiveInferenceAgent(model, config, agent_config, name)
-                start = time.perf_counter()  # with reuse_unchanged: the opening, once per agent
                 agent.reset(0, bank.preferred[0], seed=0)
-                opening_s = time.perf_counter() - start
                 agent.score_poses()  # warm-up, untimed
                 times = timed_decisions(agent)
                 results = [run_episode(env, agent, s, policy_seed=episode_seed(s)) for s in seeds]
@@ -90,11 +88,6 @@ def main() -> None:
                 print(
                     f"{label:>20} {k:>7} {np.mean(times):>10.3f} {np.max(times):>7.3f} "
                     f"{steps.mean():>10.2f} {success:>7.0%} {revisits:>11.2f}"
-                    + (
-                        f"  (opening, once per agent: {opening_s:.3f} s)"
-                        if opening_s > 0.01
-                        else ""
-                    )
                 )
             if len(mean_s) == 2:
                 print(f"{'':>20} reuse_unchanged: {mean_s[1] / mean_s[0]:.2f}x faster per decision")

@@ -1,4 +1,4 @@
-"""Small file helpers shared by every package: atomic writes and checksums."""
+"""Small file helpers shared by every package: atomic writes, checksums, finite weights."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import hashlib
 import json
 import os
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -48,3 +48,41 @@ def sha256_bytes(*chunks: bytes) -> str:
     for chunk in chunks:
         digest.update(chunk)
     return digest.hexdigest()
+
+
+def non_finite_counts(tensors: Mapping[str, Any]) -> dict[str, int]:
+    """How many NaN or infinite values each floating-point tensor holds (only those with any).
+
+    Takes torch tensors or numpy arrays; integer tensors (step counters, RNG states) can
+    hold no such value and are skipped.
+    """
+    import torch  # lazily: most users of this module never touch a tensor
+
+    counts: dict[str, int] = {}
+    for name, value in tensors.items():
+        t = torch.as_tensor(value)
+        if t.is_floating_point() or t.is_complex():
+            bad = int(t.numel() - torch.isfinite(t).sum())
+            if bad:
+                counts[name] = bad
+    return counts
+
+
+def refuse_non_finite(
+    tensors: Mapping[str, Any], what: str, remedy: str, error: type[Exception] = ValueError
+) -> None:
+    """Raise ``error`` naming the tensors of ``what`` that hold NaN or infinite values.
+
+    A model with such weights still runs (its actions are garbage), so it is refused
+    wherever one would be saved, exported or loaded, instead of being measured.
+    """
+    bad = non_finite_counts(tensors)
+    if bad:
+        import torch
+
+        total = sum(torch.as_tensor(v).numel() for v in tensors.values())
+        names = sorted(bad)
+        raise error(
+            f"{what} has {sum(bad.values())} of {total} values NaN or infinite, in "
+            f"{len(names)} tensor(s) (first: {', '.join(names[:3])}): {remedy}"
+        )

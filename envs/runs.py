@@ -100,14 +100,84 @@ def _restore(hint: Any, value: Any) -> Any:
     return value
 
 
+CONFIG_NAME = "config.json"
+CONFIG_CHECKSUM_NAME = "config_sha256.json"
+"""Beside ``config.json``: the SHA-256 of the whole config and of each of its fields, written
+with it, so that a resumption can refuse an edited config and name what was edited."""
+
+
+class RunConfigChangedError(ValueError):
+    """A run folder's ``config.json`` no longer matches the checksums it was written with."""
+
+
+def config_fields(config: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """A JSON config's leaves by dotted name (``model.latent_dim``); lists are leaves."""
+    fields: dict[str, Any] = {}
+    for name, value in config.items():
+        if isinstance(value, dict) and value:
+            fields.update(config_fields(value, f"{prefix}{name}."))
+        else:
+            fields[f"{prefix}{name}"] = value
+    return fields
+
+
+def config_checksums(config: dict[str, Any]) -> dict[str, Any]:
+    """SHA-256 of the whole JSON config and of each field (``config_fields``)."""
+    return dict(
+        config_sha256=json_sha256(config, 64),
+        fields_sha256={name: json_sha256(v, 64) for name, v in config_fields(config).items()},
+    )
+
+
 def write_run_files(
     run_dir: Path, config: dict[str, Any], module: str, argv: Sequence[str] | None
 ) -> str:
-    """Write ``config.json`` and ``command.txt`` into ``run_dir``; returns the command."""
+    """Write ``config.json`` (with its checksums) and ``command.txt`` into ``run_dir``;
+    returns the command."""
     command = command_line(module, argv)
-    atomic_write_json(run_dir / "config.json", config)
+    # the checksums first: a kill between the two writes leaves no config to resume from,
+    # never a config without its checksums
+    atomic_write_json(run_dir / CONFIG_CHECKSUM_NAME, config_checksums(config))
+    atomic_write_json(run_dir / CONFIG_NAME, config)
     atomic_write_text(run_dir / "command.txt", command + "\n")
     return command
+
+
+def read_run_config(run_dir: Path) -> dict[str, Any]:
+    """A run folder's ``config.json``, refused unless it matches the checksums written with it.
+
+    A resumed run must continue with the settings its checkpoint was trained with: an
+    edited learning rate, seed or batch size would otherwise be applied mid-run and
+    recorded as the run's config. The refusal names the fields that differ.
+    """
+    path = run_dir / CONFIG_NAME
+    if not path.is_file():
+        raise FileNotFoundError(f"{run_dir} is not a run folder (no {CONFIG_NAME})")
+    try:
+        config = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise RunConfigChangedError(f"{path} is damaged: {exc}") from None
+    sums_path = run_dir / CONFIG_CHECKSUM_NAME
+    try:
+        recorded = json.loads(sums_path.read_text())
+        recorded_whole, recorded_fields = recorded["config_sha256"], recorded["fields_sha256"]
+    except (OSError, ValueError, KeyError, TypeError):
+        raise RunConfigChangedError(
+            f"{run_dir} has no readable {CONFIG_CHECKSUM_NAME} (the checksums of its "
+            f"{CONFIG_NAME}), so an edited config cannot be told apart: start a new run"
+        ) from None
+    if not isinstance(config, dict) or not isinstance(recorded_fields, dict):
+        raise RunConfigChangedError(f"{path} or {sums_path} is not a JSON object")
+    found = config_checksums(config)
+    if found["config_sha256"] == recorded_whole:
+        return config
+    names = set(recorded_fields) | set(found["fields_sha256"])
+    changed = sorted(n for n in names if recorded_fields.get(n) != found["fields_sha256"].get(n))
+    raise RunConfigChangedError(
+        f"{path} was changed after the run started (changed fields: "
+        f"{', '.join(changed) or 'none named; its checksums were edited'}): a resumed run "
+        f"keeps the config it was started with; undo the edit, or start a new run"
+    )
 
 
 def append_command(run_dir: Path, note: str, module: str, argv: Sequence[str] | None) -> None:

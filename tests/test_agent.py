@@ -212,8 +212,8 @@ def test_reuse_unchanged_decodes_only_the_poses_a_view_can_change(
     spatial_model, live_env: gym.Env
 ) -> None:
     """A corner view (cells 0, 1, 5, 6) can change only the 3 x 3 block of poses around it:
-    with reuse_unchanged the next decision decodes those 8 unvisited poses, keeps every other
-    pose's scores, and every episode opens from the same prior draw."""
+    with reuse_unchanged the opening decodes every pose, the next decision decodes those 8
+    unvisited poses and keeps every other pose's scores."""
     config = AgentConfig(num_samples=4, reuse_unchanged=True, visited_not_goal=True)
     agent = ActiveInferenceAgent(spatial_model, SearchConfig(), config, "aif")
     assert agent.shares_cells[0].nonzero().flatten().tolist() == [0, 1, 2, 5, 6, 7, 10, 11, 12]
@@ -223,10 +223,8 @@ def test_reuse_unchanged_decodes_only_the_poses_a_view_can_change(
     try:
         agent.reset(int(obs["target"]), obs["preferred"], seed=3)
         opening = agent.score_poses()
-        agent.reset(int(obs["target"]), obs["preferred"], seed=4)
-        np.testing.assert_array_equal(agent.score_poses().epistemic, opening.epistemic)
-        assert batches == [25 * 4]  # the opening is decoded once per agent
-        _observe(agent, live_env, 10_004, pose=0)
+        obs, *_ = live_env.step(0)
+        agent.observe(obs["image"], 0)
         after = agent.score_poses()
     finally:
         hook.remove()
@@ -236,3 +234,37 @@ def test_reuse_unchanged_decodes_only_the_poses_a_view_can_change(
     near = [1, 2, 5, 6, 7, 10, 11, 12]
     assert np.abs(after.epistemic[near] - opening.epistemic[near]).min() > 0
     assert after.free_energy[0] == np.inf
+
+
+def test_opening_comes_from_the_episode_seed(spatial_model, live_env: gym.Env) -> None:
+    """``aif``'s opening (reuse_unchanged) is the uncached decision from the episode's own
+    draws: the same (scene seed, policy seed) gives the same opening, in a new agent or after
+    other episodes, and other policy seeds give other first poses (the opening was once one
+    draw kept for every episode: pose 11 in all of them)."""
+    from analysis.agents import AGENTS
+    from envs.policy import episode_seed
+
+    scoring = AGENTS["aif"].aif
+    assert scoring is not None and scoring.reuse_unchanged
+    uncached = dataclasses.replace(scoring, reuse_unchanged=False)
+    obs, _ = live_env.reset(seed=10_004)
+
+    def opening(config: AgentConfig, policy_seed: int) -> np.ndarray:
+        """G of the first decision of an episode on scene 10004 (agents kept across calls)."""
+        if config not in agents:
+            agents[config] = ActiveInferenceAgent(spatial_model, SearchConfig(), config, "aif")
+        agent = agents[config]
+        agent.reset(int(obs["target"]), obs["preferred"], seed=episode_seed(10_004, policy_seed))
+        agent.act(obs)  # the home observation: no view yet
+        assert agent.last is not None
+        return agent.last.free_energy
+
+    agents: dict[AgentConfig, ActiveInferenceAgent] = {}
+    openings = [opening(scoring, seed) for seed in range(5)]
+    for seed, g in enumerate(openings):
+        np.testing.assert_array_equal(g, opening(uncached, seed))
+    np.testing.assert_array_equal(opening(scoring, 0), openings[0])  # after other episodes
+    agents.clear()
+    np.testing.assert_array_equal(opening(scoring, 3), openings[3])  # in a new agent
+    first = [int(np.argmin(g)) for g in openings]
+    assert len(set(first)) > 1, first

@@ -1,4 +1,5 @@
-"""SB3 callbacks of a PPO training run: progress bar, clock, dev evaluation, training log.
+"""SB3 callbacks of a PPO training run: progress bar, clock, dev evaluation, training log,
+and the check that stops a run whose loss or weights became NaN or infinite.
 
 ``DevEvalCallback`` writes ``eval.csv`` (one row per dev evaluation) and
 ``TrainLogCallback`` writes ``train_log.csv`` (one row per rollout); both rewrite
@@ -19,10 +20,19 @@ from tqdm import tqdm
 
 from baselines.ppo.evaluation import EvalSummary, evaluate_on_bank
 from baselines.ppo.policy import PPOPolicy
-from envs.io import atomic_write_text
+from envs.io import atomic_write_text, non_finite_counts
 from envs.view_bank import ViewBank
 
-__all__ = ["DevEvalCallback", "ProgressBar", "TrainClock", "TrainLogCallback", "write_csv"]
+__all__ = [
+    "DevEvalCallback",
+    "FiniteTrainingCallback",
+    "ProgressBar",
+    "TrainClock",
+    "TrainLogCallback",
+    "TrainingDivergedError",
+    "check_finite_training",
+    "write_csv",
+]
 
 
 class ProgressBar(BaseCallback):
@@ -163,6 +173,42 @@ class TrainLogCallback(BaseCallback):
             row[f"train_{name}"] = values.get(f"train/{name}", float("nan"))
         self.rows.append(row)
         write_csv(self.csv_path, self.rows)
+
+
+class TrainingDivergedError(RuntimeError):
+    """PPO's loss or weights became NaN or infinite: training stops, no model is saved."""
+
+
+def check_finite_training(model: Any) -> None:
+    """Refuse to go on training, or to save, a model whose last update left a NaN or
+    infinite loss or weight (SB3 itself trains on: a NaN policy still picks actions)."""
+    losses = {
+        name: value
+        for name, value in model.logger.name_to_value.items()
+        if name.startswith("train/") and name.endswith("loss")
+    }
+    bad_losses = [f"{name} {value}" for name, value in losses.items() if not np.isfinite(value)]
+    weights = model.policy.state_dict()
+    bad = non_finite_counts(weights)
+    if bad or bad_losses:
+        total = sum(int(w.numel()) for w in weights.values())
+        found = f"{sum(bad.values())} of {total} policy weights are NaN or infinite"
+        if bad_losses:
+            found = f"{', '.join(bad_losses)}; {found}"
+        raise TrainingDivergedError(
+            f"PPO training diverged after {model.num_timesteps} env steps ({found}): lower "
+            "--learning-rate or --max-grad-norm; no model was saved"
+        )
+
+
+class FiniteTrainingCallback(BaseCallback):
+    """``check_finite_training`` after every PPO update (SB3 updates between rollouts)."""
+
+    def _on_rollout_start(self) -> None:
+        check_finite_training(self.model)
+
+    def _on_step(self) -> bool:
+        return True
 
 
 def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:

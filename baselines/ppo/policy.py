@@ -2,8 +2,9 @@
 
 A checkpoint is ``<name>.zip`` (SB3's ``PPO.save``) with ``<name>.json`` beside it
 (the task configuration, its fingerprint, the canvas cell size and
-``CHECKPOINT_FORMAT``); ``load_ppo`` refuses one that is missing, damaged or made
-for another task configuration.
+``CHECKPOINT_FORMAT``, and the variant, ``agent``); ``load_ppo`` refuses one that is
+missing, damaged, made for another task configuration, whose weights hold NaN or
+infinite values, or whose JSON names another variant than the zip holds.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from stable_baselines3.common.utils import ConstantSchedule
 
 from baselines.ppo.variants import Variant, get_variant
 from envs.config import SearchConfig
+from envs.io import refuse_non_finite
 from envs.runs import check_format
 from envs.scene import validate_action
 
@@ -179,7 +181,9 @@ def load_ppo(
         config = SearchConfig.from_dict(meta["search_config"])
         cell_px = int(meta["cell_px"])
         fmt = meta["format"]
-        variant = get_variant(meta.get("agent", "ppo"))
+        recorded = meta.get("agent")  # checkpoints from before variants record none
+        if recorded is not None:
+            get_variant(recorded)
     except Exception as exc:  # bad JSON, missing keys, bad config: one message for the user
         raise PPOCheckpointError(f"{meta_path} is damaged or not a PPO checkpoint: {exc}") from exc
     check_format(fmt, CHECKPOINT_FORMAT, str(meta_path), "retrain", PPOCheckpointError)
@@ -191,6 +195,12 @@ def load_ppo(
     if expect is not None:
         remedy = "retrain with `python -m baselines.ppo train`"
         expect.require_same(config, f"PPO checkpoint {path}", remedy, PPOCheckpointError)
+    variant = saved_variant(path)
+    if recorded is not None and recorded != variant.name:
+        raise PPOCheckpointError(
+            f"{meta_path} says its model is {recorded}, but {path} holds a {variant.name} "
+            f"model ({variant.library}): the two files do not belong together"
+        )
     try:
         custom = _custom_objects(path, meta, config, cell_px, variant)
         model = variant.algorithm.load(
@@ -200,18 +210,58 @@ def load_ppo(
         raise
     except Exception as exc:  # zip, pickle or tensor damage all mean the same to a user
         raise PPOCheckpointError(f"PPO checkpoint {path} is damaged or unreadable: {exc}") from exc
+    # a NaN policy still picks actions (always the same ones): refuse it rather than measure it
+    remedy = "the model is unusable (its training diverged): retrain it"
+    refuse_non_finite(
+        model.policy.state_dict(), f"PPO checkpoint {path}", remedy, PPOCheckpointError
+    )
     return PPOPolicy(model, config, cell_px, variant.name)
+
+
+def _weight_names(path: Path, what: str) -> list[str]:
+    """The names of a model zip's policy weights (loaded ``weights_only``: nothing unpickled)."""
+    try:
+        with zipfile.ZipFile(path) as archive, archive.open("policy.pth") as fh:
+            weights = torch.load(io.BytesIO(fh.read()), map_location="cpu", weights_only=True)
+    except Exception as exc:
+        raise PPOCheckpointError(f"{what} {path} is damaged or unreadable: {exc}") from exc
+    return list(weights)
+
+
+def _saved_class_names(path: Path) -> str:
+    """What SB3's ``data`` entry of a zip says, in plain JSON, about its policy and rollout
+    buffer classes: their modules and the names of their methods (nothing unpickled)."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            data = json.loads(archive.read("data"))
+    except Exception as exc:
+        raise PPOCheckpointError(f"PPO checkpoint {path} is damaged or unreadable: {exc}") from exc
+    words: list[str] = []
+    for key in ("policy_class", "rollout_buffer_class"):
+        entry = data.get(key)
+        if isinstance(entry, dict):  # e.g. '__init__': '<function MaskableGridPolicy.__init__ ...>'
+            words += [str(v) for k, v in entry.items() if k not in (":serialized:", "__doc__")]
+    return " ".join(words)
+
+
+def saved_variant(path: Path) -> Variant:
+    """The PPO variant a model zip holds, from the zip alone (nothing unpickled).
+
+    Checkpoints from before ``model.json`` recorded its ``agent`` say it nowhere else, and
+    a ``model.json`` may sit beside another variant's zip: the weights' names tell a
+    recurrent policy (an actor LSTM) apart, and the saved policy and rollout buffer
+    classes (``MaskableGridPolicy``, ``MaskableDictRolloutBuffer``) a maskable one, whose
+    weights are ``ppo``'s.
+    """
+    if any(name.startswith("lstm_actor.") for name in _weight_names(path, "PPO checkpoint")):
+        return get_variant("ppo-lstm")
+    return get_variant("ppo-mask" if "Maskable" in _saved_class_names(path) else "ppo")
 
 
 def zoo_variant(path: Path) -> Variant:
     """The variant of an rl-zoo model zip, from its weights' names (``weights_only``, nothing
     unpickled): RecurrentPPO (``ppo_lstm.yml``) has an actor LSTM, PPO (``ppo.yml``) none."""
-    try:
-        with zipfile.ZipFile(path) as archive, archive.open("policy.pth") as fh:
-            weights = torch.load(io.BytesIO(fh.read()), map_location="cpu", weights_only=True)
-    except Exception as exc:
-        raise PPOCheckpointError(f"rl-zoo model {path} is damaged or unreadable: {exc}") from exc
-    recurrent = any(name.startswith("lstm_actor.") for name in weights)
+    recurrent = any(name.startswith("lstm_actor.") for name in _weight_names(path, "rl-zoo model"))
     return get_variant("ppo-lstm" if recurrent else "ppo")
 
 

@@ -12,6 +12,7 @@ with ``config.json``, ``command.txt``, ``eval.csv``, ``train_log.csv``,
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,7 +25,15 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from baselines.ppo.callbacks import DevEvalCallback, ProgressBar, TrainClock, TrainLogCallback
+from baselines.ppo.callbacks import (
+    DevEvalCallback,
+    FiniteTrainingCallback,
+    ProgressBar,
+    TrainClock,
+    TrainingDivergedError,
+    TrainLogCallback,
+    check_finite_training,
+)
 from baselines.ppo.evaluation import EvalSummary, check_eval_seeds, evaluate_on_bank
 from baselines.ppo.memory import SearchMemory
 from baselines.ppo.policy import CHECKPOINT_FORMAT
@@ -134,6 +143,16 @@ class TrainConfig:
         if bad:
             raise ValueError(f"these options must be at least 1: {', '.join(bad)}")
         get_variant(self.algorithm)
+        # a NaN or infinite setting trains without complaint and ends in a NaN model
+        non_finite = [
+            f"--{f.name.replace('_', '-')} {getattr(self, f.name)}"
+            for f in dataclasses.fields(self)
+            if isinstance(getattr(self, f.name), float) and not math.isfinite(getattr(self, f.name))
+        ]
+        if non_finite:
+            raise ValueError(f"these options must be finite numbers: {', '.join(non_finite)}")
+        if self.max_grad_norm <= 0:
+            raise ValueError(f"--max-grad-norm must be above 0, got {self.max_grad_norm}")
         if self.learning_rate <= 0 or not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
             raise ValueError(
                 f"need --learning-rate > 0, 0 < --gamma <= 1 and 0 <= --gae-lambda <= 1, got "
@@ -358,13 +377,26 @@ def _learn(config: TrainConfig, model: Any, scenes: _Scenes, run_dir: Path) -> _
         clock,
     )
     train_log = TrainLogCallback(run_dir / "train_log.csv", clock)
-    callbacks: list[BaseCallback] = [clock, dev_eval, train_log]
+    callbacks: list[BaseCallback] = [FiniteTrainingCallback(), clock, dev_eval, train_log]
     if config.progress_bar:
         callbacks.append(ProgressBar(config.total_timesteps))
-    model.learn(
-        config.total_timesteps, callback=CallbackList(callbacks), tb_log_name=config.algorithm
-    )
+    try:
+        model.learn(
+            config.total_timesteps, callback=CallbackList(callbacks), tb_log_name=config.algorithm
+        )
+    except ValueError as exc:
+        # a diverged policy fails inside SB3 once its logits overflow to NaN (torch's
+        # distributions refuse them), with a message that does not say why: say it
+        check_finite_training(model)
+        if "found invalid values" in str(exc):
+            raise TrainingDivergedError(
+                f"PPO training diverged after {model.num_timesteps} env steps (the policy's "
+                "action logits became NaN or infinite): lower --learning-rate or "
+                "--max-grad-norm; no model was saved"
+            ) from exc
+        raise
     train_s, wall_s = clock.train_s(), clock.wall_s()
+    check_finite_training(model)  # the last update is followed by no rollout that checks it
     if dev_eval.last is None or dev_eval.last_eval_step != model.num_timesteps:
         dev_eval.evaluate_now()
     return _Learned(clock, dev_eval, train_log, train_s, wall_s)
