@@ -40,25 +40,20 @@ from analysis.agents import (
     check_agent_names,
     checkpoint_files,
 )
-from analysis.stats import markdown_table, paired_against, summarise
+from analysis.episodes import (
+    EPISODE_COLUMNS,
+    EPISODE_FIELDS,
+    check_episodes,
+    read_episode_file,
+    with_checksum,
+)
+from analysis.stats import EQUIVALENCE_MARGIN_STEPS, markdown_table, paired_against, summarise
 from envs.config import SearchConfig
 from envs.io import atomic_write, atomic_write_text, sha256_bytes
 from envs.levels import bank_path, get_level, resolve_config, results_dir
-from envs.policy import episode_seed, run_episode
+from envs.policy import check_policy_seed, episode_seed, run_episode
 from envs.runs import command_line, exclusive_folder, file_sha256, parse_args, run_cli
 from envs.splits import TRAINING_SPLITS, parse_seeds, refuse_splits, target_for, unique_in_order
-
-EPISODE_COLUMNS = [
-    "agent",
-    "scene_seed",
-    "target",
-    "steps",
-    "success",
-    "poses",
-    "travel_m",
-    "decision_s",
-    "goal_index",
-]
 
 
 @dataclass
@@ -97,18 +92,19 @@ class CompareArgs:
     """Task configuration on the paper level (explicit flags; not with another --level)."""
 
 
-def provenance(args: CompareArgs) -> dict[str, Any]:
+def provenance(args: CompareArgs, env: Any) -> dict[str, Any]:
     """What the episodes of ``args.out`` depend on besides the scene and agent names.
 
     A resumed comparison must not mix episodes made with other checkpoints, agent
-    settings or task configuration, so this is stored beside ``episodes.csv`` and
-    checked on every resume.
+    settings, task configuration, view bank or renderer, so this is stored beside
+    ``episodes.csv`` and checked on every resume.
     """
     options = build_options(args)
     return dict(
         level=args.level,
         search_fingerprint=args.search.fingerprint(),
         backend=args.backend,
+        scenes=scene_source(getattr(env.unwrapped, "bank", None)),
         policy_seed=args.policy_seed,
         num_samples=args.num_samples,
         checkpoint_sha256={
@@ -119,6 +115,17 @@ def provenance(args: CompareArgs) -> dict[str, Any]:
         },
         policy_code_sha256=policy_code_sha256(),
     )
+
+
+def scene_source(bank: Any | None) -> dict[str, str]:
+    """Where episodes' views come from: a ``ViewBank``'s checksum (two banks of one
+    configuration may hold other scenes or goals), or, with no bank, the live renderer's
+    versions (its code is in ``policy_code_sha256``)."""
+    if bank is not None:
+        return dict(bank_sha256=bank.checksum()[:16])
+    from importlib.metadata import version
+
+    return {package: version(package) for package in ("mani_skill", "sapien")}
 
 
 def checkpoint_sha256(spec: AgentSpec, options: BuildOptions) -> dict[str, str]:
@@ -188,17 +195,14 @@ def check_provenance(out: Path, episodes: pd.DataFrame, current: dict[str, Any])
         )
 
 
-def load_episodes(path: Path) -> pd.DataFrame:
+def load_episodes(path: Path, config: SearchConfig) -> pd.DataFrame:
+    """The episodes kept from an earlier run into the same folder, every row checked
+    (``analysis.episodes.check_episodes``: parses, obeys the task, matches its checksum,
+    one row per agent and scene); empty if there is no file yet."""
     if not path.exists():
         return pd.DataFrame(columns=EPISODE_COLUMNS)
-    try:
-        df = pd.read_csv(path)
-    except Exception as exc:
-        raise ValueError(f"{path} is damaged ({exc}); move it away to start afresh") from exc
-    missing = set(EPISODE_COLUMNS) - set(df.columns)
-    if missing:
-        raise ValueError(f"{path} lacks columns {sorted(missing)}; move it away to start afresh")
-    return df
+    df = read_episode_file(path, EPISODE_COLUMNS)
+    return check_episodes(df, path, EPISODE_FIELDS, ("agent", "scene_seed"), lambda _: config)
 
 
 def save_episodes(path: Path, df: pd.DataFrame) -> None:
@@ -243,7 +247,13 @@ def open_env(
 
 
 def episode_row(agent: str, scene_seed: int, result: Any) -> dict[str, Any]:
-    """One row of ``episodes.csv`` (``EPISODE_COLUMNS``) from an ``EpisodeResult``."""
+    """One row of ``episodes.csv`` (``EPISODE_COLUMNS``, checksum included) from an
+    ``EpisodeResult``."""
+    return with_checksum(episode_fields(agent, scene_seed, result), EPISODE_FIELDS)
+
+
+def episode_fields(agent: str, scene_seed: int, result: Any) -> dict[str, Any]:
+    """An ``EpisodeResult``'s ``EPISODE_FIELDS``, rounded as they are stored."""
     return dict(
         agent=agent,
         scene_seed=scene_seed,
@@ -295,7 +305,13 @@ def compare(args: CompareArgs, argv: list[str] | None = None) -> tuple[pd.DataFr
     (None: the process's own arguments).
     """
     names = agents_for(args.level) if args.agents is None else args.agents
-    agents = unique_in_order(check_agent_names(names), "--agents")
+    agents = unique_in_order(check_agent_names(names), "--agents", agents_for(args.level))
+    check_policy_seed(args.policy_seed)
+    if args.num_samples is not None and args.num_samples < 1:
+        raise ValueError(
+            "--num-samples must be a positive integer (belief samples per candidate pose), "
+            f"got {args.num_samples}"
+        )
     for name in agents:
         if not AGENTS[name].runs_on(args.level):
             raise ValueError(
@@ -318,8 +334,8 @@ def _compare(
     assert out is not None and agents is not None  # set by compare()
     env = make_env(args, seeds)
     episodes_path = out / "episodes.csv"
-    episodes = load_episodes(episodes_path)
-    current = provenance(args)
+    episodes = load_episodes(episodes_path, args.search)
+    current = provenance(args, env)
     check_provenance(out, episodes, current)
     atomic_write_text(out / "provenance.json", json.dumps(current, indent=2) + "\n")
     done = set(zip(episodes["agent"], episodes["scene_seed"].astype(int), strict=True))
@@ -357,7 +373,9 @@ def _compare(
         f"Steps-to-goal on level {args.level}, {len(seeds)} scenes ({args.scene_seeds}), each with its fixed target colour; "
         f"{args.backend} backend; episodes truncate at {args.search.max_steps} steps and failures count "
         f"as {args.search.max_steps}. 95% CI: percentile bootstrap of the mean (10,000 resamples, seed 0). "
-        "Paired test: Wilcoxon signed-rank on per-scene steps against aif. 'paper' is the figure the paper "
+        "Paired test: Wilcoxon signed-rank on per-scene steps against aif; 'p (Holm)' corrects it over "
+        "the family of every agent of this table against aif; 'TOST p': a paired two one-sided t-test "
+        f"that the mean difference lies within ±{EQUIVALENCE_MARGIN_STEPS:g} steps (small: equivalent). 'paper' is the figure the paper "
         "reports (its aif = our aif-paper; it has no centred-likelihood variant). 'regret': mean steps "
         "minus bayes's (perfect perception, Bayes-optimal plan) on the same scenes. "
         f"Measured {time.strftime('%Y-%m-%d')} on {platform.machine()} with {__import__('os').cpu_count()} CPU cores."

@@ -70,10 +70,55 @@ def summarise(episodes: pd.DataFrame, seed: int = 0, paper_level: bool = True) -
     return pd.DataFrame(rows, columns=SUMMARY_COLUMNS)
 
 
+EQUIVALENCE_MARGIN_STEPS = 0.5
+"""The margin of "level with": two agents are called equivalent only when a paired TOST
+shows their mean steps differ by less than this. Half a step is the smallest difference
+the suite's claims are about (one look costs one step)."""
+
+PAIRED_COLUMNS = ["agent", "n_pairs", "mean_diff", "wilcoxon_p", "holm_p", "tost_p"]
+
+
+def holm(p_values: np.ndarray) -> np.ndarray:
+    """Holm's step-down adjusted p-values (family-wise error control; NaN entries ignored).
+
+    Sort the m p-values ascending; the k-th smallest (k = 0..m-1) is multiplied by
+    ``m - k``, made non-decreasing along the order, and capped at 1.
+    """
+    p = np.asarray(p_values, dtype=float)
+    adjusted = np.full_like(p, np.nan)
+    finite = np.flatnonzero(~np.isnan(p))
+    if len(finite) == 0:
+        return adjusted
+    order = finite[np.argsort(p[finite], kind="stable")]
+    m = len(order)
+    scaled = np.maximum.accumulate((m - np.arange(m)) * p[order])
+    adjusted[order] = np.minimum(scaled, 1.0)
+    return adjusted
+
+
+def tost_p(diff: np.ndarray, margin: float = EQUIVALENCE_MARGIN_STEPS) -> float:
+    """p-value of a paired two one-sided t-test (TOST) that the mean of ``diff`` lies
+    within (-margin, +margin): the larger of the two one-sided p-values. Small means
+    "equivalent within the margin"; a difference that never varies is decided exactly."""
+    d = np.asarray(diff, dtype=float)
+    if len(d) < 2:
+        return float("nan")
+    if np.all(d == d[0]):
+        return 0.0 if abs(d[0]) < margin else 1.0
+    se = d.std(ddof=1) / np.sqrt(len(d))
+    df = len(d) - 1
+    p_above_lower = stats.t.sf((d.mean() + margin) / se, df)  # H0: mean <= -margin
+    p_below_upper = stats.t.cdf((d.mean() - margin) / se, df)  # H0: mean >= +margin
+    return float(max(p_above_lower, p_below_upper))
+
+
 def paired_against(episodes: pd.DataFrame, reference: str = "aif") -> pd.DataFrame:
-    """Wilcoxon signed-rank test of each agent's steps against ``reference`` on shared scenes."""
+    """Each agent's steps against ``reference``'s on shared scenes: the mean difference,
+    a Wilcoxon signed-rank p, its Holm adjustment over the family of every agent of the
+    table against the reference, and a TOST p of equivalence within
+    ``EQUIVALENCE_MARGIN_STEPS``."""
     if reference not in set(episodes["agent"]):
-        return pd.DataFrame(columns=["agent", "n_pairs", "mean_diff", "wilcoxon_p"])
+        return pd.DataFrame(columns=PAIRED_COLUMNS)
     ref = episodes[episodes["agent"] == reference].set_index("scene_seed")["steps"]
     rows = []
     for agent in [a for a in AGENTS if a in set(episodes["agent"]) and a != reference]:
@@ -91,16 +136,21 @@ def paired_against(episodes: pd.DataFrame, reference: str = "aif") -> pd.DataFra
                 n_pairs=len(shared),
                 mean_diff=float(diff.mean()) if len(diff) else float("nan"),
                 wilcoxon_p=p,
+                tost_p=tost_p(diff),
             )
         )
-    return pd.DataFrame(rows)
+    paired = pd.DataFrame(rows, columns=[c for c in PAIRED_COLUMNS if c != "holm_p"])
+    paired.insert(4, "holm_p", holm(paired["wilcoxon_p"].to_numpy(dtype=float)))
+    return paired
 
 
 def markdown_table(summary: pd.DataFrame, paired: pd.DataFrame, caption: str) -> str:
-    """The comparison table as Markdown, with an honest caption."""
+    """The comparison table as Markdown, with an honest caption (the family the Holm
+    column corrects over is every agent of the table against aif: say so in ``caption``)."""
     lines = [
-        "| agent | n | mean steps | median | 95% CI (mean) | success | travel (m) | paper | regret | vs aif: mean diff | Wilcoxon p |",
-        "|---|---:|---:|---:|---|---:|---:|---:|---:|---:|---:|",
+        "| agent | n | mean steps | median | 95% CI (mean) | success | travel (m) | paper | regret "
+        f"| vs aif: mean diff | Wilcoxon p | p (Holm) | TOST p (±{EQUIVALENCE_MARGIN_STEPS:g}) |",
+        "|---|---:|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     pair = paired.set_index("agent") if len(paired) else None
     for r in summary.itertuples():
@@ -108,9 +158,10 @@ def markdown_table(summary: pd.DataFrame, paired: pd.DataFrame, caption: str) ->
         regret = "" if np.isnan(r.regret) else f"{r.regret:+.2f}"
         if pair is not None and r.agent in pair.index:
             d, p = pair.loc[r.agent, "mean_diff"], pair.loc[r.agent, "wilcoxon_p"]
-            diff, pval = f"{d:+.2f}", f"{p:.2g}"
+            holm_p, tost = pair.loc[r.agent, "holm_p"], pair.loc[r.agent, "tost_p"]
+            diff, pval = f"{d:+.2f}", f"{p:.2g} | {holm_p:.2g} | {tost:.2g}"
         else:
-            diff, pval = "", ""
+            diff, pval = "", " | | "
         lines.append(
             f"| {r.agent} | {r.n} | {r.mean_steps:.2f} | {r.median_steps:g} | [{r.ci_low:.2f}, {r.ci_high:.2f}] | "
             f"{r.success_rate:.0%} | {r.mean_travel_m:.2f} | {paper} | {regret} | {diff} | {pval} |"

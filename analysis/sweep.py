@@ -38,20 +38,27 @@ from tqdm import tqdm
 
 from analysis.agents import AGENTS, BuildOptions, agents_for, build_policy, check_agent_names
 from analysis.compare import (
-    EPISODE_COLUMNS,
     checkpoint_sha256,
-    episode_row,
+    episode_fields,
     open_env,
     policy_code_sha256,
+    scene_source,
+)
+from analysis.episodes import (
+    SWEEP_COLUMNS,
+    SWEEP_FIELDS,
+    EpisodeFileError,
+    check_episodes,
+    read_episode_file,
+    with_checksum,
 )
 from analysis.stats import across_seeds, improvement_table, summarise
+from analysis.sweep_train import check_num_cpus
 from envs.io import atomic_write, atomic_write_json, atomic_write_text
 from envs.levels import bank_path, get_level
-from envs.policy import episode_seed, run_episode
+from envs.policy import check_policy_seed, episode_seed, run_episode
 from envs.runs import command_line, exclusive_folder, parse_args, run_cli
 from envs.splits import TRAINING_SPLITS, parse_seeds, refuse_splits, target_for, unique_in_order
-
-SWEEP_COLUMNS = ["level", "training_seed", *EPISODE_COLUMNS]
 
 
 @dataclass
@@ -116,6 +123,9 @@ class ShardSettings:
     """Absolute bank path per level (bank backend)."""
     scene_spec: str
     policy_seed: int
+    scenes: dict[str, dict[str, str]]
+    """Per level, where the views must come from (``analysis.compare.scene_source``): a
+    node whose bank or renderer differs from the driver's is refused."""
 
 
 def run_shard(shard: Shard, settings: ShardSettings) -> list[dict[str, Any]]:
@@ -142,6 +152,12 @@ def run_shard(shard: Shard, settings: ShardSettings) -> list[dict[str, Any]]:
         list(shard.scene_seeds),
         settings.scene_spec,
     )
+    found = scene_source(getattr(env.unwrapped, "bank", None))
+    if found != settings.scenes[shard.level]:
+        raise ValueError(
+            f"node {os.uname().nodename} has other views of level {shard.level} ({found}) than "
+            f"the sweep was started with ({settings.scenes[shard.level]})"
+        )
     options = BuildOptions(level=shard.level, training_seed=shard.training_seed or 0)
     policy = build_policy(shard.agent, env, config, options)
     rows = []
@@ -153,13 +169,12 @@ def run_shard(shard: Shard, settings: ShardSettings) -> list[dict[str, Any]]:
             target=target_for(seed),
             policy_seed=episode_seed(seed, settings.policy_seed),
         )
-        rows.append(
-            dict(
-                level=shard.level,
-                training_seed=shard.training_seed,
-                **episode_row(shard.agent, seed, result),
-            )
+        fields = dict(
+            level=shard.level,
+            training_seed=shard.training_seed,
+            **episode_fields(shard.agent, seed, result),
         )
+        rows.append(with_checksum(fields, SWEEP_FIELDS))
     env.close()
     return rows
 
@@ -170,6 +185,8 @@ def plan(args: SweepArgs) -> tuple[list[tuple[str, str, int | None]], list[int]]
         raise ValueError(f"--shard-size must be at least 1, got {args.shard_size}")
     if args.address is not None and args.num_cpus is not None:
         raise ValueError("--num-cpus caps a local Ray instance; not with --address")
+    check_num_cpus(args.num_cpus)
+    check_policy_seed(args.policy_seed)
     if args.engine not in ("ray", "local"):
         raise ValueError(f"--engine must be ray or local, got {args.engine!r}")
     levels = unique_in_order(args.levels, "--levels")
@@ -183,7 +200,9 @@ def plan(args: SweepArgs) -> tuple[list[tuple[str, str, int | None]], list[int]]
     runs: list[tuple[str, str, int | None]] = []
     for level in levels:
         names = (
-            agents_for(level) if args.agents is None else unique_in_order(args.agents, "--agents")
+            agents_for(level)
+            if args.agents is None
+            else unique_in_order(args.agents, "--agents", agents_for(level))
         )
         for name in names:
             spec = AGENTS[name]
@@ -215,8 +234,12 @@ def plan(args: SweepArgs) -> tuple[list[tuple[str, str, int | None]], list[int]]
     return runs, scenes
 
 
-def provenance(runs: list[tuple[str, str, int | None]], args: SweepArgs) -> dict[str, Any]:
-    """What each (level, agent, training seed) run's episodes depend on, keyed by run."""
+def provenance(
+    runs: list[tuple[str, str, int | None]], args: SweepArgs, scenes: dict[str, dict[str, str]]
+) -> dict[str, Any]:
+    """What each (level, agent, training seed) run's episodes depend on, keyed by run:
+    the task, checkpoints, agent settings, code, and where the views come from
+    (``scenes``: per level, ``analysis.compare.scene_source``)."""
     code = policy_code_sha256()
     out: dict[str, Any] = {}
     for level, name, seed in runs:
@@ -225,6 +248,7 @@ def provenance(runs: list[tuple[str, str, int | None]], args: SweepArgs) -> dict
         out[f"{level}/{name}/{seed}"] = dict(
             search_fingerprint=get_level(level).config.fingerprint(),
             backend=args.backend,
+            scenes=scenes[level],
             policy_seed=args.policy_seed,
             checkpoint_sha256=checkpoint_sha256(spec, options),
             aif=dataclasses.asdict(spec.aif) if spec.aif else None,
@@ -252,24 +276,36 @@ def merge_provenance(out: Path, current: dict[str, Any]) -> dict[str, Any]:
     return {**saved, **current}
 
 
+SWEEP_KEY = ("level", "agent", "training_seed", "scene_seed")
+
+
 def load_done(out: Path) -> pd.DataFrame:
-    """Every episode of the finished shards in ``out/shards``."""
+    """Every episode of the finished shards in ``out/shards``, every row checked
+    (``analysis.episodes.check_episodes``: parses, obeys its level's task, matches its
+    checksum) and no episode in two rows, within a shard or across shards."""
     files = sorted((out / "shards").glob("*.csv"))
     if not files:
         return pd.DataFrame(columns=SWEEP_COLUMNS)
     frames = []
+    first_file: dict[tuple[Any, ...], Path] = {}
     for path in files:
-        try:
-            frames.append(pd.read_csv(path, dtype={"training_seed": "Int64"}))
-        except Exception as exc:
-            raise ValueError(f"{path} is damaged ({exc}); delete it to rerun that shard") from exc
-    done = pd.concat(frames, ignore_index=True)
-    key = ["level", "agent", "training_seed", "scene_seed"]
-    if done.duplicated(key).any():
-        raise ValueError(
-            f"{out}/shards holds an episode twice: {done[done.duplicated(key)].iloc[0].to_dict()}"
+        shard = check_episodes(
+            read_episode_file(path, SWEEP_COLUMNS),
+            path,
+            SWEEP_FIELDS,
+            SWEEP_KEY,
+            lambda row: get_level(row["level"]).config,
         )
-    return done
+        for ident in shard[list(SWEEP_KEY)].itertuples(index=False, name=None):
+            ident = tuple(None if pd.isna(v) else v for v in ident)
+            if ident in first_file:
+                raise EpisodeFileError(
+                    f"{path} repeats an episode of {first_file[ident]} "
+                    f"({dict(zip(SWEEP_KEY, ident, strict=True))}); delete one of the two files"
+                )
+            first_file[ident] = path
+        frames.append(shard)
+    return pd.concat(frames, ignore_index=True)
 
 
 def make_shards(
@@ -293,26 +329,31 @@ def make_shards(
     return shards
 
 
-def ensure_banks(args: SweepArgs, levels: list[str], scenes: list[int]) -> dict[str, str]:
+def ensure_banks(
+    args: SweepArgs, levels: list[str], scenes: list[int]
+) -> tuple[dict[str, str], dict[str, dict[str, str]]]:
     """Each level's view bank of the scenes, rendered here once if missing (absolute paths,
-    so Ray workers find them whatever their working folder)."""
+    so Ray workers find them whatever their working folder), and each level's
+    ``analysis.compare.scene_source`` (the bank's checksum, or the live renderer's versions)."""
     if args.backend != "bank":
-        return {}
+        return {}, {level: scene_source(None) for level in levels}
     from envs.view_bank import ViewBank, render_bank
 
-    banks = {}
+    banks, sources = {}, {}
     for level in levels:
         default = bank_path(level, args.scene_seeds)
         path = (default if args.banks is None else args.banks / level / default.name).resolve()
         config = get_level(level).config
         if path.exists():
-            absent = sorted(set(scenes) - set(ViewBank.load(path, expect=config).seeds.tolist()))
+            bank = ViewBank.load(path, expect=config)
+            absent = sorted(set(scenes) - set(bank.seeds.tolist()))
             if absent:
                 raise ValueError(f"view bank {path} lacks scene seeds {absent[:5]}")
         else:
-            render_bank(scenes, config, path)
+            bank = render_bank(scenes, config, path)
         banks[level] = str(path)
-    return banks
+        sources[level] = scene_source(bank)
+    return banks, sources
 
 
 def start_ray(address: str | None, num_cpus: int | None) -> bool:
@@ -453,11 +494,11 @@ def sweep(args: SweepArgs, argv: list[str] | None = None) -> str:
     runs, scenes = plan(args)
     levels = list(dict.fromkeys(level for level, _, _ in runs))
     with exclusive_folder(args.out, "sweep folder"):
-        current = provenance(runs, args)
+        banks, sources = ensure_banks(args, levels, scenes)
+        current = provenance(runs, args, sources)
         merged = merge_provenance(args.out, current)
-        banks = ensure_banks(args, levels, scenes)
         atomic_write_json(args.out / "provenance.json", merged)
-        settings = ShardSettings(args.backend, banks, args.scene_seeds, args.policy_seed)
+        settings = ShardSettings(args.backend, banks, args.scene_seeds, args.policy_seed, sources)
         shards = make_shards(runs, scenes, load_done(args.out), args.shard_size)
         print(
             f"{len(runs)} runs x {len(scenes)} scenes: {len(shards)} shards to run",

@@ -31,8 +31,9 @@ from envs.config import COLOURS, TASK_VERSION, SearchConfig, colour_index
 from envs.io import atomic_write, sha256_bytes
 from envs.levels import bank_path, resolve_config
 from envs.runs import check_format, exclusive_folder, parse_args, run_cli
-from envs.scene import camera_poses, validate_action
+from envs.scene import camera_poses, goal_indices, validate_action, validate_scene_seeds
 from envs.splits import parse_seeds, target_for
+from envs.wrappers import episode_over
 
 BANK_FORMAT = 2
 """2: the checksum covers every array that decides an outcome (1 covered the images only)."""
@@ -155,10 +156,57 @@ class ViewBank:
         config = SearchConfig.from_dict(manifest["config"])
         if expect is not None:
             expect.require_same(config, what, "render one for it", ViewBankError)
+        missing = sorted(set(CHECKSUMMED_ARRAYS) - set(arrays))
+        if missing or set(arrays) - set(CHECKSUMMED_ARRAYS):
+            raise ViewBankError(f"view bank {path} is damaged: it has arrays {sorted(arrays)}")
         bank = cls(config=config, **arrays)
         if bank.checksum() != manifest["checksum"]:
             raise ViewBankError(f"view bank {path} is damaged: checksum mismatch")
+        problem = bank.inconsistency()
+        if problem:
+            raise ViewBankError(f"view bank {path} does not fit its configuration: {problem}")
         return bank
+
+    def inconsistency(self) -> str | None:
+        """What in the arrays disagrees with ``config`` (None: nothing).
+
+        The checksum only shows that the arrays are those the manifest names; whoever
+        recomputes it could store float or NaN images, another resolution, fewer poses
+        or moved goals. Each array is checked against what rendering the config gives:
+        dtype, shape, value range, the config's camera poses, goals that are the low
+        pose nearest each cube, the scenes' fixed targets, and seeds each once.
+        """
+        c = self.config
+        n, size, s = c.num_poses, c.image_size, len(self.seeds)
+        expected: dict[str, tuple[tuple[int, ...], str]] = dict(
+            seeds=((s,), "i"),
+            images=((s, n, size, size, 3), "u1"),
+            poses=((n, 7), "f"),
+            cube_xyz=((s, len(COLOURS), 3), "f"),
+            distractor_xyz=((s, len(c.distractors), 3), "f"),
+            goal_index=((s, len(COLOURS)), "i"),
+            targets=((s,), "i"),
+            preferred=((len(COLOURS), size, size, 3), "u1"),
+        )
+        for name, (shape, kind) in expected.items():
+            array = getattr(self, name)
+            dtype_ok = array.dtype.kind == kind if len(kind) == 1 else array.dtype.str[1:] == kind
+            if not dtype_ok or array.shape != shape:
+                return f"{name} is {array.dtype} {array.shape}, expected {kind} {shape}"
+            if kind == "f" and not np.isfinite(array).all():
+                return f"{name} holds non-finite values"
+        if s == 0:
+            return "it holds no scene"
+        if len(np.unique(self.seeds)) != s or (self.seeds < 0).any():
+            return "its scene seeds are not distinct non-negative integers"
+        if not np.allclose(self.poses, camera_poses(c), atol=1e-5):
+            return "its camera poses are not the configuration's"
+        goals = np.stack([goal_indices(xyz[:, :2], c) for xyz in self.cube_xyz])
+        if not np.array_equal(self.goal_index, goals):
+            return "its goal poses are not the low poses nearest the cubes"
+        if not np.array_equal(self.targets, [target_for(int(seed)) for seed in self.seeds]):
+            return "its targets are not the scenes' fixed target colours"
+        return None
 
 
 def render_bank(
@@ -174,6 +222,12 @@ def render_bank(
     run continues where it stopped; the final file is assembled atomically and
     the chunks removed. A second process rendering the same ``out`` is refused.
     """
+    if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1:
+        # refused before the chunk folder exists, so a refusal leaves nothing behind
+        raise ValueError(
+            f"--chunk-size must be a positive integer (scenes per resumable chunk), "
+            f"got {chunk_size!r}"
+        )
     out = Path(out)
     parts = out.with_name(out.name + ".parts")
     with exclusive_folder(parts, "view bank chunk folder"):
@@ -236,8 +290,10 @@ def _render_chunk(env: gym.Env, seeds: list[int], config: SearchConfig, bar: tqd
         cube_xyz[s], goal[s] = spec.cube_xyz, spec.goal_index
         distractor_xyz[s] = spec.distractor_xyz
         for a in range(n):
-            obs, *_ = env.step(a)
-            images[s, a] = obs["image"]
+            # the raw task: the NumPy form refuses steps after the goal, and every pose is
+            # rendered here, the goal's and those after it included
+            obs, *_ = base.step(np.array([a]))
+            images[s, a] = obs["image"][0].cpu().numpy()
         bar.update(1)
     return ViewBank(
         config=config,
@@ -275,6 +331,8 @@ class ViewBankSearchEnv(gym.Env):
         self._target = 0
         self._pose = self.num_poses
         self._steps = 0
+        self._ended = False
+        """Whether the episode ended (terminated or truncated): a step is refused until reset."""
         self._visited = np.zeros(self.num_poses, dtype=bool)
         self._seed_index = {int(s): i for i, s in enumerate(bank.seeds.tolist())}
 
@@ -300,7 +358,8 @@ class ViewBankSearchEnv(gym.Env):
                 )
             self._scene = int(index)
         elif options.get("scene_seed") is not None:
-            self._scene = self.bank.index_of(int(options["scene_seed"]))
+            (scene_seed,) = validate_scene_seeds(options["scene_seed"])
+            self._scene = self.bank.index_of(scene_seed)
         elif seed is not None and int(seed) in self._seed_index:
             self._scene = self._seed_index[int(seed)]
         else:
@@ -311,16 +370,20 @@ class ViewBankSearchEnv(gym.Env):
         )
         self._pose = self.num_poses
         self._steps = 0
+        self._ended = False
         self._visited[:] = False
         return self._obs(), self._info()
 
     def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        if self._ended:
+            raise episode_over(self._steps)
         self._pose = validate_action(action, self.num_poses)
         self._visited[self._pose] = True
         self._steps += 1
         info = self._info()
         terminated = info["success"]
         truncated = (not terminated) and self._steps >= self.config.max_steps
+        self._ended = terminated or truncated
         return self._obs(), -1.0, terminated, truncated, info
 
     @property

@@ -35,7 +35,8 @@ def test_compare_writes_tables_and_resumes_without_duplicates(small_bank, tmp_pa
     again = pd.read_csv(out / "episodes.csv")
     assert len(again) == 12
     assert not again.duplicated(["agent", "scene_seed"]).any()
-    timeless = [c for c in EPISODE_COLUMNS if c != "decision_s"]  # wall time differs on a rerun
+    # wall time (and so the row's checksum) differs on a rerun
+    timeless = [c for c in EPISODE_COLUMNS if c not in ("decision_s", "row_sha256")]
     pd.testing.assert_frame_equal(
         again[again.agent != "heuristic"]
         .sort_values(["agent", "scene_seed"])
