@@ -2,7 +2,7 @@
 PY := .venv/bin/python
 SETUP := bash scripts/setup.sh
 
-.PHONY: setup test test-all compare compare-levels demo demo-levels lint format typecheck bench banks banks-levels train-model train-spatial-model train-ppo train-levels train-seeds sweep-test figures
+.PHONY: setup test test-all compare compare-levels demo demo-levels lint format typecheck bench banks banks-levels train-model train-spatial-model train-ppo train-levels train-seeds sweep-test figures tables
 
 LEVELS := lookalike large zoom
 ## The agents of the across-seed table (analysis.sweep; learned ones over 5 training seeds).
@@ -74,6 +74,11 @@ format:
 
 typecheck:
 	$(PY) -m mypy envs aif baselines analysis
+
+## The README's generated tables (the agent table from analysis/agents.py); tests/test_tables.py
+## fails while they are out of date.
+tables:
+	$(PY) -m analysis.tables
 
 bench:
 	$(SETUP) && $(PY) benchmarks/render_speed.py

@@ -70,7 +70,7 @@ def main(argv: list[str] | None = None) -> None:
     except ValueError as exc:
         raise SystemExit(str(exc)) from None
     # agents told the scene or goal: forcing their opening says nothing about perception
-    agents = [a for a in agents if "privileged" not in AGENTS[a].told]
+    agents = [a for a in agents if not AGENTS[a].privileged]
     if not agents:
         raise SystemExit("no agent left to run: the privileged agents are left out")
     pose = widest_pose(args.level) if args.pose is None else args.pose

@@ -1,0 +1,159 @@
+"""The README's generated tables, and the registry's "told" facts checked against the agents.
+
+An agent registered as not told the preferred image (or the target index) must act the
+same when that input is blanked (or another colour's index): on real rendered views, the
+same poses in the same order. A hand-written agent registered as told the target index
+must act otherwise with another one on some scene. (A learned policy may ignore an input
+it is given: ``ppo-lstm``'s takes the same poses whatever the colour. And on the paper
+level ``heuristic-template`` judges shape only under the camera, at the goal, so a blank
+preferred image leaves its episodes there unchanged.)
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import pytest
+
+from analysis.agents import (
+    AGENTS,
+    AgentSpec,
+    BuildOptions,
+    Kind,
+    Told,
+    agents_for,
+    build_policy,
+)
+from analysis.tables import README, TABLES, render
+from envs.config import COLOURS
+from envs.policy import Policy, episode_seed
+from envs.view_bank import ViewBankSearchEnv
+
+PAPER_AGENTS = agents_for("paper")
+
+
+def _agents(keep: Any) -> list[Any]:
+    """The paper level's agents ``keep(spec)`` selects; the active-inference ones (a model's
+    decoding at every pose, tens of seconds) are slow tests."""
+    return [
+        pytest.param(name, marks=pytest.mark.slow) if AGENTS[name].aif is not None else name
+        for name in PAPER_AGENTS
+        if keep(AGENTS[name])
+    ]
+
+
+def test_readme_tables_are_generated_from_the_code() -> None:
+    text = README.read_text()
+    assert render(text) == text, "README.md is out of date: run make tables"
+
+
+def test_render_writes_between_the_markers_only() -> None:
+    tables = {"t": lambda: "| a |\n|---|"}
+    text = "intro\n<!-- t:begin: made by x -->\nold\nrows\n<!-- t:end -->\nrest\n"
+    assert (
+        render(text, tables)
+        == "intro\n<!-- t:begin: made by x -->\n| a |\n|---|\n<!-- t:end -->\nrest\n"
+    )
+    for broken in ("no markers\n", "<!-- t:end -->\n<!-- t:begin -->\n", text + text):
+        with pytest.raises(ValueError, match="'t' table needs one"):
+            render(broken, tables)
+
+
+def test_the_agent_table_shows_every_agent_and_its_told_column() -> None:
+    table = TABLES["agents"]().splitlines()
+    assert len(table) == 2 + len(AGENTS)
+    for line, spec in zip(table[2:], AGENTS.values(), strict=True):
+        assert line.startswith(f"| `{spec.name}` |")
+        told = ", ".join(item.value for item in spec.told) or "nothing"
+        assert f"| {told}" in line
+    assert {n for n, s in AGENTS.items() if s.privileged} == {"bayes", "oracle"}
+
+
+@pytest.fixture(scope="module")
+def bank_env(small_bank) -> ViewBankSearchEnv:
+    return ViewBankSearchEnv(small_bank[0])
+
+
+def _poses(
+    policy: Policy,
+    env: ViewBankSearchEnv,
+    scene: int,
+    *,
+    other_target: bool,
+    blank: bool,
+    max_poses: int,
+) -> list[int]:
+    """The first ``max_poses`` poses ``policy`` visits on ``scene``, told another colour's
+    index or a blank preferred image if asked (at reset and in every observation alike)."""
+    obs, _ = env.reset(seed=scene)
+    target = int(obs["target"])
+    if other_target:
+        target = (target + 1) % len(COLOURS)
+    preferred = np.zeros_like(obs["preferred"]) if blank else obs["preferred"]
+
+    def told(o: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        return {**o, "target": np.asarray(target, o["target"].dtype), "preferred": preferred}
+
+    policy.reset(target, preferred, seed=episode_seed(scene))
+    poses: list[int] = []
+    done = False
+    while not done and len(poses) < max_poses:
+        poses.append(int(policy.act(told(obs))))
+        obs, _, terminated, truncated, _ = env.step(poses[-1])
+        done = terminated or truncated
+    return poses
+
+
+@pytest.fixture(scope="module")
+def policies(bank_env) -> Callable[[str], Policy]:
+    """Each agent built once for the module (``aif-pymdp`` compiles for seconds)."""
+    built: dict[str, Policy] = {}
+
+    def get(name: str) -> Policy:
+        if name not in built:
+            built[name] = build_policy(name, bank_env, bank_env.search_config, BuildOptions())
+        return built[name]
+
+    return get
+
+
+def _episodes(
+    name: str, policies: Callable[[str], Policy], env: ViewBankSearchEnv, **change: bool
+) -> tuple[list, list]:
+    """Each bank scene's poses as told, and with ``change`` made to what it is told: whole
+    episodes, but the active-inference agents' first 5 poses on 2 scenes (``aif-paper``
+    takes 2 s a decision and loops to the step limit on scene 10000)."""
+    policy = policies(name)
+    scenes = [int(s) for s in env.bank.seeds]
+    max_poses = env.search_config.max_steps
+    if AGENTS[name].aif is not None:
+        scenes, max_poses = scenes[:2], 5
+    asked = {"other_target": False, "blank": False, "max_poses": max_poses}
+    plain = [_poses(policy, env, s, **asked) for s in scenes]
+    changed = [_poses(policy, env, s, **{**asked, **change}) for s in scenes]
+    return plain, changed
+
+
+@pytest.mark.parametrize("name", _agents(lambda spec: Told.PREFERRED not in spec.told))
+def test_an_agent_not_told_the_preferred_image_ignores_it(name, bank_env, policies) -> None:
+    plain, blank = _episodes(name, policies, bank_env, blank=True)
+    assert blank == plain
+
+
+@pytest.mark.parametrize("name", _agents(lambda spec: Told.TARGET not in spec.told))
+def test_an_agent_not_told_the_target_index_ignores_it(name, bank_env, policies) -> None:
+    plain, other = _episodes(name, policies, bank_env, other_target=True)
+    assert other == plain
+
+
+def _hand_written_told_target(spec: AgentSpec) -> bool:
+    learned = any(s.kind is Kind.LEARNED for s in spec.written_in)
+    return Told.TARGET in spec.told and not learned
+
+
+@pytest.mark.parametrize("name", _agents(_hand_written_told_target))
+def test_a_hand_written_agent_told_the_target_index_reads_it(name, bank_env, policies) -> None:
+    plain, other = _episodes(name, policies, bank_env, other_target=True)
+    assert other != plain
