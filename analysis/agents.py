@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from enum import Enum
 from pathlib import Path
 from typing import Any
 
@@ -42,16 +43,90 @@ class BuildOptions:
     one; ``AgentSpec.checkpoint_for``). Agents without training ignore it."""
 
 
+class Told(Enum):
+    """What an agent may be told at run time besides each step's view (image and pose).
+
+    The observation dict repeats the target index and the preferred image at every step:
+    an agent is told them when it reads them, at ``reset`` or from the dict.
+    """
+
+    TARGET = "target colour"
+    """The target's colour index."""
+    PREFERRED = "preferred image"
+    """The preferred image (the target cube alone, centred under the camera)."""
+    PREFERRED_OFF_PAPER = "preferred image (not on paper)"
+    """The preferred image on the levels with look-alikes or high poses only (on paper
+    its detector reads the target index alone)."""
+    SCENE = "the scene (privileged)"
+    """Every object's cell and colour, the goal included."""
+    GOAL = "the goal pose (privileged)"
+    """The episode's goal pose."""
+
+    @property
+    def privileged(self) -> bool:
+        """Whether it is the answer, or part of it, rather than a statement of the task."""
+        return self in (Told.SCENE, Told.GOAL)
+
+
+class TaskFact(Enum):
+    """A fact of the task's configuration (``SearchConfig``, ``envs.scene``) an agent is
+    built from: what it knows of the task without having looked."""
+
+    POSE_COUNT = "pose count"
+    GRID = "grid layout"
+    """Rows, columns and where each cell lies (low pose ``i`` above cell ``i``)."""
+    VIEWPOINTS = "poses' viewpoints"
+    """Every pose's 7-D camera viewpoint (``envs.scene.camera_poses``)."""
+    FOOTPRINTS = "footprints"
+    """Which cells each pose's view shows (``envs.scene.footprints``)."""
+    POSE_HEIGHTS = "pose heights"
+    FOV = "field of view"
+    CUBE_SIZE = "cube size"
+    HIGH_POSES = "which poses are high"
+    LOOKALIKES = "look-alikes per colour"
+    """How many distractors share each target colour (``SearchConfig.distractors``)."""
+    LOOKALIKE_SHAPES = "look-alikes' shapes"
+    """The shapes of the distractors of each target colour (``SearchConfig.distractors``)."""
+
+
+class Kind(Enum):
+    """How a piece of the task's structure got into an agent."""
+
+    LEARNED = "model learned"
+    """Trained on train scenes."""
+    GIVEN = "model given"
+    """A generative model or world model written by hand."""
+    RULES = "rules"
+    """Hand-written decision or perception rules."""
+
+
+@dataclass(frozen=True)
+class Structure:
+    """One piece of the task's structure written into an agent."""
+
+    kind: Kind
+    what: str
+    """What it is, in a short phrase."""
+
+    def __str__(self) -> str:
+        return f"{self.kind.value}: {self.what}"
+
+
 @dataclass(frozen=True)
 class AgentSpec:
-    """One agent of the comparison."""
+    """One agent of the comparison, with what it is told and what is written into it.
+
+    ``told``, ``reads``, ``written_in`` and ``dev_tuned`` state what the code does
+    (tests/test_tables.py checks some of it against the agents); the README's agent
+    table is generated from them (``python -m analysis.tables``).
+    """
 
     name: str
     """The name ``--agents`` takes and the tables show."""
     summary: str
     """What it is, in a line."""
-    told: str
-    """What it is told besides the observations (kept equal across comparable agents)."""
+    told: tuple[Told, ...]
+    """What it reads at run time besides each step's view and pose (empty: nothing)."""
     build: Callable[[AgentSpec, Any, SearchConfig, BuildOptions], Policy]
     """Builds the policy from (spec, env, task configuration, overrides)."""
     checkpoint: Path | None = None
@@ -68,6 +143,23 @@ class AgentSpec:
     checkpoint there, ``runs_on``)."""
     on_request: bool = False
     """Only run when named (it needs a user's file, e.g. ``zoo``): not in the defaults."""
+    reads: tuple[TaskFact, ...] = field(kw_only=True)
+    """The facts of the task's configuration it is built from (empty: none)."""
+    written_in: tuple[Structure, ...] = field(kw_only=True)
+    """The task's structure written into it: models learned or given, rules (empty: none)."""
+    dev_tuned: str = field(kw_only=True)
+    """What of it was chosen by its results on dev scenes, as the repository records it
+    ("": nothing)."""
+
+    @property
+    def privileged(self) -> bool:
+        """Whether it is told part of the answer (the scene or the goal)."""
+        return any(item.privileged for item in self.told)
+
+    @property
+    def tuned_on_dev(self) -> bool:
+        """Whether anything of it was chosen by its results on dev scenes."""
+        return bool(self.dev_tuned)
 
     def runs_on(self, level: str) -> bool:
         """Whether it can run on ``level`` (allowed, and its checkpoint is shipped there)."""
@@ -216,11 +308,41 @@ def _aif(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOptions) ->
     return ActiveInferenceAgent(model, config, scoring, spec.name)
 
 
+_MAP_MODEL = Structure(
+    Kind.LEARNED,
+    "map model (a view reads and writes its pose's 3 x 3 cells; zoom's high views 5 x 5) "
+    "trained on the level's 3,000 train-large scenes (large: 1,000)",
+)
+_GQN_MODEL = Structure(
+    Kind.LEARNED,
+    "GQN-like model (one 32-D latent, no map) trained on the 250 train scenes, then "
+    "fine-tuned on 3,000 train-large",
+)
+_AIF_RULES = Structure(
+    Kind.RULES, "a visited pose is not the goal; the scene is static (view memory)"
+)
+_MAP_DEV = "the map model (3.16 dev steps against 3.79-4.23 for the others)"
+_GQN_DEV = "the model's training recipe (dev SSE and steps)"
+_PPO_READS = (
+    TaskFact.GRID,
+    TaskFact.POSE_COUNT,
+    TaskFact.HIGH_POSES,
+    TaskFact.FOOTPRINTS,
+    TaskFact.POSE_HEIGHTS,
+    TaskFact.FOV,
+)
+_PPO_POLICY = Structure(
+    Kind.LEARNED,
+    "policy trained for 1 M steps on the level's 250 train scenes, over a hand-built canvas: "
+    "each view pasted at its pose's cell (high views projected)",
+)
+
 _SPECS = (
     AgentSpec(
         "aif",
-        "active inference, Eq. 2 with a centre-weighted pixel likelihood and view memory",
-        "target colour, preferred image",
+        "active inference, Eq. 2 with a centre-weighted pixel likelihood and view memory "
+        "(the suite's default)",
+        (Told.PREFERRED,),
         _aif,
         DEFAULT_MODEL,
         # the paper's clamp 0.25 (dev, GQN model: 4.88 steps; 0.05: 5.08; 0.01: 4.93);
@@ -231,117 +353,243 @@ _SPECS = (
         ),
         paper_steps=3.7,
         golden=True,
+        reads=(TaskFact.VIEWPOINTS,),
+        written_in=(_MAP_MODEL, _AIF_RULES),
+        dev_tuned=f"{_MAP_DEV}; the variance clamp (the paper's kept) and reuse_unchanged",
     ),
     AgentSpec(
         "aif-gqn",
         "aif's scoring on the paper's GQN-like model (separates model from scoring)",
-        "target colour, preferred image",
+        (Told.PREFERRED,),
         _aif,
         GQN_MODEL,
         AgentConfig(mode="centre", remember_views=True, visited_not_goal=True),
         paper_steps=3.7,
         only_levels=("paper",),
+        reads=(TaskFact.VIEWPOINTS,),
+        written_in=(_GQN_MODEL, _AIF_RULES),
+        dev_tuned=f"{_GQN_DEV}; the variance clamp (the paper's kept)",
     ),
     AgentSpec(
         "aif-no-memory",
         "aif without view memory: every pose predicted from the belief alone, as the paper",
-        "target colour, preferred image",
+        (Told.PREFERRED,),
         _aif,
         DEFAULT_MODEL,
         AgentConfig(mode="centre", remember_views=False),
         only_levels=("paper",),  # an ablation of the paper level
+        reads=(TaskFact.VIEWPOINTS,),
+        written_in=(_MAP_MODEL,),
+        dev_tuned=_MAP_DEV,
     ),
     AgentSpec(
         "aif-paper",
         "faithful to the paper: Eq. 2 with its uniform pixel likelihood (Appendix A)",
-        "target colour, preferred image",
+        (Told.PREFERRED,),
         _aif,
         GQN_MODEL,
         AgentConfig(mode="paper", remember_views=False),
         paper_steps=3.7,
         only_levels=("paper",),
+        reads=(TaskFact.VIEWPOINTS,),
+        written_in=(_GQN_MODEL,),
+        dev_tuned=_GQN_DEV,
     ),
     AgentSpec(
         "aif-explore",
         "epistemic term only (the paper's Section 4.1)",
-        "nothing",
+        (),
         _aif,
         GQN_MODEL,
         AgentConfig(mode="explore", remember_views=False),
         only_levels=("paper",),
+        reads=(TaskFact.VIEWPOINTS,),
+        written_in=(_GQN_MODEL,),
+        dev_tuned=_GQN_DEV,
     ),
     AgentSpec(
         "aif-pymdp",
         "pymdp active inference on a hand-specified discrete model (target cell, pose) "
         "with a colour/shape detector; 1-step expected free energy",
-        "target colour, preferred image",
+        (Told.TARGET, Told.PREFERRED_OFF_PAPER),
         _pymdp,
         golden=True,
+        reads=(
+            TaskFact.FOOTPRINTS,
+            TaskFact.LOOKALIKES,
+            TaskFact.LOOKALIKE_SHAPES,
+            TaskFact.GRID,
+            TaskFact.HIGH_POSES,
+            TaskFact.POSE_HEIGHTS,
+            TaskFact.FOV,
+            TaskFact.CUBE_SIZE,
+        ),
+        written_in=(
+            Structure(
+                Kind.GIVEN,
+                "a POMDP written from the footprints and the look-alike count (uniform "
+                "prior over the target's cell, joint with the look-alike's where that fits: "
+                "600 states on lookalike and zoom); detector error 0.02",
+            ),
+            Structure(
+                Kind.RULES,
+                "the goal is the cell under a low pose; a high pose is never the goal; "
+                "a visited pose is not the goal; from above, the look-alikes' shapes say "
+                "whether the cube is the larger blob or the smaller",
+            ),
+        ),
+        dev_tuned="the template detector's thresholds (lookalike dev views); planning "
+        "horizon 1 (2 no better on dev)",
     ),
     AgentSpec(
         "ppo",
         "Stable-Baselines3 PPO on a memory canvas of everything seen",
-        "target colour",
+        (Told.TARGET,),
         _ppo,
         PPO_CHECKPOINT,
         golden=True,
+        reads=_PPO_READS,
+        written_in=(_PPO_POLICY,),
+        dev_tuned="",
     ),
     AgentSpec(
         "ppo-mask",
-        "sb3-contrib MaskablePPO on ppo's memory canvas, visited poses masked",
-        "target colour",
+        "sb3-contrib MaskablePPO on ppo's memory canvas, visited poses masked (action_masks())",
+        (Told.TARGET,),
         _ppo,
         PPO_CHECKPOINT.with_name("ppo_mask_default.zip"),
         golden=True,
+        reads=_PPO_READS,
+        written_in=(_PPO_POLICY, Structure(Kind.RULES, "a visited pose is not the goal (masked)")),
+        dev_tuned="",
     ),
     AgentSpec(
         "ppo-lstm",
-        "sb3-contrib RecurrentPPO on the latest view, pose and colour: no canvas, its own memory",
-        "target colour",
+        "sb3-contrib RecurrentPPO on the latest view (8 x 8 px), pose and colour: no canvas, "
+        "its own memory",
+        (Told.TARGET,),
         _ppo,
         PPO_CHECKPOINT.with_name("ppo_lstm_default.zip"),
         golden=True,
+        reads=(TaskFact.POSE_COUNT,),
+        written_in=(
+            Structure(
+                Kind.LEARNED,
+                "policy trained for 1 M steps on the level's 250 train scenes; its LSTM "
+                "is its only memory",
+            ),
+        ),
+        dev_tuned="",
     ),
     AgentSpec(
         "zoo",
         "a PPO or RecurrentPPO model trained by rl-baselines3-zoo with baselines/zoo/ppo.yml "
         "or ppo_lstm.yml (--zoo-model)",
-        "target colour",
+        (Told.TARGET,),
         _zoo,
         on_request=True,
+        reads=(TaskFact.GRID, TaskFact.POSE_COUNT),
+        written_in=(
+            Structure(
+                Kind.LEARNED, "the user's policy, over ppo's canvas or ppo-lstm's latest view"
+            ),
+        ),
+        dev_tuned="",
     ),
-    AgentSpec("random", "uniform over unvisited poses, seeded", "nothing", _random, golden=True),
+    AgentSpec(
+        "random",
+        "uniform over unvisited poses, seeded",
+        (),
+        _random,
+        golden=True,
+        reads=(TaskFact.POSE_COUNT,),
+        written_in=(Structure(Kind.RULES, "uniform over the poses not yet visited"),),
+        dev_tuned="",
+    ),
     AgentSpec(
         "grid",
         "the paper's systematic grid search, serpentine order",
-        "nothing",
+        (),
         _grid,
         paper_steps=12.5,
         golden=True,
+        reads=(TaskFact.GRID,),
+        written_in=(Structure(Kind.RULES, "one serpentine sweep of the low poses"),),
+        dev_tuned="",
     ),
     AgentSpec(
         "heuristic",
         "sweeps the poses that reveal most unseen cells; goes to the target once its colour shows",
-        "target colour",
+        (Told.TARGET,),
         _heuristic,
         golden=True,
+        reads=(
+            TaskFact.FOOTPRINTS,
+            TaskFact.GRID,
+            TaskFact.HIGH_POSES,
+            TaskFact.POSE_HEIGHTS,
+            TaskFact.FOV,
+            TaskFact.CUBE_SIZE,
+        ),
+        written_in=(
+            Structure(
+                Kind.RULES,
+                "the target is where its colour channel dominates, on the cell under the "
+                "nearest low pose; sweep the low pose showing most unseen cells; never a "
+                "high pose",
+            ),
+        ),
+        dev_tuned="",
     ),
     AgentSpec(
         "heuristic-template",
         "colour and shape templates from the preferred image; looks from above first where it can",
-        "target colour, preferred image",
+        (Told.TARGET, Told.PREFERRED),
         _template,
         golden=True,
+        reads=(
+            TaskFact.FOOTPRINTS,
+            TaskFact.GRID,
+            TaskFact.HIGH_POSES,
+            TaskFact.POSE_HEIGHTS,
+            TaskFact.FOV,
+            TaskFact.CUBE_SIZE,
+        ),
+        written_in=(
+            Structure(
+                Kind.RULES,
+                "the goal is the cell under a low pose, judged from a low view only (a high "
+                "view shows colour, not shape); widest high view first; nearest candidate next",
+            ),
+        ),
+        dev_tuned="shape thresholds (area ratio, squareness; lookalike dev views)",
     ),
     AgentSpec(
         "bayes",
         "the level's limit: perfect perception of each footprint, Bayes-optimal plan",
-        "target colour, the scene (privileged)",
+        (Told.TARGET, Told.SCENE),
         _bayes,
         golden=True,
+        reads=(TaskFact.FOOTPRINTS, TaskFact.LOOKALIKES, TaskFact.GRID, TaskFact.HIGH_POSES),
+        written_in=(
+            Structure(
+                Kind.GIVEN,
+                "the exact prior (objects on distinct uniform cells) and perception (a view "
+                "shows which object stands on each cell of its footprint); its Bayes-optimal "
+                "plan (depth 2 on large)",
+            ),
+        ),
+        dev_tuned="",
     ),
     AgentSpec(
-        "oracle", "knows the goal pose: 1 step", "the goal pose (privileged)", _oracle, golden=True
+        "oracle",
+        "knows the goal pose: 1 step",
+        (Told.GOAL,),
+        _oracle,
+        golden=True,
+        reads=(),
+        written_in=(),
+        dev_tuned="",
     ),
 )
 
