@@ -52,8 +52,8 @@ from analysis.episodes import (
     read_episode_file,
     with_checksum,
 )
+from analysis.ray_cluster import check_num_cpus, start_ray
 from analysis.stats import across_seeds, improvement_table, summarise
-from analysis.sweep_train import check_num_cpus
 from envs.io import atomic_write, atomic_write_json, atomic_write_text
 from envs.levels import bank_path, get_level
 from envs.policy import check_policy_seed, episode_seed, run_episode
@@ -354,26 +354,6 @@ def ensure_banks(
         banks[level] = str(path)
         sources[level] = scene_source(bank)
     return banks, sources
-
-
-def start_ray(address: str | None, num_cpus: int | None) -> bool:
-    """Connect to Ray (a cluster at ``address``, or a local instance with ``num_cpus``);
-    returns whether this call started it (and so should shut it down)."""
-    import ray
-
-    if ray.is_initialized():
-        return False
-    # Ray starts its workers at nice 15: on a machine doing anything else (a training run)
-    # its tasks starve (measured: 18 s instead of 0.6 s per aif decision). Equal priority.
-    os.environ.setdefault("RAY_worker_niceness", "0")
-    ray.init(
-        address=address,
-        num_cpus=num_cpus,
-        include_dashboard=False,
-        configure_logging=False,
-        log_to_driver=False,
-    )
-    return True
 
 
 def execute(shards: list[Shard], settings: ShardSettings, args: SweepArgs, out: Path) -> None:

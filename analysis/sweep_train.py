@@ -25,6 +25,7 @@ from typing import Any, NamedTuple
 from tqdm import tqdm
 
 from analysis.agents import AGENTS
+from analysis.ray_cluster import check_num_cpus, start_ray
 from envs.levels import get_level
 from envs.runs import parse_args
 from envs.splits import parse_seeds, unique_in_order
@@ -100,7 +101,7 @@ def plan_jobs(args: TrainSweepArgs) -> list[TrainJob]:
     jobs = []
     for level in unique_in_order(args.levels, "--levels"):
         get_level(level)
-        for agent in unique_in_order(args.agents, "--agents"):
+        for agent in unique_in_order(args.agents, "--agents", choices=list(recipes)):
             recipe = recipes.get(agent, {}).get(level)
             if recipe is None:
                 have = [f"{a}/{lv}" for a, lvs in recipes.items() for lv in lvs]
@@ -193,8 +194,6 @@ def train_sweep(args: TrainSweepArgs) -> list[str]:
         return done
     import ray
 
-    from analysis.sweep import start_ray
-
     started = start_ray(args.address, args.num_cpus)
     try:
         remote = ray.remote(num_cpus=1)(run_job)
@@ -221,5 +220,6 @@ def main(argv: list[str]) -> None:
     args = parse_args(TrainSweepArgs, argv, "analysis.sweep train")
     if args.address is not None and args.num_cpus is not None:
         raise ValueError("--num-cpus caps a local Ray instance; not with --address")
+    check_num_cpus(args.num_cpus)
     for line in train_sweep(args):
         print(line)

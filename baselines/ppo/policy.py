@@ -22,6 +22,7 @@ import numpy as np
 import torch
 from stable_baselines3.common.utils import ConstantSchedule
 
+from baselines.ppo.config import TrainConfig
 from baselines.ppo.variants import Variant, get_variant
 from envs.config import SearchConfig
 from envs.io import refuse_non_finite
@@ -276,8 +277,6 @@ def load_zoo(path: str | Path, config: SearchConfig) -> PPOPolicy:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no rl-zoo model at {path} (logs/<algo>/<env>_<n>/<env>.zip)")
-    from baselines.ppo.train import TrainConfig  # train.py imports this module
-
     # the zoo files hold the training command's defaults (network, view size, clip, rate)
     defaults = TrainConfig()
     meta = dict(train_config=dataclasses.asdict(defaults))

@@ -30,6 +30,7 @@ from stable_baselines3.common.buffers import DictRolloutBuffer
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
+from baselines.ppo.config import TrainConfig
 from baselines.ppo.memory import MemoryCanvas, SearchMemory, check_cell_px, downsample
 from baselines.ppo.network import GridActorCriticPolicy, cell_head, grid_defaults
 from baselines.ppo.network import policy_kwargs as grid_policy_kwargs
@@ -140,8 +141,6 @@ class TaskViewLstmPolicy(RecurrentMultiInputActorCriticPolicy):
     rl-zoo can name it as a class (``baselines/zoo/ppo_lstm.yml``)."""
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
-        from baselines.ppo.train import TrainConfig  # train.py imports this module
-
         defaults = VARIANTS["ppo-lstm"].policy_kwargs(TrainConfig())
         super().__init__(*args, **{**defaults, **kwargs})
 
