@@ -108,6 +108,11 @@ def run_figures(
         obs, _, terminated, truncated, info = env.step(action)
         if (terminated and goal_seeking) or truncated:
             break
+        if terminated:
+            # the explorer goes on past the goal, where the task refuses a step: the same
+            # scene afresh shows every pose's view as before (the scene is static; the
+            # agent keeps its own memory)
+            env.reset(seed=scene_seed, options=options)
     return paths
 
 

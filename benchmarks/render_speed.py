@@ -4,7 +4,8 @@ Prints milliseconds per view for
   * stock: a stock ManiSkill hand-camera capture of the same scene
     (``update_render`` + ``Camera.capture`` + ``Camera.get_obs`` with ManiSkill's
     default modalities, robot visible), and of PickCube-v1 with ``panda_wristcam``;
-  * ours: ``env.step(pose)`` of PandaActiveSearch-v1 (move + render + observation);
+  * ours: the raw task's ``step(pose)`` of PandaActiveSearch-v1 (move + render + observation;
+    the NumPy form would refuse steps after the goal);
 and the ratio ours / stock, the breakdown of where the time goes, and the
 scenes per minute of view-bank rendering.
 
@@ -63,7 +64,7 @@ def main() -> None:
 
     stock_ms = per_call_ms(stock_capture, n)
     stock_rgb_ms = per_call_ms(stock_capture_rgb_only, n)
-    ours_ms = per_call_ms(lambda: env.step(int(rng.integers(25))), n)
+    ours_ms = per_call_ms(lambda: base.step(np.array([rng.integers(25)])), n)
     render_only_ms = per_call_ms(base.render_hand_camera, n)
 
     pick = gym.make(

@@ -38,8 +38,8 @@ cube positions, steps), so ``set_state_dict`` restores the episode, not only the
 
 ``gymnasium.make("PandaActiveSearch-v1")`` wraps this in
 ``envs.wrappers.SingleEnvNumpy`` (NumPy, unbatched, ``Discrete`` actions); pass
-``batched=True`` for this raw ManiSkill form (ManiSkill's registration: its
-``MSTimeLimit`` wrapper at ``max_steps``, batched ``truncated``). Only
+``batched=True`` for this raw ManiSkill form (under ManiSkill's ``TimeLimitWrapper``, at
+``max_steps`` or ``gym.make``'s ``max_episode_steps``; batched ``truncated``). Only
 ``robot_uids="panda_wristcam"`` and ``obs_mode="rgb"`` are supported; others are refused.
 """
 
@@ -69,6 +69,7 @@ from envs.scene import (
     object_shapes,
     sample_scene,
     validate_action,
+    validate_scene_seeds,
 )
 from envs.splits import SPLITS, UNSEEDED_RESET_SPLIT, target_for
 
@@ -131,6 +132,12 @@ class PandaActiveSearchEnv(BaseEnv):
             raise ValueError(
                 f"{ENV_ID} supports obs_mode {list(SUPPORTED_OBS_MODES)} only (its observation is "
                 f"the task's own dict of image, pose, target and preferred image), got {obs_mode!r}"
+            )
+        num_envs = kwargs.get("num_envs", 1)
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+            # ManiSkill itself would fail later, with an IndexError deep in its setup
+            raise ValueError(
+                f"num_envs must be a positive integer (parallel environments), got {num_envs!r}"
             )
         if isinstance(search_config, dict):
             search_config = SearchConfig.from_dict(search_config)
@@ -280,17 +287,15 @@ class PandaActiveSearchEnv(BaseEnv):
         ``options["scene_seed"]`` picks scenes; with neither, scenes are drawn from the RNG."""
         options = dict(options or {})
         if seed is not None:
-            seeds = np.atleast_1d(np.asarray(seed))
-            if seeds.dtype.kind not in "iu" or (seeds < 0).any():
-                raise ValueError(f"seed must be a non-negative integer (or list), got {seed!r}")
+            seed = validate_scene_seeds(seed, "seed")
             # gymnasium's checker (and users) expect env.np_random seeded by reset(seed=...)
-            self._np_random, self._np_random_seed = gym.utils.seeding.np_random(int(seeds[0]))
+            self._np_random, self._np_random_seed = gym.utils.seeding.np_random(seed[0])
         scene_seed = options.pop("scene_seed", None)
         if scene_seed is None and seed is None:
             scene_seed = self._draw_scene_seeds(options.get("env_idx"))
         if scene_seed is not None:
             # ManiSkill seeds each episode with its scene seed: keep its own seeding path
-            seed = np.atleast_1d(np.asarray(scene_seed)).astype(np.int64).tolist()
+            seed = validate_scene_seeds(scene_seed)
         return super().reset(seed=seed, options=options)
 
     def _draw_scene_seeds(self, env_idx: Any) -> list[int]:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import imageio.v3 as iio
@@ -36,7 +37,8 @@ def main(argv: list[str] | None = None) -> None:
     env = gym.make(get_level(args.level).env_id)
     obs, info = env.reset(seed=args.scene_seed)
     cfg = env.unwrapped.search_config  # type: ignore[attr-defined]
-    views = [env.step(a)[0]["image"] for a in range(cfg.num_poses)]
+    base: Any = env.unwrapped  # the raw task: the NumPy form refuses steps after the goal
+    views = [base.step(np.array([a]))[0]["image"][0].cpu().numpy() for a in range(cfg.num_poses)]
     pad = 2
     size = cfg.image_size
     high_rows = -(-(cfg.high_grid**2) // cfg.grid_cols) if cfg.high_grid else 0

@@ -33,6 +33,18 @@ EPISODE_SEED_SALT = 0x5EED
 """Mixed into every episode seed so an agent's RNG never replays the scene's own stream."""
 
 
+def check_policy_seed(policy_seed: int) -> int:
+    """``policy_seed`` as an int, refused unless it is a non-negative integer (NumPy's
+    ``SeedSequence`` takes no other)."""
+    if (
+        isinstance(policy_seed, bool)
+        or not isinstance(policy_seed, int | np.integer)
+        or policy_seed < 0
+    ):
+        raise ValueError(f"--policy-seed must be a non-negative integer, got {policy_seed!r}")
+    return int(policy_seed)
+
+
 def episode_seed(scene_seed: int, policy_seed: int = 0) -> int:
     """The RNG seed of an agent's episode on a scene: the one rule of every evaluation.
 
@@ -44,7 +56,7 @@ def episode_seed(scene_seed: int, policy_seed: int = 0) -> int:
     find the cubes far too soon (7.2 instead of ~12 mean steps on dev), hence the salt.
     ``policy_seed`` selects another set of draws for every scene (0: the default).
     """
-    entropy = [int(scene_seed), EPISODE_SEED_SALT, int(policy_seed)]
+    entropy = [int(scene_seed), EPISODE_SEED_SALT, check_policy_seed(policy_seed)]
     return int(np.random.SeedSequence(entropy).generate_state(1)[0])
 
 

@@ -272,8 +272,13 @@ def parse_args(spec: Any, argv: Sequence[str] | None, module: str) -> Any:
         raise ValueError(_one_line(panel.getvalue())) from None
 
 
+EXIT_INTERRUPTED = 130
+"""Exit status after Ctrl-C: 128 + SIGINT, what shells report for a process it stopped."""
+
+
 def run_cli(main: Callable[[list[str]], Any], argv: Sequence[str] | None = None) -> None:
-    """Run a command's ``main(argv)``; a user error prints one line and exits 2.
+    """Run a command's ``main(argv)``; a user error prints one line and exits 2, Ctrl-C
+    (SIGINT) one line and exits 130 (128 + SIGINT, the shell's convention).
 
     ``--debug`` anywhere on the command line (removed before ``main`` sees it) shows
     the full traceback instead.
@@ -283,6 +288,16 @@ def run_cli(main: Callable[[list[str]], Any], argv: Sequence[str] | None = None)
     args = [a for a in args if a != "--debug"]
     try:
         main(args)
+    except KeyboardInterrupt:
+        if debug:
+            raise
+        # every command saves as it goes (episodes, shards, bank chunks, checkpoints)
+        print(
+            "interrupted: finished work is kept; rerun the command to resume "
+            "(training: --resume RUN)",
+            file=sys.stderr,
+        )
+        raise SystemExit(EXIT_INTERRUPTED) from None
     except (ValueError, TypeError, KeyError, OSError, RuntimeError) as exc:
         if debug:
             raise

@@ -175,3 +175,31 @@ def validate_action(action: object, num_poses: int) -> int:
             f"action {index} is off the grid: valid pose indices are 0..{num_poses - 1}"
         )
     return index
+
+
+MAX_SCENE_SEED = 2**32 - 1
+"""The largest scene seed: ManiSkill seeds each episode's ``np.random.RandomState`` with it."""
+
+
+def validate_scene_seeds(value: object, what: str = "scene_seed") -> list[int]:
+    """One scene seed, or a list (array, tensor) of them, as ints; anything else is refused.
+
+    Never rounds: ``3.5`` or ``True`` would otherwise show scene 3 or 1, training scenes.
+    """
+    tolist = getattr(value, "tolist", None)  # NumPy arrays and scalars, torch tensors
+    items = tolist() if callable(tolist) else value
+    seeds: list[int] = []
+    for seed in list(items) if isinstance(items, list | tuple) else [items]:
+        if (
+            isinstance(seed, bool)
+            or not isinstance(seed, int | np.integer)
+            or not 0 <= seed <= MAX_SCENE_SEED
+        ):
+            raise ValueError(
+                f"{what} must be an integer in 0..{MAX_SCENE_SEED} (or a list of them), "
+                f"got {seed!r}"
+            )
+        seeds.append(int(seed))
+    if not seeds:
+        raise ValueError(f"{what} must name at least one scene, got {value!r}")
+    return seeds

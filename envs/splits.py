@@ -64,11 +64,16 @@ def target_for(seed: int) -> int:
 H = TypeVar("H", bound=Hashable)
 
 
-def unique_in_order(values: Sequence[H], what: str) -> list[H]:
-    """``values`` without repeats (first occurrence kept), warning if any were dropped.
+def unique_in_order(values: Sequence[H], what: str, choices: Sequence[H] | None = None) -> list[H]:
+    """``values`` without repeats (first occurrence kept), warning if any were dropped;
+    an empty list is refused (naming ``choices``, when given).
 
-    A repeated scene or agent would otherwise be run and counted twice (n=3 for 2 scenes).
+    A repeated scene or agent would otherwise be run and counted twice (n=3 for 2 scenes),
+    and an empty ``--agents`` would run nothing and still exit 0 with an empty table.
     """
+    if not values:
+        allowed = "" if choices is None else f"; choose from {list(choices)}"
+        raise ValueError(f"{what} names none{allowed}")
     kept = list(dict.fromkeys(values))
     if len(kept) < len(values):
         repeated = [v for v in kept if values.count(v) > 1]

@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
+import numpy as np
 import pytest
 
 os.environ.setdefault("OMP_NUM_THREADS", "2")
@@ -18,6 +19,13 @@ if TYPE_CHECKING:
     from baselines.ppo.train import TrainConfig
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+def view_at(env: gym.Env, pose: int) -> np.ndarray:
+    """The (H, W, 3) uint8 view at ``pose``, stepped on the raw task inside ``env``: tests
+    that look at every pose step on past the goal, which the NumPy form refuses."""
+    obs = env.unwrapped.step(np.array([pose]))[0]
+    return obs["image"][0].cpu().numpy()
 
 
 @pytest.fixture(scope="session")

@@ -6,9 +6,11 @@ freshly rendered view banks (real rendering) and the real commands.
 
 from __future__ import annotations
 
+import signal
 import subprocess
 import sys
 import threading
+import time
 
 import numpy as np
 import pandas as pd
@@ -177,3 +179,78 @@ def test_bad_flags_are_one_line_errors(command: tuple[str, ...], message: str) -
 def test_debug_flag_shows_the_traceback() -> None:
     result = _run("analysis.compare", "--agents", "alphago", "--debug")
     assert result.returncode != 0 and "Traceback" in result.stderr
+
+
+def _one_error_line(result: subprocess.CompletedProcess) -> str:
+    assert result.returncode == 2, result.stderr
+    assert "Traceback" not in result.stderr
+    errors = [line for line in result.stderr.splitlines() if line.startswith("error: ")]
+    assert len(errors) == 1, result.stderr
+    return errors[0]
+
+
+@pytest.mark.parametrize(
+    ("command", "allowed"),
+    [
+        (("analysis.sweep", "--num-cpus", "0", "--agents", "grid"), "at least 1"),
+        (("analysis.sweep", "train", "--num-cpus", "0", "--dry-run"), "at least 1"),
+        (("analysis.sweep", "--agents", "--engine", "local"), "names none; choose from"),
+        (("analysis.sweep", "train", "--agents", "--dry-run"), "names none; choose from"),
+        (("analysis.sweep", "--policy-seed", "-1", "--agents", "grid"), "non-negative integer"),
+        (("analysis.compare", "--agents", "--scene-seeds", "10000"), "names none; choose from"),
+        (
+            (
+                "analysis.compare",
+                "--policy-seed",
+                "-1",
+                "--agents",
+                "grid",
+                "--scene-seeds",
+                "10000",
+            ),
+            "--policy-seed must be a non-negative integer",
+        ),
+        (
+            ("analysis.compare", "--num-samples", "0", "--agents", "aif", "--scene-seeds", "10000"),
+            "--num-samples must be a positive integer",
+        ),
+    ],
+)
+def test_odd_arguments_are_refused_saying_what_is_allowed(
+    tmp_path, command: tuple[str, ...], allowed: str
+) -> None:
+    # an output folder of its own: the old code ran an empty comparison into results/
+    out = () if command[1] == "train" else ("--out", str(tmp_path / "out"))
+    line = _one_error_line(_run(*command, *out))
+    assert allowed in line, line
+    assert not (tmp_path / "out").exists()  # refused before anything was written
+
+
+@pytest.mark.parametrize("chunk_size", ["0", "-1"])
+def test_bad_chunk_sizes_are_refused_leaving_no_parts_folder(tmp_path, chunk_size: str) -> None:
+    out = tmp_path / "bank.npz"
+    command = ("envs.view_bank", "--split", "10000", "--out", str(out), "--chunk-size", chunk_size)
+    line = _one_error_line(_run(*command))
+    assert "--chunk-size must be a positive integer" in line, line
+    assert list(tmp_path.iterdir()) == []  # no stale bank.npz.parts
+
+
+def test_ctrl_c_prints_one_line_and_exits_130(tmp_path) -> None:
+    out = tmp_path / "bank.npz"
+    command = [sys.executable, "-m", "envs.view_bank", "--split", "10000-10003", "--out", str(out)]
+    proc = subprocess.Popen(
+        [*command, "--chunk-size", "1"], cwd=REPO_ROOT, stderr=subprocess.PIPE, text=True
+    )
+    parts = tmp_path / "bank.npz.parts"
+    deadline = time.monotonic() + 120
+    while not parts.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.2)  # the command is running: it holds its chunk folder
+    assert parts.exists(), "the command never started rendering"
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGINT)
+    _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130, stderr
+    assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr, stderr
+    lines = [line for line in stderr.replace("\r", "\n").splitlines() if "interrupted" in line]
+    assert len(lines) == 1 and lines[0].startswith("interrupted: "), stderr
+    assert "resume" in lines[0]

@@ -123,7 +123,7 @@ def test_batched_form_keeps_maniskills_time_limit() -> None:
     while isinstance(layer, gym.Wrapper):
         layers.append(type(layer))
         layer = layer.env
-    assert TimeLimitWrapper in layers
+    assert any(issubclass(t, TimeLimitWrapper) for t in layers)
     assert gym.wrappers.PassiveEnvChecker not in layers
     env.reset(seed=10_000)
     goal = int(env.unwrapped.goal_index[0])
@@ -225,3 +225,119 @@ def test_degenerate_task_configurations_are_refused(field: str, value: object) -
 def test_default_and_registered_forms_still_build() -> None:
     assert envs.MANISKILL_SPEC.max_episode_steps == SearchConfig().max_steps
     SearchConfig(grid_rows=7, grid_cols=7, spacing_m=0.07)  # a valid non-default grid
+
+
+def _layers(env: gym.Env) -> list[type]:
+    layers, layer = [], env
+    while isinstance(layer, gym.Wrapper):
+        layers.append(type(layer))
+        layer = layer.env
+    return layers
+
+
+def _wrong_pose(env: gym.Env) -> int:
+    """A pose that is not the goal of the current episode (the episode never ends there)."""
+    return (int(env.unwrapped.goal_index[0]) + 1) % 25
+
+
+@pytest.mark.parametrize("level", list(envs.LEVELS))
+def test_max_episode_steps_goes_to_maniskills_time_limit_on_every_level(level: str) -> None:
+    from mani_skill.utils.registration import TimeLimitWrapper
+
+    env = gym.make(envs.LEVELS[level].env_id, batched=True, max_episode_steps=2)
+    layers = _layers(env)
+    assert any(issubclass(t, TimeLimitWrapper) for t in layers)
+    assert gym.wrappers.TimeLimit not in layers  # gymnasium's own would return a Python bool
+    assert env.spec is not None and env.spec.max_episode_steps == 2
+    env.reset(seed=10_000)
+    wrong = torch.tensor([_wrong_pose(env)])
+    flags = [env.step(wrong)[3] for _ in range(2)]
+    for truncated in flags:
+        assert isinstance(truncated, torch.Tensor) and truncated.shape == (1,)
+    assert [t.tolist() for t in flags] == [[False], [True]]
+    env.close()
+
+
+def test_max_episode_steps_above_the_configured_limit_is_kept() -> None:
+    limit = SearchConfig().max_steps + 3
+    assert gym.make("PandaActiveSearch-v1").spec.max_episode_steps == SearchConfig().max_steps
+    env = gym.make("PandaActiveSearch-v1", max_episode_steps=limit)
+    assert env.spec.max_episode_steps == limit
+    env.reset(seed=10_001)
+    wrong = _wrong_pose(env)
+    truncated = [env.step(wrong)[3] for _ in range(limit)]
+    assert truncated == [False] * (limit - 1) + [True]  # not cut at max_steps (50)
+    env.close()
+
+
+def test_a_step_after_the_episode_ended_is_refused(live_env: gym.Env, bank_env) -> None:
+    for env in (live_env, bank_env):
+        _, info = env.reset(seed=10_000)
+        goal = int(info["goal_index"])
+        assert env.step(goal)[2]  # terminated
+        with pytest.raises(gym.error.ResetNeeded, match=r"ended at step 1.*reset\(\)"):
+            env.step((goal + 1) % 25)
+        env.reset(seed=10_000)
+        assert env.step((goal + 1) % 25)[4]["steps"] == 1  # a reset starts counting again
+    bank_env.reset(seed=10_001)
+    wrong = (int(bank_env.goal_index) + 1) % 25
+    assert [bank_env.step(wrong)[3] for _ in range(50)][-1]  # truncated
+    with pytest.raises(gym.error.ResetNeeded, match="ended at step 50"):
+        bank_env.step(wrong)
+
+
+@pytest.mark.parametrize("value", [3.5, 2**70, 2**32, -1, True, "7", np.float64(3.0)])
+def test_reset_refuses_what_is_not_a_scene_seed(live_env: gym.Env, bank_env, value) -> None:
+    allowed = r"integer in 0\.\.4294967295"
+    with pytest.raises(ValueError, match=allowed):
+        live_env.reset(options={"scene_seed": value})
+    with pytest.raises(ValueError, match=allowed):
+        bank_env.reset(options={"scene_seed": value})
+    if not isinstance(value, float | str):
+        with pytest.raises(ValueError, match=allowed):
+            live_env.reset(seed=value)
+
+
+@pytest.mark.parametrize("kwargs", [dict(num_envs=0), dict(num_envs=-1, batched=True)])
+def test_num_envs_below_one_is_refused(kwargs: dict) -> None:
+    with pytest.raises(ValueError, match="num_envs must be a positive integer"):
+        gym.make("PandaActiveSearch-v1", **kwargs)
+
+
+def _readme() -> str:
+    from tests.conftest import REPO_ROOT
+
+    return (REPO_ROOT / "README.md").read_text()
+
+
+def test_async_make_vec_runs_with_the_start_method_the_readme_names() -> None:
+    # the default start method, fork, hangs (as on stock ManiSkill tasks): never run here
+    assert 'vector_kwargs={"context": "forkserver"}' in _readme()
+    venv = gym.make_vec(
+        "PandaActiveSearch-v1",
+        num_envs=2,
+        vectorization_mode="async",
+        vector_kwargs={"context": "forkserver"},
+    )
+    try:
+        _, info = venv.reset(seed=[10_000, 10_001])
+        assert info["scene_seed"].tolist() == [10_000, 10_001]
+        obs, reward, *_ = venv.step(np.array([3, 4]))
+        assert obs["pose_index"].tolist() == [3, 4] and reward.tolist() == [-1.0, -1.0]
+    finally:
+        venv.close()
+
+
+def test_vecnormalize_works_with_the_keys_the_readme_names(small_bank) -> None:
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    assert 'norm_obs_keys=["pose"]' in _readme()
+    venv = make_vec_env(envs.BANK_ENV_ID, n_envs=2, seed=0, env_kwargs=dict(bank=small_bank[1]))
+    with pytest.raises(ValueError, match="Box"):  # its default keys: the Discrete entries too
+        VecNormalize(venv)
+    normed = VecNormalize(venv, norm_obs_keys=["pose"])
+    normed.reset()
+    obs, *_ = normed.step(np.array([3, 4]))
+    assert obs["pose"].shape == (2, 7) and obs["pose_index"].tolist() == [3, 4]
+    normed.close()

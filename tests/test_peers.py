@@ -3,6 +3,7 @@ suite's training command, and rl-baselines3-zoo training with baselines/zoo/ppo.
 
 from __future__ import annotations
 
+import shlex
 import subprocess
 import sys
 
@@ -76,6 +77,15 @@ def test_recurrent_ppo_forgets_between_episodes(lstm_run, small_bank):
     assert set(obs) == {"image", "pose", "target"} and obs["image"].shape == (3, 8, 8)
 
 
+def _readme_command(module: str) -> list[str]:
+    """The README's shell command that runs ``python -m module``, split into arguments."""
+    text = (REPO_ROOT / "README.md").read_text().replace("\\\n", " ")
+    for line in text.splitlines():
+        if line.startswith(f"python -m {module} "):
+            return shlex.split(line)
+    raise AssertionError(f"the README has no python -m {module} command")
+
+
 @pytest.mark.parametrize(("algo", "variant"), [("ppo", "ppo"), ("ppo_lstm", "ppo-lstm")])
 def test_rl_zoo_trains_on_the_bank_env_and_compare_evaluates_it(
     small_bank, tmp_path, algo: str, variant: str
@@ -109,6 +119,15 @@ def test_rl_zoo_trains_on_the_bank_env_and_compare_evaluates_it(
     assert done.returncode == 0, done.stderr[-2000:]
     model = logs / algo / "PandaActiveSearchBank-v1_1" / "PandaActiveSearchBank-v1.zip"
     assert model.is_file()
+    if algo == "ppo":  # the README's enjoy command as printed, on this model and bank
+        enjoy = _readme_command("rl_zoo3.enjoy")
+        enjoy[enjoy.index("--folder") + 1] = str(logs)
+        enjoy[enjoy.index("--env-kwargs") + 1] = f"bank:{str(bank)!r}"
+        shown = subprocess.run(
+            [sys.executable, *enjoy[1:]], cwd=REPO_ROOT, capture_output=True, text=True, timeout=300
+        )
+        assert shown.returncode == 0 and "Traceback" not in shown.stderr, shown.stderr[-2000:]
+        assert "Mean episode length" in shown.stdout
     policy = load_zoo(model, small_bank[0].config)
     assert policy.name == "zoo" and policy.variant.name == variant
     with pytest.raises(PPOCheckpointError, match="does not fit this task"):

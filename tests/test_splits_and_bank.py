@@ -11,6 +11,7 @@ import pytest
 from envs.config import SearchConfig
 from envs.splits import SPLITS, parse_seeds, refuse_split, split_of, target_for
 from envs.view_bank import ViewBank, ViewBankError, ViewBankSearchEnv, render_bank
+from tests.conftest import view_at
 
 # Live and bank images come from the same renderer and the same poses; we allow
 # SAPIEN/lavapipe a pixel or two of difference: at most 2 levels on at most 1% of values.
@@ -79,7 +80,7 @@ def test_bank_matches_live_rendering(small_bank, live_env: gym.Env) -> None:
     for s, seed in enumerate(bank.seeds[:2]):
         live_env.reset(seed=int(seed))
         for a in (0, 7, 12, 24):
-            live = live_env.step(a)[0]["image"].astype(int)
+            live = view_at(live_env, a).astype(int)  # 24 comes after seed 10000's goal
             diff = np.abs(live - bank.images[s, a].astype(int))
             assert (diff > PIXEL_TOLERANCE).mean() <= MAX_DIFFERING_FRACTION
 

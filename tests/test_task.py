@@ -12,7 +12,7 @@ from baselines.search import GridSearch, colour_mask
 from envs.config import COLOURS, SearchConfig
 from envs.policy import run_episode
 from envs.scene import grid_xy, sample_scene
-from tests.conftest import REPO_ROOT
+from tests.conftest import REPO_ROOT, view_at
 
 
 def test_packages_resolve_inside_this_repo() -> None:
@@ -56,7 +56,7 @@ def test_same_seed_same_scene_and_images(live_env: gym.Env) -> None:
 
 def test_image_changes_with_pose(live_env: gym.Env) -> None:
     live_env.reset(seed=10_002)
-    images = [live_env.step(a)[0]["image"].astype(int) for a in range(25)]
+    images = [view_at(live_env, a).astype(int) for a in range(25)]
     assert len({img.tobytes() for img in images}) > 10
 
 
@@ -67,7 +67,7 @@ def test_goal_view_shows_target_nearest_its_centre(live_env: gym.Env) -> None:
             goal = info["goal_index"]
             offsets = {}
             for a in range(25):
-                image = live_env.step(a)[0]["image"]
+                image = view_at(live_env, a)
                 mask = colour_mask(image, target)
                 if mask.sum() >= 3:
                     rows, cols = np.nonzero(mask)
@@ -188,7 +188,7 @@ def test_heuristic_pinhole_locates_the_target_cube(live_env: gym.Env, config) ->
         ]
         for kind, poses in (("goal", [goal]), ("neighbour", neighbours)):
             for pose in poses:
-                image = live_env.step(pose)[0]["image"]
+                image = view_at(live_env, pose)
                 found = heuristic.locate(image, pose)
                 assert found is not None, (seed, pose)
                 errors_m[kind].append(float(np.linalg.norm(found - cube_xy)))

@@ -4,7 +4,8 @@
 #   python -m rl_zoo3.train --algo ppo --env PandaActiveSearchBank-v1 --gym-packages envs \
 #       --conf-file baselines/zoo/ppo.yml --seed 0
 #   python -m rl_zoo3.enjoy --algo ppo --env PandaActiveSearchBank-v1 --gym-packages envs \
-#       --folder logs --exp-id 1 --env-kwargs bank:"'data/banks/dev.npz'" -n 200 --deterministic
+#       --folder logs --exp-id 1 --env-kwargs bank:"'data/banks/dev.npz'" -n 200 --deterministic \
+#       --no-render    # the bank env does not render; the live one needs a display
 #   python -m analysis.compare --agents zoo --zoo-model logs/ppo/PandaActiveSearchBank-v1_1/PandaActiveSearchBank-v1.zip
 #
 # The bank env replays pre-rendered views (make banks); another level's bank

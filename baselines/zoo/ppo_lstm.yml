@@ -5,7 +5,8 @@
 #   python -m rl_zoo3.train --algo ppo_lstm --env PandaActiveSearchBank-v1 --gym-packages envs \
 #       --conf-file baselines/zoo/ppo_lstm.yml --seed 0
 #   python -m rl_zoo3.enjoy --algo ppo_lstm --env PandaActiveSearchBank-v1 --gym-packages envs \
-#       --folder logs --exp-id 1 --env-kwargs bank:"'data/banks/dev.npz'" -n 200 --deterministic
+#       --folder logs --exp-id 1 --env-kwargs bank:"'data/banks/dev.npz'" -n 200 --deterministic \
+#       --no-render    # the bank env does not render; the live one needs a display
 #   python -m analysis.compare --agents zoo \
 #       --zoo-model logs/ppo_lstm/PandaActiveSearchBank-v1_1/PandaActiveSearchBank-v1.zip
 #
