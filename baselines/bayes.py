@@ -1,17 +1,33 @@
 """``bayes``: the limit of a level. Perfect perception and the Bayes-optimal search policy.
 
 The agent is privileged: it reads the scene, and sees in each view exactly what the
-camera's footprint shows (``envs.scene.footprints``): from a low pose which object
-stands on each cell in view; from a high pose only which cells hold an object of the
-target's colour (its resolution shows colour, not shape). Over the level's prior
-(objects on distinct uniform cells) it then plans optimally.
+camera's footprint shows (``envs.scene.footprints``): which object stands on each cell
+in view, from a low pose and from a high one alike. Over the level's prior (objects on
+distinct uniform cells) it then plans optimally.
+
+**What a view shows** was measured on real renders (``benchmarks/limit_check.py``,
+docs/levels.md "What a view shows"). A high view on ``zoom`` (16 x 16 px) blurs shape but
+not size: in the centre high view each blob's target-colour mass tells the cube from its
+same-colour look-alike (the red sphere is smaller, the blue tile larger, the green
+cylinder smaller but close: 1 of 70 dev and validation pairs misjudged after allowing for
+the blob's place in the view). So a high view shows which object is the cube, as a low
+view does, and one look from the centre high pose locates the target: the limit is 2
+steps. Where the green pair is misjudged the limit is optimistic (a lower bound still).
+``high_shows_shape=False`` is the earlier model, colour only from above (2.50 on
+``zoom``), which an ideal observer of the pixels beats; it is kept to measure that gap.
+A low view's neighbours are cut by the image border but show their shape (visible area
+and outline): a rule reading the pixels comes within 0.02-0.03 steps of this limit. The
+blue tile two cells away shows a corner in some low views, which is not credited: even
+its cell known from the start would be worth 0.053 steps for a blue target (0.018 over
+the colours), below the noise of 300 scenes.
 
 **Belief.** What matters for the target's cell is summarised by three numbers:
-``U`` the cells not yet seen at all, ``K`` the cells seen from above holding an object
-of the target's colour, not yet resolved, and ``j`` the same-colour look-alikes already
-resolved at full resolution. With ``m`` objects of the target's colour in the scene (the
-target and its look-alikes), ``n = |K|`` and ``r = m - n - j`` of them still in ``U``,
-exchangeability gives ``P(target = k) = 1 / (n + r)`` for every ``k`` in ``K`` and
+``U`` the cells not yet seen at all, ``K`` the cells seen colour only (from above, with
+``high_shows_shape=False``; always empty otherwise) holding an object of the target's
+colour, not yet resolved, and ``j`` the same-colour look-alikes already resolved. With
+``m`` objects of the target's colour in the scene (the target and its look-alikes),
+``n = |K|`` and ``r = m - n - j`` of them still in ``U``, exchangeability gives
+``P(target = k) = 1 / (n + r)`` for every ``k`` in ``K`` and
 ``P(target = u) = (r / |U|) / (n + r)`` for every ``u`` in ``U``.
 
 **Policy.** ``V(U, K, j)``, the expected steps still to take, satisfies
@@ -25,10 +41,11 @@ measured on the paper level (``benchmarks/bayes_gap.py``).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
-from functools import lru_cache
+from collections.abc import Callable, Iterator, Mapping
+from functools import cache, lru_cache
 from itertools import combinations
 from math import comb
+from types import MappingProxyType
 
 import numpy as np
 
@@ -53,11 +70,20 @@ def _hypergeom(population: int, drawn: int, successes: int, k: int) -> float:
 class BayesPlanner:
     """Expected steps-to-goal of the Bayes-optimal search, and its choices (see module doc)."""
 
-    def __init__(self, config: SearchConfig, same_colour: int, horizon: int | None = None):
+    def __init__(
+        self,
+        config: SearchConfig,
+        same_colour: int,
+        horizon: int | None = None,
+        high_shows_shape: bool = True,
+    ):
         self.config = config
         self.m = 1 + same_colour
         """Objects of the target's colour: the target and its same-colour look-alikes."""
         self.horizon = horizon
+        self.high_shows_shape = high_shows_shape
+        """Whether a high view shows which object is the cube (measured: it does on zoom)
+        or colour only (the earlier model)."""
         self.num_cells = config.num_cells
         self.masks = [
             int(sum(1 << int(c) for c in np.flatnonzero(row))) for row in footprints(config)
@@ -83,13 +109,19 @@ class BayesPlanner:
     ) -> list[tuple[int, float]]:
         """(pose, Q) for every pose that can tell something (the others are dominated)."""
         out = []
+        # exact values do not depend on the depth: one memo entry per state, not per depth
+        below = 0 if self.horizon is None else depth + 1
         for pose, mask in enumerate(self.masks):
-            informative = mask & unseen if pose >= self.num_cells else mask & (unseen | known)
+            informative = mask & unseen if self.colour_only(pose) else mask & (unseen | known)
             if not informative:
                 continue
-            follow = self._leaf if leaf else (lambda u, k, j: self.value(u, k, j, depth + 1))
+            follow = self._leaf if leaf else (lambda u, k, j: self.value(u, k, j, below))
             out.append((pose, self._q(pose, unseen, known, resolved, follow)))
         return out
+
+    def colour_only(self, pose: int) -> bool:
+        """Whether the view from ``pose`` shows colour but not which object is the cube."""
+        return pose >= self.num_cells and not self.high_shows_shape
 
     def _leaf(self, unseen: int, known: int, resolved: int) -> float:
         """A rough cost-to-go used only to rank poses for the greedy policy: one step per
@@ -109,8 +141,10 @@ class BayesPlanner:
         z = n + r
         p_known, p_unseen = 1.0 / z, (r / u / z if u else 0.0)
         mask = self.masks[pose]
-        if pose >= self.num_cells:  # a high view: which unseen cells hold the colour
+        if self.colour_only(pose):  # which unseen cells hold the colour, not which is the cube
             return 1.0 + self._after_high_view(mask & unseen, unseen, known, resolved, r, follow)
+        # a view that shows each object: a high pose is never the goal, so ``c != pose``
+        # holds for every cell it shows and finding the target there costs the step to it
         seen_k, seen_u = mask & known, mask & unseen
         off_goal = sum(p_known for c in _bits(seen_k) if c != pose) + sum(
             p_unseen for c in _bits(seen_u) if c != pose
@@ -173,13 +207,11 @@ class BayesSearch:
         config: SearchConfig,
         scene_of_episode: Callable[[], SceneSpec],
         horizon: int | None = None,
+        high_shows_shape: bool = True,
     ) -> None:
         self.config = config
         self._scene_of_episode = scene_of_episode
-        self.planners = {
-            target: BayesPlanner(config, same_colour_lookalikes(config, target), horizon)
-            for target in range(3)
-        }
+        self.planners = planners_by_target(config, horizon, high_shows_shape)
         self.target = 0
 
     def reset(self, target: int, preferred: np.ndarray, seed: int = 0) -> None:
@@ -207,8 +239,9 @@ class BayesSearch:
         return self.planners[self.target].best_pose(self.unseen, self.known, self.resolved)
 
     def _observe(self, pose: int) -> None:
-        mask = self.planners[self.target].masks[pose]
-        if pose >= self.config.num_cells:  # colour only: the same-colour objects in view
+        planner = self.planners[self.target]
+        mask = planner.masks[pose]
+        if planner.colour_only(pose):  # the same-colour objects in view, not which is which
             hits = {c for c in _bits(mask & self.unseen) if c in self.same_colour or c == self.goal}
             self.known |= sum(1 << c for c in hits)
             self.unseen &= ~mask
@@ -220,6 +253,23 @@ class BayesSearch:
         self.resolved += sum(1 for c in _bits(seen) if c in self.same_colour)
         self.unseen &= ~mask
         self.known &= ~mask
+
+
+@cache
+def planners_by_target(
+    config: SearchConfig, horizon: int | None = None, high_shows_shape: bool = True
+) -> Mapping[int, BayesPlanner]:
+    """The planner of each target colour, shared by every agent of this process with these
+    arguments; colours with as many same-colour look-alikes share one (the same search
+    problem). Its values depend on nothing else, so each is computed once (zoom's exact
+    values take seconds; the golden replays, a comparison and the tests build many agents)."""
+    by_count = {
+        k: BayesPlanner(config, k, horizon, high_shows_shape)
+        for k in {same_colour_lookalikes(config, target) for target in range(3)}
+    }
+    return MappingProxyType(
+        {target: by_count[same_colour_lookalikes(config, target)] for target in range(3)}
+    )
 
 
 def same_colour_lookalikes(config: SearchConfig, target: int) -> int:

@@ -5,7 +5,7 @@ The agent is a textbook discrete-state POMDP active-inference agent built with
 model is written down from the camera's geometry (``envs.scene.footprints``) and the
 task's rules, and a fixed detector turns each rendered view into a discrete outcome.
 
-**Hidden states** (two factors, ``A_dependencies = [[0, 1], [0, 1]]``):
+**Hidden states** (two factors; every modality depends on both):
 
 * ``s0``, the *placement*: the target cube's cell, ``config.num_cells`` states, static
   (``B[0]`` is the identity, one dummy control). On a level whose scene holds ``k``
@@ -20,7 +20,7 @@ task's rules, and a fixed detector turns each rendered view into a discrete outc
   iff ``s' = u`` (the arm goes to the chosen pose, from anywhere; ``u`` ranges over the
   ``num_poses`` real poses, so the start is never re-entered).
 
-**Outcomes** (two modalities):
+**Outcomes** (two modalities, three with high poses):
 
 * ``o0``, *detection*: which cells of the current view's footprint show an object of the
   target's colour. Each footprint cell is a *slot* (slot ``j`` of pose ``p`` is the
@@ -37,6 +37,13 @@ task's rules, and a fixed detector turns each rendered view into a discrete outc
   Exact (no error): the environment ends the episode at the goal, so every view the
   agent gets to act on is observed as "not goal". This is the suite's ``aif``
   ``visited_not_goal`` evidence, written into the likelihood.
+* ``o2``, *cube from above* (levels with high poses only): which footprint slot holds
+  the cube, or "none" (outcome 0). A high view whose footprint holds every object of
+  the target's colour shows which is the cube (``baselines.ideal_observer.size_order``:
+  the sphere and the cylinder show less colour mass than a cube, the tile more), so
+  ``A[2][1 + slot(target), s0, p] = 1 - eps`` there; any other high view, a low view and
+  ``start`` give "none" (a low view's shape is the centre cell's, which ``o1`` covers;
+  "none" from them has probability 1, so they gain nothing from ``o2``).
 
 **Preferences and priors.** ``C[0] = 0``; ``C[1] = [0, c]`` with ``c = goal_preference``
 (nats of log-preference for "target under the centre", default 2). ``D[0]`` is uniform
@@ -70,13 +77,17 @@ adds nothing here and a blob of the target's colour becomes a colour detection, 
 ``A`` explains as the target or a look-alike of its colour.
 
 **High views** (``zoom``: 9 poses at 0.37 m, each showing 16 to 25 cells, rendered at
-16 x 16 pixels and shown at 64 x 64, so about 3 x 3 real pixels a cell). Nothing changes in the model: a high pose's slots are the cells of its
-(larger) footprint, so its detection outcomes are the subsets of at most ``1 + k`` of up
-to 25 slots (326 outcomes on ``zoom``), with the same ``eps``, and it has no goal cell
-(``o1`` is "not goal" there by construction). Colour survives the height and shape does
-not, which is what the model already assumes of every off-centre cell. On ``zoom`` the
-one-step EFE picks the centre high pose first on every dev scene: its footprint covers
-the whole table, so its expected information gain about the placement is the largest. More detected cells than
+16 x 16 pixels and shown at 64 x 64, so about 3 x 3 real pixels a cell). A high pose's
+``o0`` slots are the cells of its (larger) footprint, so its detection outcomes are the
+subsets of at most ``1 + k`` of up to 25 slots (326 outcomes on ``zoom``), with the same
+``eps``, and it has no goal cell (``o1`` is "not goal" there by construction). Colour
+survives the height and so does size, which ``o2`` reads (``ViewReader.cell_sizes``:
+each blob's target-colour mass, allowing for its place in view; the centre high view
+tells the cube from its look-alike by it in 69 of 70 dev and validation scenes and the
+green pair is the hard one, docs/levels.md). On ``zoom``
+the one-step EFE picks the centre high pose first: its footprint covers the whole table,
+so its expected information gain about the placement is the largest, and after it the
+belief sits on the cube's cell. More detected cells than
 ``1 + k`` (never seen on the dev banks) keep the cube-shaped ones first, then the lowest
 cell indices; a detection mapped outside the footprint is dropped. Both are counted
 (``self.dropped_detections``).
@@ -131,6 +142,7 @@ import numpy as np  # noqa: E402
 from pymdp.agent import Agent  # noqa: E402
 from pymdp.planning.si import si_policy_search  # noqa: E402
 
+from baselines.ideal_observer import ViewReader, lookalike_shapes, size_order  # noqa: E402
 from baselines.search import ColourHeuristic  # noqa: E402
 from baselines.template import TemplateHeuristic  # noqa: E402
 from envs.config import COLOURS, SearchConfig  # noqa: E402
@@ -150,7 +162,8 @@ class SearchModel:
     """The generative model's tensors (numpy, no batch axis) and its bookkeeping."""
 
     A: list[np.ndarray]
-    """``[A_detection (O, S, P + 1), A_goal (2, S, P + 1)]``."""
+    """``[A_detection (O, S, P + 1), A_goal (2, S, P + 1)]``, and with high poses
+    ``A_cube (1 + max slots, S, P + 1)``."""
     B: list[np.ndarray]
     """``[identity (S, S, 1), moves (P + 1, P + 1, P)]``."""
     C: list[np.ndarray]
@@ -256,6 +269,9 @@ def build_model(
         # sum the look-alikes out: each target cell's scenes are equally likely
         a_det = a_det.reshape(num_o, n, -1, p + 1).mean(axis=2)
         placements = np.arange(n, dtype=np.int64)[:, None]
+    a_cube = _cube_likelihood(config, fp, slot_of, scenes, error_rate)
+    if a_cube is not None and not track_lookalikes and same_colour > 0:
+        a_cube = a_cube.reshape(a_cube.shape[0], n, -1, p + 1).mean(axis=2)
     states = len(placements)
     centre = centre_cells(config)
     goal = np.zeros((2, states, p + 1))
@@ -265,10 +281,12 @@ def build_model(
     goal[0, :, p] = 1.0
     moves = np.zeros((p + 1, p + 1, p))
     moves[np.arange(p), :, np.arange(p)] = 1.0
+    extra = [] if a_cube is None else [a_cube.astype(np.float32)]
     return SearchModel(
-        A=[a_det.astype(np.float32), goal.astype(np.float32)],
+        A=[a_det.astype(np.float32), goal.astype(np.float32), *extra],
         B=[np.eye(states, dtype=np.float32)[:, :, None], moves.astype(np.float32)],
-        C=[np.zeros(num_o, np.float32), np.array([0.0, goal_preference], np.float32)],
+        C=[np.zeros(num_o, np.float32), np.array([0.0, goal_preference], np.float32)]
+        + [np.zeros(a.shape[0], np.float32) for a in extra],
         D=[np.full(states, 1.0 / states, np.float32), np.eye(p + 1, dtype=np.float32)[p]],
         placements=placements,
         outcomes=outcomes,
@@ -278,6 +296,31 @@ def build_model(
     )
 
 
+def _cube_likelihood(
+    config: SearchConfig,
+    fp: np.ndarray,
+    slot_of: np.ndarray,
+    scenes: np.ndarray,
+    error_rate: float,
+) -> np.ndarray | None:
+    """``A_cube`` (``o2``) over the joint placements ``scenes`` (target cell first), or None
+    without high poses: from a high pose whose footprint holds every same-colour object the
+    cube's slot, from any other pose "none" (module docstring)."""
+    if config.high_grid == 0:
+        return None
+    p = config.num_poses
+    num_o = 1 + int(fp.sum(axis=1).max())
+    a_cube = np.zeros((num_o, len(scenes), p + 1))
+    a_cube[0] = 1.0  # "none": low poses and the start show nothing here
+    wrong = error_rate / (num_o - 1)
+    for pose in range(config.num_cells, p):
+        all_in_view = fp[pose, scenes].all(axis=1)  # (scenes,)
+        true = np.where(all_in_view, 1 + slot_of[pose, scenes[:, 0]], 0)
+        a_cube[:, :, pose] = wrong
+        a_cube[true, np.arange(len(scenes)), pose] = 1.0 - error_rate
+    return a_cube
+
+
 def make_agent(model: SearchModel, gamma: float = 16.0, num_iter: int = 3) -> Agent:
     """The pymdp ``Agent`` of a model: one-step policies, deterministic action selection."""
     return Agent(
@@ -285,7 +328,7 @@ def make_agent(model: SearchModel, gamma: float = 16.0, num_iter: int = 3) -> Ag
         B=[jnp.asarray(b) for b in model.B],
         C=[jnp.asarray(c) for c in model.C],
         D=[jnp.asarray(d) for d in model.D],
-        A_dependencies=[[0, 1], [0, 1]],
+        A_dependencies=[[0, 1]] * len(model.A),
         B_dependencies=[[0], [1]],
         control_fac_idx=[1],
         policy_len=1,
@@ -360,6 +403,7 @@ class PymdpSearch:
         self.num_poses = config.num_poses
         self.colour = ColourHeuristic(config)
         self.template = TemplateHeuristic(config)
+        self.reader = ViewReader(config) if config.high_grid else None
         # the colour heuristic's geometry is the low poses'; high views go to the template
         self.use_template = bool(config.distractors) or config.high_grid > 0
         self._slots: dict[int, _Slot] = {}
@@ -397,7 +441,7 @@ class PymdpSearch:
     def _warm_up(self, slot: _Slot) -> float:
         """Compile every jitted step once (the first calls); returns the seconds it took."""
         t0 = time.perf_counter()
-        qs = _infer(slot.agent, self._obs(0, 0), slot.agent.D)
+        qs = _infer(slot.agent, self._obs(slot.model, 0, 0), slot.agent.D)
         out: Any = (_plan_efe(slot.agent, qs), _predict(slot.agent, jnp.array([[0, 0]]), qs))
         if slot.search is not None:
             out = (out, slot.search(slot.agent, qs)[0])
@@ -415,13 +459,16 @@ class PymdpSearch:
         return sum(slot.compile_s for slot in self._slots.values())
 
     @staticmethod
-    def _obs(detection: int, goal: int) -> list[jax.Array]:
-        return [jnp.array([detection]), jnp.array([goal])]
+    def _obs(model: SearchModel, detection: int, goal: int, cube: int = 0) -> list[jax.Array]:
+        """One step's outcomes, one per modality of ``model`` (``o2`` only with high poses)."""
+        return [jnp.array([o]) for o in (detection, goal, cube)[: len(model.A)]]
 
     def reset(self, target: int, preferred: np.ndarray, seed: int = 0) -> None:
         self.target = int(target)
         self.colour.reset(self.target, preferred)
         self.template.reset(self.target, preferred)
+        if self.reader is not None:
+            self.reader.reset(self.target, preferred)
         self.slot = self._slots[same_colour_lookalikes(self.config, self.target)]
         self.model = self.slot.model
         self.visited: set[int] = set()
@@ -444,6 +491,17 @@ class PymdpSearch:
         self.dropped_detections += len(cells) - len(kept)
         return kept
 
+    def cube_from_above(self, image: np.ndarray, pose: int) -> int:
+        """``o2`` of a view: from a high pose showing as many objects of the target's colour
+        as the scene holds, 1 + the slot of the one whose size says cube; else 0 ("none")."""
+        if self.reader is None or not self.config.is_high(pose):
+            return 0
+        masses = self.reader.cell_sizes(image, pose)
+        if len(masses) != 1 + self.model.same_colour:
+            return 0
+        shapes = lookalike_shapes(self.config, self.target)
+        return 1 + int(self.model.slot_of[pose, size_order(masses, shapes)[0]])
+
     def observe(self, image: np.ndarray, pose: int) -> np.ndarray:
         """Update the belief with the view from ``pose`` (``num_poses``: the reset view).
 
@@ -451,11 +509,13 @@ class PymdpSearch:
         """
         if pose == self.num_poses:  # home configuration: nothing in view yet
             return self.update(0, pose)
-        return self.update(self.model.outcome_index(self.detect(image, pose), pose), pose)
+        detection = self.model.outcome_index(self.detect(image, pose), pose)
+        return self.update(detection, pose, self.cube_from_above(image, pose))
 
-    def update(self, outcome: int, pose: int) -> np.ndarray:
-        """Bayes (pymdp ``infer_states``) with detection ``outcome`` seen from ``pose``, and
-        "not the goal" (the episode went on). Returns the belief over the target's cell."""
+    def update(self, outcome: int, pose: int, cube: int = 0) -> np.ndarray:
+        """Bayes (pymdp ``infer_states``) with detection ``outcome`` and cube-from-above
+        ``cube`` seen from ``pose``, and "not the goal" (the episode went on). Returns the
+        belief over the target's cell."""
         agent = self.slot.agent
         if pose == self.num_poses:  # the episode's first observation: the prior D
             prior = agent.D
@@ -463,7 +523,7 @@ class PymdpSearch:
             assert self.qs is not None, "a view before the reset observation"
             prior = _predict(agent, jnp.array([[0, pose]]), self.qs)
         self.last_outcome = outcome
-        self.qs = _infer(agent, self._obs(outcome, 0), prior)
+        self.qs = _infer(agent, self._obs(self.model, outcome, 0, cube), prior)
         return self.belief()
 
     def belief(self) -> np.ndarray:

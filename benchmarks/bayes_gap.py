@@ -5,7 +5,8 @@
 Prints each level's expected steps-to-goal under the Bayes-optimal policy with perfect
 perception (over the level's prior, target red; the other colours are symmetric), exact
 where tractable, and the depth-limited expectimax at horizons 0-3 on the paper level
-(where exact is known) and on the 7 x 7 level (where exact is out of reach in Python).
+(where exact is known) and on the 7 x 7 level (where exact is out of reach in Python);
+on zoom also the earlier model, a high view showing colour only ("exact colour").
 """
 
 from __future__ import annotations
@@ -16,22 +17,25 @@ from baselines.bayes import BayesPlanner, same_colour_lookalikes
 from envs.levels import LEVELS
 
 
-def value(level: str, horizon: int | None) -> tuple[float, float, int]:
+def value(
+    level: str, horizon: int | None, high_shows_shape: bool = True
+) -> tuple[float, float, int]:
     config = LEVELS[level].config
     t0 = time.perf_counter()
-    planner = BayesPlanner(config, same_colour_lookalikes(config, 0), horizon)
+    planner = BayesPlanner(config, same_colour_lookalikes(config, 0), horizon, high_shows_shape)
     steps = planner.expected_steps()
     return steps, time.perf_counter() - t0, planner.value.cache_info().currsize
 
 
 def main() -> None:
-    print(f"{'level':>10} {'horizon':>8} {'expected steps':>15} {'time_s':>8} {'states':>8}")
-    rows = [(name, None) for name in ("paper", "lookalike", "zoom")]
-    rows += [("paper", h) for h in (0, 1, 2)] + [("large", h) for h in (0, 1, 2, 3)]
-    for level, horizon in rows:
-        steps, seconds, states = value(level, horizon)
-        label = "exact" if horizon is None else str(horizon)
-        print(f"{level:>10} {label:>8} {steps:>15.4f} {seconds:>8.1f} {states:>8}")
+    print(f"{'level':>10} {'horizon':>14} {'expected steps':>15} {'time_s':>8} {'states':>8}")
+    rows = [(name, None, True) for name in ("paper", "lookalike", "zoom")]
+    rows += [("zoom", None, False)]  # the earlier model: a high view shows colour only
+    rows += [("paper", h, True) for h in (0, 1, 2)] + [("large", h, True) for h in (0, 1, 2, 3)]
+    for level, horizon, shape in rows:
+        steps, seconds, states = value(level, horizon, shape)
+        label = ("exact" if horizon is None else str(horizon)) + ("" if shape else " colour")
+        print(f"{level:>10} {label:>14} {steps:>15.4f} {seconds:>8.1f} {states:>8}")
 
 
 if __name__ == "__main__":

@@ -96,7 +96,8 @@ class SearchConfig:
     """Distance between neighbouring high poses, metres."""
     high_view_px: int = 16
     """Resolution a high view is seen at: rendered at ``image_size``, averaged over square
-    blocks down to this size and scaled back up, so colour shows but shape does not."""
+    blocks down to this size and scaled back up, so colour and size show but the outline does
+    not (measured on zoom: docs/levels.md, "What a view shows")."""
 
     def __post_init__(self) -> None:
         for name in ("grid_rows", "grid_cols", "image_size", "max_steps", "high_grid"):

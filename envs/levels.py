@@ -17,8 +17,9 @@ target cube):
 - ``zoom`` (``PandaActiveSearch-Zoom-v1``): the look-alike scene and the 25 low poses,
   plus a 3 x 3 grid of high poses at 0.37 m (1.7 times the height; at 0.44 m the cells
   0.3 m away would straddle the view's edge) whose views show 16 to 25 cells but at
-  16 x 16 pixels: colour shows, shape does not. A look from above, then
-  low looks at the candidates, can beat any low-only search.
+  16 x 16 pixels: colour and size show, the outline does not (the size tells each
+  target cube from its same-colour look-alike: docs/levels.md, "What a view shows"). One
+  look from above, then the step to the cube, beats any low-only search.
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
-from baselines.bayes import BayesPlanner, object_cells, same_colour_lookalikes
+from baselines.bayes import BayesPlanner, object_cells, planners_by_target
 from baselines.template import TemplateHeuristic
 from envs.config import SearchConfig
 from envs.levels import LEVELS, LOOKALIKES, get_level, level_of
@@ -107,12 +107,10 @@ def test_lookalikes_are_never_success_and_high_poses_never_the_goal() -> None:
 def test_bayes_limits_are_the_exact_values() -> None:
     paper = BayesPlanner(LEVELS["paper"].config, 0)
     assert paper.expected_steps() == pytest.approx(2.96, abs=1e-9)
-    # zoom: the centre high view turns the two same-coloured objects into candidates;
-    # the first low look ends the search half the time: 1 + (1 + 2) / 2 steps
+    # zoom: the centre high view shows every object, the cube told from its look-alike by
+    # size (tests/test_limit.py checks that on real renders): 1 look + 1 step to the cube
     zoom = LEVELS["zoom"].config
-    assert BayesPlanner(zoom, same_colour_lookalikes(zoom, 0)).expected_steps() == pytest.approx(
-        2.5
-    )
+    assert planners_by_target(zoom)[0].expected_steps() == pytest.approx(2.0)
     # the stated approximation is exact on the paper level (its gap is 0 here)
     for horizon in (0, 1, 2):
         assert BayesPlanner(LEVELS["paper"].config, 0, horizon).expected_steps() == pytest.approx(

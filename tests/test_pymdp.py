@@ -135,10 +135,11 @@ def test_sophisticated_inference_plans_and_solves(small_bank) -> None:
         PymdpSearch(bank.config, planner="si", si_horizon=1, warm_up=False)
 
 
-def test_zoom_looks_from_above_first_and_reads_both_candidates(tmp_path) -> None:
+def test_zoom_looks_from_above_first_and_reads_the_cube_by_size(tmp_path) -> None:
     """On zoom the one-step EFE picks the centre high pose (its footprint is the whole table);
-    its real 0.37 m view puts the belief on the target's and its look-alike's cells alone,
-    and a low look at one of the two then ends the search in at most three steps."""
+    its real 0.37 m view shows both same-coloured objects (``o0``) and, by their size, which
+    is the cube (``o2``), so the belief sits on the target's cell and the next step ends the
+    search. Colour alone (``o2`` "none") leaves the two cells as candidates."""
     from baselines.bayes import object_cells
     from envs.scene import object_colours, sample_scene
     from envs.view_bank import render_bank
@@ -157,9 +158,17 @@ def test_zoom_looks_from_above_first_and_reads_both_candidates(tmp_path) -> None
         same = sorted(int(c) for k, c in enumerate(cells) if colours[k] == colours[target])
         assert len(same) == 2  # the cube and its one look-alike of the same colour
         r = run_episode(env, agent, seed, target=target, policy_seed=episode_seed(seed))
-        assert r.poses[0] == centre_high and r.success and r.steps <= 3, r.poses
+        assert r.poses == [centre_high, int(cells[target])] and r.success, r.poses
         agent.reset(target, bank.preferred[target])
-        assert sorted(agent.detect(bank.images[s, centre_high], centre_high)) == same
+        image = bank.images[s, centre_high]
+        assert sorted(agent.detect(image, centre_high)) == same
+        cube = agent.cube_from_above(image, centre_high)
+        assert cube == 1 + agent.model.slot_of[centre_high, cells[target]]
         agent.observe(np.zeros_like(GREY), config.num_poses)  # the home view shows nothing
-        belief = agent.observe(bank.images[s, centre_high], centre_high)
+        belief = agent.observe(image, centre_high)
+        assert belief[cells[target]] > 0.9
+        agent.reset(target, bank.preferred[target])
+        agent.observe(np.zeros_like(GREY), config.num_poses)
+        detection = agent.model.outcome_index(agent.detect(image, centre_high), centre_high)
+        belief = agent.update(detection, centre_high, cube=0)
         assert belief[same].sum() > 0.95 and belief[same].min() > 0.3
