@@ -558,8 +558,9 @@ _SPECS = (
         written_in=(
             Structure(
                 Kind.RULES,
-                "the goal is the cell under a low pose, judged from a low view only (a high "
-                "view shows colour, not shape); widest high view first; nearest candidate next",
+                "the goal is the cell under a low pose, judged from a low view only (its rule "
+                "reads colour, not size, from a high view); widest high view first; nearest "
+                "candidate next",
             ),
         ),
         dev_tuned="shape thresholds (area ratio, squareness; lookalike dev views)",
