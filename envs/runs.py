@@ -291,9 +291,10 @@ def run_cli(main: Callable[[list[str]], Any], argv: Sequence[str] | None = None)
     except KeyboardInterrupt:
         if debug:
             raise
-        # every command saves as it goes (episodes, shards, bank chunks, checkpoints)
+        # every command saves as it goes (episodes, shards, bank chunks, checkpoints); the
+        # leading newline ends a progress bar's line (and the terminal's ^C) first
         print(
-            "interrupted: finished work is kept; rerun the command to resume "
+            "\ninterrupted: finished work is kept; rerun the command to resume "
             "(training: --resume RUN)",
             file=sys.stderr,
         )

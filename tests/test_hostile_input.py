@@ -237,16 +237,15 @@ def test_bad_chunk_sizes_are_refused_leaving_no_parts_folder(tmp_path, chunk_siz
 
 def test_ctrl_c_prints_one_line_and_exits_130(tmp_path) -> None:
     out = tmp_path / "bank.npz"
-    command = [sys.executable, "-m", "envs.view_bank", "--split", "10000-10003", "--out", str(out)]
+    command = [sys.executable, "-m", "envs.view_bank", "--split", "10000-10029", "--out", str(out)]
     proc = subprocess.Popen(
         [*command, "--chunk-size", "1"], cwd=REPO_ROOT, stderr=subprocess.PIPE, text=True
     )
-    parts = tmp_path / "bank.npz.parts"
-    deadline = time.monotonic() + 120
-    while not parts.exists() and proc.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.2)  # the command is running: it holds its chunk folder
-    assert parts.exists(), "the command never started rendering"
-    time.sleep(1.0)
+    first_chunk = tmp_path / "bank.npz.parts" / "chunk_00000.npz"
+    deadline = time.monotonic() + 240
+    while not first_chunk.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.1)  # wait until it renders chunk after chunk (29 more of one scene each)
+    assert first_chunk.exists(), "the command never started rendering"
     proc.send_signal(signal.SIGINT)
     _, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 130, stderr
