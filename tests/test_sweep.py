@@ -107,7 +107,8 @@ def test_resume_reruns_only_what_is_missing(ray_sweep, tmp_path) -> None:
     resumed = SweepArgs(**{**vars(args), "out": out, "engine": "local", "shard_size": 3})
     sweep(resumed, [])
     after = pd.read_csv(out / "episodes.csv")
-    timing = ["decision_s"]  # wall time per decision: the one column a rerun changes
+    # wall time per decision: the one field a rerun changes (and so the row's checksum)
+    timing = ["decision_s", "row_sha256"]
     pd.testing.assert_frame_equal(before.drop(columns=timing), after.drop(columns=timing))
     assert lost.exists()  # the two missing scenes ran again, as one shard
     assert {p: p.stat().st_mtime_ns for p in kept} == kept  # nothing else reran
