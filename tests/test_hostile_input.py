@@ -239,7 +239,13 @@ def test_ctrl_c_prints_one_line_and_exits_130(tmp_path) -> None:
     out = tmp_path / "bank.npz"
     command = [sys.executable, "-m", "envs.view_bank", "--split", "10000-10029", "--out", str(out)]
     proc = subprocess.Popen(
-        [*command, "--chunk-size", "1"], cwd=REPO_ROOT, stderr=subprocess.PIPE, text=True
+        [*command, "--chunk-size", "1"],
+        cwd=REPO_ROOT,
+        stderr=subprocess.PIPE,
+        text=True,
+        # a job started in the background (`cmd &`, as CI may be) inherits SIGINT ignored,
+        # and Python then never raises KeyboardInterrupt: give the child a terminal's Ctrl-C
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     first_chunk = tmp_path / "bank.npz.parts" / "chunk_00000.npz"
     deadline = time.monotonic() + 240
