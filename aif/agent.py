@@ -75,8 +75,9 @@ class AgentConfig:
     uncached decision itself. The same distribution of scores at a fraction of the decoding on
     large grids (module doc). Off: every decision redraws every pose (the paper's way). A GQN
     model's single latent is read by every view, so there every pose changes with each view."""
-    threads: int = 2
-    """torch CPU threads."""
+    threads: int | None = None
+    """torch CPU threads for its decisions; None: the process's count
+    (``envs.threads.configure_threads``, from the cores free when the command started)."""
 
 
 class DecisionTerms(NamedTuple):
@@ -191,7 +192,8 @@ class ActiveInferenceAgent:
     @torch.inference_mode()
     def score_poses(self) -> DecisionTerms:
         """Score every candidate pose under the current belief (batched, no Python loop)."""
-        torch.set_num_threads(self.config.threads)
+        if self.config.threads is not None:
+            torch.set_num_threads(self.config.threads)
         cfg = self.config
         n, k = self.num_poses, cfg.num_samples
         latents = sample(self.belief, k, self.generator)  # (K, D)

@@ -73,6 +73,7 @@ from envs.runs import (
     run_cli,
     write_run_files,
 )
+from envs.threads import configure_threads
 from envs.view_bank import ViewBank
 
 __all__ = [
@@ -310,7 +311,7 @@ def finish(
 def train(cfg: TrainConfig, run_dir: Path, progress: bool = True) -> dict[str, Any]:
     """Run (or resume) training in ``run_dir``; returns the final metrics."""
     check_config(cfg)
-    torch.set_num_threads(cfg.threads)
+    configure_threads(cfg.threads)
     banks = load_banks(cfg.train_bank, cfg.train_split, cfg.dev_bank, cfg.model)
     model = normalised_model_config(cfg.model, banks.train.config, banks.train.poses)
     cfg = dataclasses.replace(cfg, model=model)

@@ -50,8 +50,8 @@ class TrainConfig:
     falling from 1 to 0, decoded from the belief mean, with the multiplier held (see module doc)."""
     max_grad_norm: float | None = None
     """Clip the gradient's global norm to this (None: no clipping)."""
-    threads: int = 2
-    """torch CPU threads."""
+    threads: int | None = None
+    """torch CPU threads; None: the cores free when training starts (``envs.threads``)."""
     eval_every: int = 500
     """Iterations between held-out dev evaluations (and checkpoints)."""
     train_bank: Path = Path("data/banks/train.npz")

@@ -47,6 +47,7 @@ from analysis.episodes import (
     read_episode_file,
     with_checksum,
 )
+from analysis.regret import Limit
 from analysis.stats import EQUIVALENCE_MARGIN_STEPS, markdown_table, paired_against, summarise
 from envs.config import SearchConfig
 from envs.io import atomic_write, atomic_write_text, sha256_bytes
@@ -54,6 +55,7 @@ from envs.levels import bank_path, get_level, resolve_config, results_dir
 from envs.policy import check_policy_seed, episode_seed, run_episode
 from envs.runs import command_line, exclusive_folder, file_sha256, parse_args, run_cli
 from envs.splits import TRAINING_SPLITS, parse_seeds, refuse_splits, target_for, unique_in_order
+from envs.threads import configure_threads
 
 
 @dataclass
@@ -367,7 +369,9 @@ def _compare(
     episodes = episodes[
         episodes["agent"].isin(agents) & episodes["scene_seed"].astype(int).isin(seeds)
     ]
-    summary = summarise(episodes, paper_level=args.level == "paper")
+    summary = summarise(
+        episodes, paper_level=args.level == "paper", limit=Limit.of_level(args.level, args.search)
+    )
     paired = paired_against(episodes, "aif")
     caption = (
         f"Steps-to-goal on level {args.level}, {len(seeds)} scenes ({args.scene_seeds}), each with its fixed target colour; "
@@ -377,7 +381,10 @@ def _compare(
         "the family of every agent of this table against aif; 'TOST p': a paired two one-sided t-test "
         f"that the mean difference lies within ±{EQUIVALENCE_MARGIN_STEPS:g} steps (small: equivalent). 'paper' is the figure the paper "
         "reports (its aif = our aif-paper; it has no centred-likelihood variant). 'regret': mean steps "
-        "minus bayes's (perfect perception, Bayes-optimal plan) on the same scenes. "
+        "minus bayes's expected steps (perfect perception, Bayes-optimal plan) on the same scenes' "
+        "target colours; 'expected regret': the mean over episodes of the summed gaps Q*(b, a) - V*(b) "
+        "of the episode's decisions under bayes's programme (b: the perfect-perception belief after "
+        "the views so far), free of scene luck, with a bootstrap 95% CI (analysis.regret). "
         f"Measured {time.strftime('%Y-%m-%d')} on {platform.machine()} with {__import__('os').cpu_count()} CPU cores."
     )
     table = markdown_table(summary, paired, caption)
@@ -402,6 +409,7 @@ def _compare(
 
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(CompareArgs, argv, "analysis.compare")
+    configure_threads()  # from the cores free now: two threads on one free core stall
     t0 = time.perf_counter()
     _, table = compare(args, argv)
     print(table)

@@ -10,6 +10,7 @@ import pandas as pd
 from scipy import stats
 
 from analysis.agents import AGENTS, PAPER_STEPS
+from analysis.regret import Limit, expected_regrets, limit_expected_steps
 
 SUMMARY_COLUMNS = [
     "agent",
@@ -22,6 +23,9 @@ SUMMARY_COLUMNS = [
     "mean_travel_m",
     "paper_steps",
     "regret",
+    "expected_regret",
+    "expected_regret_ci_low",
+    "expected_regret_ci_high",
 ]
 
 
@@ -38,21 +42,29 @@ def bootstrap_ci(
     return float(np.quantile(means, alpha)), float(np.quantile(means, 1 - alpha))
 
 
-def summarise(episodes: pd.DataFrame, seed: int = 0, paper_level: bool = True) -> pd.DataFrame:
+def summarise(
+    episodes: pd.DataFrame, seed: int = 0, paper_level: bool = True, limit: Limit | None = None
+) -> pd.DataFrame:
     """One row per agent, in the canonical agent order. Failures count with their step limit.
 
-    ``regret``: mean steps minus those of ``bayes`` (the level's limit), when it ran on the
-    same scenes; ``paper_steps`` only on the paper level (the paper has no other levels).
+    With the level's ``limit`` (``analysis.regret``): ``regret`` is mean steps minus
+    ``bayes``'s expected steps on the same scenes, and ``expected_regret`` the mean (with a
+    bootstrap interval) of each episode's summed decision gaps, free of scene luck; without
+    it both are NaN. ``paper_steps`` only on the paper level (the paper has no other levels).
     """
     rows = []
-    limit = float("nan")
-    if "bayes" in set(episodes["agent"]):
-        limit = float(episodes[episodes["agent"] == "bayes"]["steps"].mean())
     order = [a for a in AGENTS if a in set(episodes["agent"])]
     for agent in order:
         ep = episodes[episodes["agent"] == agent]
         steps = ep["steps"].to_numpy(dtype=float)
         low, high = bootstrap_ci(steps, seed)
+        regret = gaps_mean = gaps_low = gaps_high = float("nan")
+        if limit is not None:
+            optimum = limit_expected_steps(limit, ep["scene_seed"].astype(int))
+            regret = float(steps.mean() - optimum.mean())
+            gaps = expected_regrets(ep, limit)
+            gaps_mean = float(gaps.mean())
+            gaps_low, gaps_high = bootstrap_ci(gaps, seed)
         rows.append(
             dict(
                 agent=agent,
@@ -64,7 +76,10 @@ def summarise(episodes: pd.DataFrame, seed: int = 0, paper_level: bool = True) -
                 success_rate=float(ep["success"].astype(bool).mean()),
                 mean_travel_m=float(ep["travel_m"].mean()),
                 paper_steps=PAPER_STEPS.get(agent, float("nan")) if paper_level else float("nan"),
-                regret=steps.mean() - limit,
+                regret=regret,
+                expected_regret=gaps_mean,
+                expected_regret_ci_low=gaps_low,
+                expected_regret_ci_high=gaps_high,
             )
         )
     return pd.DataFrame(rows, columns=SUMMARY_COLUMNS)
@@ -149,13 +164,19 @@ def markdown_table(summary: pd.DataFrame, paired: pd.DataFrame, caption: str) ->
     column corrects over is every agent of the table against aif: say so in ``caption``)."""
     lines = [
         "| agent | n | mean steps | median | 95% CI (mean) | success | travel (m) | paper | regret "
+        "| expected regret [95% CI] "
         f"| vs aif: mean diff | Wilcoxon p | p (Holm) | TOST p (±{EQUIVALENCE_MARGIN_STEPS:g}) |",
-        "|---|---:|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "|---|---:|---:|---:|---|---:|---:|---:|---:|---|---:|---:|---:|---:|",
     ]
     pair = paired.set_index("agent") if len(paired) else None
     for r in summary.itertuples():
         paper = "" if np.isnan(r.paper_steps) else f"{r.paper_steps:g}"
         regret = "" if np.isnan(r.regret) else f"{r.regret:+.2f}"
+        gaps = (
+            ""
+            if np.isnan(r.expected_regret)
+            else f"{r.expected_regret:.2f} [{r.expected_regret_ci_low:.2f}, {r.expected_regret_ci_high:.2f}]"
+        )
         if pair is not None and r.agent in pair.index:
             d, p = pair.loc[r.agent, "mean_diff"], pair.loc[r.agent, "wilcoxon_p"]
             holm_p, tost = pair.loc[r.agent, "holm_p"], pair.loc[r.agent, "tost_p"]
@@ -164,7 +185,7 @@ def markdown_table(summary: pd.DataFrame, paired: pd.DataFrame, caption: str) ->
             diff, pval = "", " | | "
         lines.append(
             f"| {r.agent} | {r.n} | {r.mean_steps:.2f} | {r.median_steps:g} | [{r.ci_low:.2f}, {r.ci_high:.2f}] | "
-            f"{r.success_rate:.0%} | {r.mean_travel_m:.2f} | {paper} | {regret} | {diff} | {pval} |"
+            f"{r.success_rate:.0%} | {r.mean_travel_m:.2f} | {paper} | {regret} | {gaps} | {diff} | {pval} |"
         )
     return "\n".join(lines) + "\n\n" + caption + "\n"
 

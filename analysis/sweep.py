@@ -53,12 +53,14 @@ from analysis.episodes import (
     with_checksum,
 )
 from analysis.ray_cluster import check_num_cpus, start_ray
+from analysis.regret import Limit, limit_expected_steps
 from analysis.stats import across_seeds, improvement_table, summarise
 from envs.io import atomic_write, atomic_write_json, atomic_write_text
 from envs.levels import bank_path, get_level
 from envs.policy import check_policy_seed, episode_seed, run_episode
 from envs.runs import command_line, exclusive_folder, parse_args, run_cli
 from envs.splits import TRAINING_SPLITS, parse_seeds, refuse_splits, target_for, unique_in_order
+from envs.threads import configure_threads
 
 
 @dataclass
@@ -130,9 +132,7 @@ class ShardSettings:
 
 def run_shard(shard: Shard, settings: ShardSettings) -> list[dict[str, Any]]:
     """Run one shard's episodes (in a Ray worker or here): rows of ``SWEEP_COLUMNS``."""
-    import torch
-
-    torch.set_num_threads(1)  # one CPU per task: Ray schedules by CPUs
+    configure_threads(1)  # one CPU per task: Ray schedules by CPUs
     # and JAX (aif-pymdp) likewise, if this worker has not imported it yet
     os.environ.setdefault(
         "XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
@@ -416,17 +416,19 @@ def gather(
     for (level, _agent, seed), group in episodes.groupby(
         ["level", "agent", "training_seed"], dropna=False, sort=False
     ):
-        row = summarise(group, paper_level=level == "paper")
+        row = summarise(group, paper_level=level == "paper", limit=Limit.of_level(level))
         summaries.append(row.assign(level=level, training_seed=seed))
     summary = pd.concat(summaries, ignore_index=True)
-    limit = summary[summary["agent"] == "bayes"].set_index("level")["mean_steps"]
-    summary["regret"] = summary["mean_steps"] - summary["level"].map(limit)
+    optimum = {  # bayes's expected steps on the scenes (analysis.regret), per level
+        level: float(limit_expected_steps(Limit.of_level(level), scenes).mean())
+        for level in episodes["level"].unique()
+    }
     summary = summary[
         ["level", "training_seed", *[c for c in summary if c not in ("level", "training_seed")]]
     ]
     atomic_write(out / "summary.csv", lambda p: summary.to_csv(p, index=False))
     seeds = across_seeds(episodes)
-    seeds["regret"] = seeds["mean_of_means"] - seeds["level"].map(limit)
+    seeds["regret"] = seeds["mean_of_means"] - seeds["level"].map(optimum)
     atomic_write(out / "seeds.csv", lambda p: seeds.to_csv(p, index=False))
     improvement = improvement_table(episodes)
     atomic_write(out / "improvement.csv", lambda p: improvement.to_csv(p, index=False))
@@ -463,7 +465,8 @@ def seeds_table(seeds: pd.DataFrame, improvement: pd.DataFrame, n_scenes: int) -
         "episodes with a bootstrap interval resampling seeds and scenes (2,000 resamples). "
         "P(aif better): probability that aif needs fewer steps than the agent on a scene (ties "
         "half), over every pair of training seeds, averaged over scenes (Agarwal et al. 2021). "
-        "Regret: mean steps minus bayes's (the level's limit) on the same scenes. "
+        "Regret: mean steps minus bayes's expected steps (the level's limit) on the same scenes' "
+        "target colours. "
         f"Made by analysis.sweep on {time.strftime('%Y-%m-%d')}, {os.cpu_count()} CPU cores."
     )
     return "\n".join(lines) + "\n\n" + caption + "\n"

@@ -41,11 +41,12 @@ measured on the paper level (``benchmarks/bayes_gap.py``).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from functools import cache, lru_cache
 from itertools import combinations
 from math import comb
 from types import MappingProxyType
+from typing import NamedTuple
 
 import numpy as np
 
@@ -197,6 +198,89 @@ class BayesPlanner:
         return self.value((1 << self.num_cells) - 1, 0, 0)
 
 
+class Belief(NamedTuple):
+    """The perfect-perception belief of the module doc after some views (cell bitmasks)."""
+
+    unseen: int
+    """``U``: cells not yet seen at all."""
+    known: int
+    """``K``: cells seen colour only, holding an object of the target's colour."""
+    resolved: int
+    """``j``: same-colour look-alikes already told apart from the target."""
+    located: bool
+    """The target has been in view: its goal pose is known."""
+
+
+class SceneFacts(NamedTuple):
+    """What perfect perception reads off one scene for one target."""
+
+    goal: int
+    """The target's goal pose (= its cell)."""
+    same_colour: frozenset[int]
+    """Cells of the target's same-colour look-alikes."""
+
+
+def scene_facts(scene: SceneSpec, config: SearchConfig, target: int) -> SceneFacts:
+    """The goal and the look-alike cells of ``target`` in ``scene``."""
+    cells = object_cells(scene, config)
+    colours = object_colours(config)
+    lookalikes = frozenset(
+        int(cells[k]) for k, c in enumerate(colours) if c == colours[target] and k != target
+    )
+    return SceneFacts(int(scene.goal_index[target]), lookalikes)
+
+
+def prior_belief(config: SearchConfig) -> Belief:
+    """Nothing seen yet."""
+    return Belief((1 << config.num_cells) - 1, 0, 0, False)
+
+
+def observe(planner: BayesPlanner, belief: Belief, pose: int, facts: SceneFacts) -> Belief:
+    """The belief after the view from ``pose`` of the scene ``facts`` describe."""
+    if belief.located:
+        return belief
+    mask = planner.masks[pose]
+    unseen, known, resolved = belief.unseen, belief.known, belief.resolved
+    if planner.colour_only(pose):  # the same-colour objects in view, not which is which
+        hits = {c for c in _bits(mask & unseen) if c in facts.same_colour or c == facts.goal}
+        return Belief(unseen & ~mask, known | sum(1 << c for c in hits), resolved, False)
+    if mask >> facts.goal & 1:
+        return belief._replace(located=True)
+    seen = mask & (unseen | known)
+    resolved += sum(1 for c in _bits(seen) if c in facts.same_colour)
+    return Belief(unseen & ~mask, known & ~mask, resolved, False)
+
+
+def decision_gap(planner: BayesPlanner, belief: Belief, pose: int, goal: int) -> float:
+    """``Q*(b, a) - V*(b)`` of looking from ``pose`` under ``belief``: the expected steps the
+    choice adds to the optimal plan's (0 for an optimal choice, never negative when the
+    planner is exact; with a ``horizon`` both are its depth-limited estimates).
+
+    Once the target is located the optimal choice is its goal (V = 1) and any other pose
+    costs exactly one step more; a pose that shows nothing new costs one step and leaves
+    the belief as it was (Q = 1 + V)."""
+    if belief.located:
+        return 0.0 if pose == goal else 1.0
+    scored = dict(planner.q_values(belief.unseen, belief.known, belief.resolved, 0))
+    best = min(scored.values())  # = planner.value(...), without scoring every pose twice
+    q = scored.get(pose, 1.0 + best)
+    return q - best
+
+
+def decision_gaps(
+    planner: BayesPlanner, facts: SceneFacts, poses: Sequence[int], config: SearchConfig
+) -> list[float]:
+    """The gap of each decision of an episode that looked from ``poses`` in order: the
+    belief before each is the perfect-perception belief after the views before it. Their
+    sum is the episode's expected regret: its expected steps above the optimum, given its
+    choices, without the luck of where the target turned out to be."""
+    belief, gaps = prior_belief(config), []
+    for pose in poses:
+        gaps.append(decision_gap(planner, belief, int(pose), facts.goal))
+        belief = observe(planner, belief, int(pose), facts)
+    return gaps
+
+
 class BayesSearch:
     """The ``bayes`` agent: privileged perfect perception, Bayes-optimal plan (``Policy``)."""
 
@@ -216,43 +300,17 @@ class BayesSearch:
 
     def reset(self, target: int, preferred: np.ndarray, seed: int = 0) -> None:
         self.target = int(target)
-        scene = self._scene_of_episode()
-        cells = object_cells(scene, self.config)
-        self.goal = int(scene.goal_index[self.target])
-        colours = object_colours(self.config)
-        self.same_colour = {
-            int(cells[k])
-            for k, c in enumerate(colours)
-            if c == colours[self.target] and k != self.target
-        }
-        self.unseen = (1 << self.config.num_cells) - 1
-        self.known = 0
-        self.resolved = 0
-        self.located = False
+        self.facts = scene_facts(self._scene_of_episode(), self.config, self.target)
+        self.belief = prior_belief(self.config)
 
     def act(self, obs: dict[str, np.ndarray]) -> int:
         pose = int(obs["pose_index"])
-        if pose < self.config.num_poses:
-            self._observe(pose)
-        if self.located:
-            return self.goal
-        return self.planners[self.target].best_pose(self.unseen, self.known, self.resolved)
-
-    def _observe(self, pose: int) -> None:
         planner = self.planners[self.target]
-        mask = planner.masks[pose]
-        if planner.colour_only(pose):  # the same-colour objects in view, not which is which
-            hits = {c for c in _bits(mask & self.unseen) if c in self.same_colour or c == self.goal}
-            self.known |= sum(1 << c for c in hits)
-            self.unseen &= ~mask
-            return
-        if mask >> self.goal & 1:
-            self.located = True
-            return
-        seen = mask & (self.unseen | self.known)
-        self.resolved += sum(1 for c in _bits(seen) if c in self.same_colour)
-        self.unseen &= ~mask
-        self.known &= ~mask
+        if pose < self.config.num_poses:
+            self.belief = observe(planner, self.belief, pose, self.facts)
+        if self.belief.located:
+            return self.facts.goal
+        return planner.best_pose(self.belief.unseen, self.belief.known, self.belief.resolved)
 
 
 @cache
