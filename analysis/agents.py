@@ -1,16 +1,27 @@
 """The one agent registry: every agent of the comparison, how to build it, what it is told.
 
-Adding an agent is one ``AgentSpec`` entry in ``AGENTS``; the command-line choices,
-the table's order and paper column, the golden set, the figures and the provenance
-of a comparison all derive from it.
+Adding an agent to the suite is one ``AgentSpec`` entry in ``AGENTS``; the command-line
+choices, the table's order and paper column, the golden set, the figures and the
+provenance of a comparison all derive from it.
+
+Agents from outside the suite need no edit here (``get_agent``, docs/agents.md):
+``--agents mypkg.module:make_agent`` names a factory ``make_agent(config, options) ->
+Policy``, and an installed package can add named agents through the entry-point group
+``yolo_active_search.agents`` (as gymnasium's envs are added). They join the tables after
+the suite's agents, and provenance hashes their module's source or records their
+distribution's version.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
+import importlib
+import inspect
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from enum import Enum
+from functools import cache
+from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +31,7 @@ from baselines.ppo.policy import DEFAULT_CHECKPOINT as PPO_CHECKPOINT
 from envs.config import SearchConfig
 from envs.levels import LEVELS, get_level
 from envs.policy import Policy
+from envs.runs import file_sha256
 
 
 @dataclass(frozen=True)
@@ -150,6 +162,9 @@ class AgentSpec:
     dev_tuned: str = field(kw_only=True)
     """What of it was chosen by its results on dev scenes, as the repository records it
     ("": nothing)."""
+    source: str = field(default="", kw_only=True)
+    """An outside agent's origin, for provenance: ``sha256:<hex>`` of its module's source
+    file, or ``<distribution>==<version>`` for an entry point ("": one of the suite's)."""
 
     @property
     def privileged(self) -> bool:
@@ -606,10 +621,92 @@ PAPER_STEPS: dict[str, float] = {
 The paper's agent is our ``aif-paper``; ``aif`` and ``aif-gqn`` show it for comparison."""
 
 
+ENTRY_POINT_GROUP = "yolo_active_search.agents"
+"""The entry-point group through which an installed package adds named agents: each entry
+names an ``AgentFactory``."""
+
+AgentFactory = Callable[[SearchConfig, BuildOptions], Policy]
+"""What an outside agent is: given the level's task configuration and the build options
+(``options.level``, ``options.training_seed``), a fresh ``envs.policy.Policy``. Optional
+attributes describe it in the tables: ``told`` (``Told`` members or their values: what it
+reads at run time besides each view) and ``dev_tuned`` (what was chosen on dev scenes)."""
+
+
+def get_agent(name: str) -> AgentSpec:
+    """The agent called ``name``: one of ``AGENTS``, an installed package's entry point in
+    ``ENTRY_POINT_GROUP``, or ``module:attribute`` naming an ``AgentFactory``."""
+    if name in AGENTS:
+        return AGENTS[name]
+    return _outside_agent(name)
+
+
+@cache
+def _outside_agent(name: str) -> AgentSpec:
+    if ":" in name:
+        module_name, _, attribute = name.partition(":")
+        try:
+            module = importlib.import_module(module_name)
+        except ImportError as exc:
+            raise ValueError(
+                f"agent {name!r}: cannot import module {module_name!r} ({exc}); put it on "
+                "PYTHONPATH or install its package"
+            ) from exc
+        factory = getattr(module, attribute, None)
+        if factory is None:
+            raise ValueError(f"agent {name!r}: module {module_name!r} has no {attribute!r}")
+        source_file = inspect.getsourcefile(module)
+        source = "sha256:" + (file_sha256(source_file) if source_file else "unknown")
+    else:
+        found = [ep for ep in entry_points(group=ENTRY_POINT_GROUP) if ep.name == name]
+        if not found:
+            installed = sorted(ep.name for ep in entry_points(group=ENTRY_POINT_GROUP))
+            raise ValueError(
+                f"unknown agent {name!r}; choose from {list(AGENTS)}"
+                + (f", the installed {installed}" if installed else "")
+                + ", or name a factory as module:attribute"
+            )
+        factory = found[0].load()
+        dist = found[0].dist
+        source = f"{dist.name}=={dist.version}" if dist is not None else "entry point"
+    if not callable(factory):
+        raise ValueError(f"agent {name!r} is not a factory: {factory!r} is not callable")
+    doc = (inspect.getdoc(factory) or "an agent from outside the suite").strip().splitlines()[0]
+    return AgentSpec(
+        name,
+        doc,
+        tuple(Told(t.value if isinstance(t, Told) else t) for t in getattr(factory, "told", ())),
+        _outside_build(factory),
+        reads=(),
+        written_in=(),
+        dev_tuned=str(getattr(factory, "dev_tuned", "")),
+        source=source,
+    )
+
+
+def _outside_build(factory: AgentFactory) -> Callable[..., Policy]:
+    def build(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOptions) -> Policy:
+        policy = factory(config, opts)
+        if not isinstance(policy, Policy):
+            raise TypeError(
+                f"agent {spec.name!r}: its factory returned {type(policy).__name__}, not an "
+                "envs.policy.Policy (name, reset(target, preferred, seed), act(obs) -> int)"
+            )
+        return policy
+
+    return build
+
+
+def table_order(names: Iterable[str]) -> list[str]:
+    """``names`` in the tables' order: the suite's agents in ``AGENTS`` order, then agents
+    from outside in the order they first appear."""
+    present = list(dict.fromkeys(names))
+    return [a for a in AGENTS if a in present] + [a for a in present if a not in AGENTS]
+
+
 def check_agent_names(names: list[str]) -> list[str]:
-    unknown = [n for n in names if n not in AGENTS]
-    if unknown:
-        raise ValueError(f"unknown agent(s) {unknown}; choose from {list(AGENTS)}")
+    """``names``, each resolved (``get_agent``): an unknown one is refused in one line."""
+    for name in names:
+        get_agent(name)
     return names
 
 
@@ -617,8 +714,7 @@ def build_policy(
     name: str, env: Any, config: SearchConfig, options: BuildOptions | None = None
 ) -> Policy:
     """The named agent, using its shipped checkpoint unless ``options`` names another."""
-    check_agent_names([name])
-    spec = AGENTS[name]
+    spec = get_agent(name)
     options = options or BuildOptions()
     if not spec.runs_on(options.level):
         raise ValueError(

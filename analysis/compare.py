@@ -39,6 +39,8 @@ from analysis.agents import (
     build_policy,
     check_agent_names,
     checkpoint_files,
+    get_agent,
+    table_order,
 )
 from analysis.episodes import (
     EPISODE_COLUMNS,
@@ -102,6 +104,7 @@ def provenance(args: CompareArgs, env: Any) -> dict[str, Any]:
     ``episodes.csv`` and checked on every resume.
     """
     options = build_options(args)
+    outside = {name: get_agent(name).source for name in args.agents or () if name not in AGENTS}
     return dict(
         level=args.level,
         search_fingerprint=args.search.fingerprint(),
@@ -116,6 +119,8 @@ def provenance(args: CompareArgs, env: Any) -> dict[str, Any]:
             name: dataclasses.asdict(spec.aif) for name, spec in AGENTS.items() if spec.aif
         },
         policy_code_sha256=policy_code_sha256(),
+        # only when there are some: folders made before outside agents existed still resume
+        **({"outside_agents": outside} if outside else {}),
     )
 
 
@@ -278,7 +283,7 @@ def plot_ecdf(episodes: pd.DataFrame, path: Path, caption: str) -> None:
     fig, ax = plt.subplots(figsize=(8, 4))
     tab20 = plt.get_cmap("tab20")  # 15+ agents: ten colours would repeat
     colours = [tab20(i) for i in range(20)]
-    for i, agent in enumerate(a for a in AGENTS if a in set(episodes["agent"])):
+    for i, agent in enumerate(table_order(episodes["agent"])):
         steps = np.sort(episodes[episodes["agent"] == agent]["steps"].to_numpy())
         ax.step(
             steps,
@@ -315,7 +320,7 @@ def compare(args: CompareArgs, argv: list[str] | None = None) -> tuple[pd.DataFr
             f"got {args.num_samples}"
         )
     for name in agents:
-        if not AGENTS[name].runs_on(args.level):
+        if not get_agent(name).runs_on(args.level):
             raise ValueError(
                 f"{name} does not run on level {args.level!r} (no shipped checkpoint there); "
                 f"agents on it: {agents_for(args.level)}"

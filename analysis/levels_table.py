@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from analysis.agents import AGENTS
+from analysis.agents import table_order
 from analysis.stats import paired_against
 from envs.io import atomic_write_text
 from envs.levels import LEVELS, results_dir
@@ -35,7 +35,7 @@ def load(root: Path = Path(".")) -> tuple[pd.DataFrame, dict[str, pd.DataFrame]]
         episodes[level] = ep
         means[level] = ep.groupby("agent")["steps"].mean()
     table = pd.DataFrame(means)
-    order = [a for a in AGENTS if a in table.index]
+    order = table_order(table.index)
     return table.loc[order], episodes
 
 

@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from analysis.agents import AGENTS, PAPER_STEPS
+from analysis.agents import PAPER_STEPS, table_order
 from analysis.regret import Limit, expected_regrets, limit_expected_steps
 
 SUMMARY_COLUMNS = [
@@ -53,7 +53,7 @@ def summarise(
     it both are NaN. ``paper_steps`` only on the paper level (the paper has no other levels).
     """
     rows = []
-    order = [a for a in AGENTS if a in set(episodes["agent"])]
+    order = table_order(episodes["agent"])
     for agent in order:
         ep = episodes[episodes["agent"] == agent]
         steps = ep["steps"].to_numpy(dtype=float)
@@ -136,7 +136,7 @@ def paired_against(episodes: pd.DataFrame, reference: str = "aif") -> pd.DataFra
         return pd.DataFrame(columns=PAIRED_COLUMNS)
     ref = episodes[episodes["agent"] == reference].set_index("scene_seed")["steps"]
     rows = []
-    for agent in [a for a in AGENTS if a in set(episodes["agent"]) and a != reference]:
+    for agent in [a for a in table_order(episodes["agent"]) if a != reference]:
         other = episodes[episodes["agent"] == agent].set_index("scene_seed")["steps"]
         shared = ref.index.intersection(other.index)
         diff = (other.loc[shared] - ref.loc[shared]).to_numpy(dtype=float)
@@ -280,7 +280,7 @@ def across_seeds(episodes: pd.DataFrame, seed: int = 0) -> pd.DataFrame:
     rows = []
     for level in episodes["level"].unique():
         on_level = episodes[episodes["level"] == level]
-        for agent in [a for a in AGENTS if a in set(on_level["agent"])]:
+        for agent in table_order(on_level["agent"]):
             mine = on_level[on_level["agent"] == agent]
             steps, seeds, scenes = steps_matrix(mine)
             if len(scenes) < mine["scene_seed"].nunique():
@@ -335,7 +335,7 @@ def improvement_table(episodes: pd.DataFrame, reference: str = "aif") -> pd.Data
         if reference not in set(on_level["agent"]):
             continue
         ref = on_level[on_level["agent"] == reference]
-        for agent in [a for a in AGENTS if a in set(on_level["agent"]) and a != reference]:
+        for agent in [a for a in table_order(on_level["agent"]) if a != reference]:
             other = on_level[on_level["agent"] == agent]
             # scenes every seed of both agents ran, in one order for both matrices
             shared = sorted(set(steps_matrix(ref)[2]) & set(steps_matrix(other)[2]))

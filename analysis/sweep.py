@@ -36,7 +36,7 @@ from typing import Any, NamedTuple
 import pandas as pd
 from tqdm import tqdm
 
-from analysis.agents import AGENTS, BuildOptions, agents_for, build_policy, check_agent_names
+from analysis.agents import BuildOptions, agents_for, build_policy, check_agent_names, get_agent
 from analysis.compare import (
     checkpoint_sha256,
     episode_fields,
@@ -128,11 +128,15 @@ class ShardSettings:
     scenes: dict[str, dict[str, str]]
     """Per level, where the views must come from (``analysis.compare.scene_source``): a
     node whose bank or renderer differs from the driver's is refused."""
+    sys_path: tuple[str, ...] = ()
+    """The driver's import path, put first in each worker's: an agent from outside the
+    suite (``--agents module:factory``) imports there as it did here."""
 
 
 def run_shard(shard: Shard, settings: ShardSettings) -> list[dict[str, Any]]:
     """Run one shard's episodes (in a Ray worker or here): rows of ``SWEEP_COLUMNS``."""
     configure_threads(1)  # one CPU per task: Ray schedules by CPUs
+    sys.path[:0] = [p for p in settings.sys_path if p not in sys.path]
     # and JAX (aif-pymdp) likewise, if this worker has not imported it yet
     os.environ.setdefault(
         "XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
@@ -205,7 +209,7 @@ def plan(args: SweepArgs) -> tuple[list[tuple[str, str, int | None]], list[int]]
             else unique_in_order(args.agents, "--agents", agents_for(level))
         )
         for name in names:
-            spec = AGENTS[name]
+            spec = get_agent(name)
             if spec.on_request:
                 raise ValueError(f"{name} needs a user's file; run it with analysis.compare")
             if not spec.runs_on(level):
@@ -243,7 +247,7 @@ def provenance(
     code = policy_code_sha256()
     out: dict[str, Any] = {}
     for level, name, seed in runs:
-        spec = AGENTS[name]
+        spec = get_agent(name)
         options = BuildOptions(level=level, training_seed=seed or 0)
         out[f"{level}/{name}/{seed}"] = dict(
             search_fingerprint=get_level(level).config.fingerprint(),
@@ -253,6 +257,7 @@ def provenance(
             checkpoint_sha256=checkpoint_sha256(spec, options),
             aif=dataclasses.asdict(spec.aif) if spec.aif else None,
             policy_code_sha256=code,
+            **({"source": spec.source} if spec.source else {}),
         )
     return out
 
@@ -481,7 +486,14 @@ def sweep(args: SweepArgs, argv: list[str] | None = None) -> str:
         current = provenance(runs, args, sources)
         merged = merge_provenance(args.out, current)
         atomic_write_json(args.out / "provenance.json", merged)
-        settings = ShardSettings(args.backend, banks, args.scene_seeds, args.policy_seed, sources)
+        settings = ShardSettings(
+            args.backend,
+            banks,
+            args.scene_seeds,
+            args.policy_seed,
+            sources,
+            tuple(os.path.abspath(p or os.curdir) for p in sys.path),
+        )
         shards = make_shards(runs, scenes, load_done(args.out), args.shard_size)
         print(
             f"{len(runs)} runs x {len(scenes)} scenes: {len(shards)} shards to run",

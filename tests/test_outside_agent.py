@@ -1,0 +1,149 @@
+"""Agents from outside the suite (issue #26): ``module:factory``, an installed package's
+entry point, and the Python API, through compare and the Ray sweep, on real renders.
+
+The example agent is docs/examples/centre_out.py, copied to a folder outside the suite's
+packages; its steps on a scene are known in advance (the goal's place in its pose order).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from analysis.agents import ENTRY_POINT_GROUP, get_agent
+from analysis.api import evaluate
+from analysis.compare import CompareArgs, compare
+from analysis.sweep import SweepArgs, sweep
+from envs.config import SearchConfig
+from envs.scene import grid_xy, sample_scene
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+SCENES = "10000-10003"
+
+
+def expected_steps(config: SearchConfig, scene_seed: int, target: int) -> int:
+    """Centre-out's steps: the goal's place in its order, plus one."""
+    xy = grid_xy(config)
+    order = list(np.argsort(np.linalg.norm(xy - xy.mean(axis=0), axis=1), kind="stable"))
+    goal = int(sample_scene(scene_seed, config).goal_index[target])
+    return order.index(goal) + 1
+
+
+@pytest.fixture()
+def outside(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """A folder outside the suite holding the example agent, first on this process's path
+    only (not PYTHONPATH: a Ray worker must get it from the sweep)."""
+    folder = tmp_path / "elsewhere"
+    folder.mkdir()
+    shutil.copy(REPO_ROOT / "docs/examples/centre_out.py", folder / "centre_out.py")
+    monkeypatch.syspath_prepend(str(folder))
+    return folder
+
+
+def check_steps(episodes: pd.DataFrame, name: str, config: SearchConfig) -> None:
+    mine = episodes[episodes["agent"] == name]
+    assert len(mine) == 4
+    for row in mine.itertuples():
+        assert row.steps == expected_steps(config, int(row.scene_seed), int(row.target))
+
+
+def test_compare_runs_a_factory_named_module_colon_attribute(outside, small_bank, tmp_path, config):
+    _, bank = small_bank
+    name = "centre_out:make_agent"
+    out = tmp_path / "cmp"
+    summary, table = compare(
+        CompareArgs(
+            out=out,
+            scene_seeds=SCENES,
+            agents=[name, "grid"],
+            backend="bank",
+            bank=bank,
+            figures=False,
+        ),
+        [],
+    )
+    check_steps(pd.read_csv(out / "episodes.csv"), name, config)
+    assert list(summary["agent"]) == ["grid", name]  # the suite's agents first
+    assert f"| {name} | 4 |" in table
+    source = json.loads((out / "provenance.json").read_text())["outside_agents"][name]
+    assert source.startswith("sha256:") and len(source) == 7 + 16
+    # an edited agent is another agent: resuming into its results is refused
+    (outside / "centre_out.py").write_text((outside / "centre_out.py").read_text() + "\n# edited\n")
+    from analysis import agents
+
+    agents._outside_agent.cache_clear()
+    with pytest.raises(ValueError, match="outside_agents"):
+        compare(
+            CompareArgs(
+                out=out, scene_seeds=SCENES, agents=[name], backend="bank", bank=bank, figures=False
+            ),
+            [],
+        )
+
+
+def test_ray_workers_import_the_outside_agent(outside, small_bank, tmp_path, config):
+    _, path = small_bank
+    banks = tmp_path / "banks"
+    (banks / "paper").mkdir(parents=True)
+    (banks / "paper" / f"{SCENES}.npz").symlink_to(path)
+    name = "centre_out:make_agent"
+    args = SweepArgs(
+        agents=[name],
+        scene_seeds=SCENES,
+        out=tmp_path / "sweep",
+        banks=banks,
+        shard_size=2,
+        num_cpus=1,
+        progress_bar=False,
+    )
+    table = sweep(args, [])
+    episodes = pd.read_csv(args.out / "episodes.csv")
+    check_steps(episodes, name, config)
+    assert f"| paper | {name} | 1 |" in table
+    provenance = json.loads((args.out / "provenance.json").read_text())
+    assert provenance[f"paper/{name}/None"]["source"].startswith("sha256:")
+
+
+def test_entry_point_agents_and_the_python_api(outside, small_bank, tmp_path, monkeypatch, config):
+    site = tmp_path / "site"
+    dist = site / "centre_out_agents-0.3.dist-info"
+    dist.mkdir(parents=True)
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: centre-out-agents\nVersion: 0.3\n")
+    (dist / "entry_points.txt").write_text(
+        f"[{ENTRY_POINT_GROUP}]\ncentre-out = centre_out:make_agent\n"
+    )
+    monkeypatch.syspath_prepend(str(site))
+    from analysis import agents
+
+    agents._outside_agent.cache_clear()
+    spec = get_agent("centre-out")
+    assert spec.source == "centre-out-agents==0.3"
+    assert spec.summary.startswith("Low poses from the table's centre outwards")
+    _, bank = small_bank
+    result = evaluate("centre-out", scene_seeds=SCENES, bank=bank, progress=False)
+    check_steps(result.episodes, "centre-out", config)
+    row = result.summary.iloc[0]
+    assert row.mean_steps == pytest.approx(result.episodes["steps"].mean())
+    assert row.expected_regret > 0  # a fixed order is not the optimal plan
+    # a factory object itself, and what is refused
+    import centre_out
+
+    direct = evaluate(centre_out.make_agent, scene_seeds=SCENES, bank=bank, progress=False)
+    assert direct.episodes["steps"].tolist() == result.episodes["steps"].tolist()
+    with pytest.raises(TypeError, match="not an envs.policy.Policy"):
+        evaluate(lambda config, options: object(), scene_seeds=SCENES, bank=bank, progress=False)
+    with pytest.raises(ValueError, match="cannot import module 'no_such_module'"):
+        get_agent("no_such_module:make_agent")
+    with pytest.raises(ValueError, match="has no 'nothing'"):
+        get_agent("centre_out:nothing")
+    with pytest.raises(
+        ValueError, match="unknown agent 'centre-in'.*the installed \\['centre-out'\\]"
+    ):
+        get_agent("centre-in")
+    del sys.modules["centre_out"]
