@@ -13,22 +13,60 @@ from __future__ import annotations
 
 import math
 import os
+import resource
+import time
+from pathlib import Path
 
-__all__ = ["configure_threads", "free_cores"]
+__all__ = ["configure_threads", "free_cores", "others_busy_cores"]
+
+SAMPLE_S = 0.2
+"""How long ``others_busy_cores`` watches the machine (paid once per command)."""
+
+
+def _busy_and_total_s() -> tuple[float, float] | None:
+    """Seconds of CPU time all cores spent busy and in total since boot (/proc/stat)."""
+    try:
+        fields = Path("/proc/stat").read_text().splitlines()[0].split()[1:]
+    except OSError:
+        return None
+    ticks = [int(v) for v in fields[:8]]  # user nice system idle iowait irq softirq steal
+    hz = os.sysconf("SC_CLK_TCK")
+    idle = ticks[3] + ticks[4]
+    return (sum(ticks) - idle) / hz, sum(ticks) / hz
+
+
+def _own_cpu_s() -> float:
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
+def others_busy_cores(sample_s: float = SAMPLE_S) -> float:
+    """How many cores other processes keep busy now: the machine's busy CPU time over
+    ``sample_s`` minus this process's own, per second. The 1-minute load average lags a
+    job that just started by a minute, so it is only the fallback (no /proc/stat)."""
+    before, own_before = _busy_and_total_s(), _own_cpu_s()
+    if before is None:
+        return os.getloadavg()[0]
+    start = time.perf_counter()
+    time.sleep(sample_s)
+    after, own_after = _busy_and_total_s(), _own_cpu_s()
+    assert after is not None
+    elapsed = time.perf_counter() - start
+    return max(0.0, (after[0] - before[0]) - (own_after - own_before)) / elapsed
 
 
 def free_cores() -> int:
     """Cores this process may run on that other work does not keep busy, at least 1.
 
     ``OMP_NUM_THREADS``, when set (Ray sets it to a task's CPUs; the tests set it), is the
-    answer. Otherwise: the cores of this process's affinity mask minus the 1-minute load
-    average, rounded to the nearest core (read once at start, before this process adds to it).
+    answer. Otherwise: the cores of this process's affinity mask minus those other
+    processes keep busy now (``others_busy_cores``), rounded to the nearest core.
     """
     given = os.environ.get("OMP_NUM_THREADS", "").strip()
     if given.isdigit() and int(given) > 0:
         return int(given)
     cores = len(os.sched_getaffinity(0))
-    busy = math.floor(os.getloadavg()[0] + 0.5)
+    busy = math.floor(others_busy_cores() + 0.5)
     return max(1, min(cores, cores - busy))
 
 

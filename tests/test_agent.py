@@ -268,3 +268,18 @@ def test_opening_comes_from_the_episode_seed(spatial_model, live_env: gym.Env) -
     np.testing.assert_array_equal(opening(scoring, 3), openings[3])  # in a new agent
     first = [int(np.argmin(g)) for g in openings]
     assert len(set(first)) > 1, first
+
+
+def test_a_decision_keeps_the_process_thread_count(spatial_model, live_env: gym.Env) -> None:
+    """aif used to set 2 torch threads at every decision, oversubscribing a 1-CPU Ray
+    worker (issue #25); now the process's count (envs.threads) stands."""
+    agent = ActiveInferenceAgent(spatial_model, SearchConfig(), AgentConfig(num_samples=4), "aif")
+    obs, _ = live_env.reset(seed=10_004)
+    agent.reset(int(obs["target"]), obs["preferred"], seed=0)
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        agent.score_poses()
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(before)

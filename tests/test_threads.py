@@ -1,0 +1,48 @@
+"""Thread counts from the free cores (envs.threads): a busy neighbour is seen at once."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+
+import pytest
+import torch
+
+from envs.threads import configure_threads, free_cores, others_busy_cores
+
+
+def test_a_scheduler_given_count_wins(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    assert free_cores() == 1
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/stat"), reason="needs /proc/stat")
+def test_a_busy_neighbour_takes_a_core(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    cores = len(os.sched_getaffinity(0))
+    quiet = others_busy_cores(0.3)
+    if quiet > cores - 1.4:
+        pytest.skip(f"no core is free to watch a neighbour take ({quiet:.1f} of {cores} busy)")
+    spinner = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        time.sleep(0.3)  # let it start spinning
+        busy = others_busy_cores(0.3)
+        assert busy - quiet > 0.6  # one core's worth, seen within the sample (not a minute later)
+        assert free_cores() <= max(1, cores - 1)
+    finally:
+        spinner.kill()
+        spinner.wait()
+
+
+def test_configure_sets_torch_and_llvmpipe(monkeypatch: pytest.MonkeyPatch) -> None:
+    before = torch.get_num_threads()
+    monkeypatch.delenv("LP_NUM_THREADS", raising=False)
+    try:
+        assert configure_threads(1) == 1
+        assert torch.get_num_threads() == 1 and os.environ["LP_NUM_THREADS"] == "1"
+        with pytest.raises(ValueError, match="at least 1"):
+            configure_threads(0)
+    finally:
+        torch.set_num_threads(before)
