@@ -2,7 +2,7 @@
 PY := .venv/bin/python
 SETUP := bash scripts/setup.sh
 
-.PHONY: setup test test-all compare compare-levels demo demo-levels lint format typecheck bench banks banks-levels train-model train-spatial-model train-ppo train-levels train-seeds sweep-test figures tables
+.PHONY: setup test test-all compare compare-levels demo demo-levels lint format typecheck bench banks banks-levels train-model train-spatial-model train-ppo train-levels train-seeds sweep-test heldout figures tables
 
 LEVELS := lookalike large zoom
 ## The agents of the across-seed table (analysis.sweep; learned ones over 5 training seeds).
@@ -63,6 +63,16 @@ train-seeds:
 sweep-test: train-seeds
 	$(SETUP) && $(PY) -m analysis.sweep --levels paper --training-seeds 0-4 --scene-seeds test \
 		--agents $(SWEEP_AGENTS) --out results/sweeps/paper_test
+
+## Every agent on every level's 300 test scenes (view banks, default checkpoints), then the
+## tables under docs/results/ (analysis.heldout) and the README's (analysis.tables).
+HELDOUT_AGENTS := aif aif-gqn aif-no-memory aif-pymdp ppo ppo-mask ppo-lstm random grid heuristic \
+	heuristic-template bayes oracle
+heldout:
+	$(SETUP) && $(PY) -m analysis.sweep --levels paper $(LEVELS) --training-seeds 0 --scene-seeds test \
+		--agents $(HELDOUT_AGENTS) --out results/sweeps/test
+	$(PY) -m analysis.heldout --sweeps results/sweeps/test
+	$(PY) -m analysis.tables
 
 lint:
 	$(PY) -m ruff check envs aif baselines analysis tests benchmarks

@@ -13,6 +13,7 @@ import argparse
 import re
 from collections.abc import Callable, Mapping
 from pathlib import Path
+from typing import Any
 
 REPO = Path(__file__).resolve().parent.parent
 README = REPO / "README.md"
@@ -58,7 +59,79 @@ def agents_table() -> str:
     return "\n".join(rows)
 
 
-TABLES: dict[str, Callable[[], str]] = {"agents": agents_table}
+HELDOUT = REPO / "docs" / "results"
+"""Where ``python -m analysis.heldout`` writes the test split's result files."""
+ALPHA = 0.05
+"""The family-wise error rate of every comparative claim (after Holm's correction)."""
+
+
+def _heldout() -> tuple[Any, Any]:
+    import pandas as pd
+
+    summary = pd.read_csv(HELDOUT / "heldout_summary.csv")
+    paired = pd.read_csv(HELDOUT / "heldout_paired.csv")
+    return summary, paired
+
+
+def heldout_table() -> str:
+    """Mean steps on every level's 300 test scenes, with the 95% CI and the expected regret
+    (``docs/results/heldout_summary.csv``, made by ``analysis.heldout``)."""
+    from analysis.agents import table_order
+    from envs.levels import LEVELS
+
+    summary, _ = _heldout()
+    levels = [level for level in LEVELS if level in set(summary["level"])]
+    cell = {(r.level, r.agent): r for r in summary.itertuples()}
+    rows = [
+        "| agent | " + " | ".join(levels) + " |",
+        "|---|" + "---:|" * len(levels),
+    ]
+    for agent in table_order(summary["agent"]):
+        cells = []
+        for level in levels:
+            r = cell.get((level, agent))
+            cells.append(
+                ""
+                if r is None
+                else f"{r.mean_steps:.2f} [{r.ci_low:.2f}, {r.ci_high:.2f}] ({r.expected_regret:.2f})"
+            )
+        rows.append(f"| `{agent}` | " + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
+def heldout_claims() -> str:
+    """The comparative sentences the test split carries, per level: who needs fewer or more
+    steps than ``aif`` after Holm's correction at ``ALPHA``, and who is level with it by a
+    TOST at the equivalence margin. Every other pair is undecided, and said to be."""
+    from analysis.stats import EQUIVALENCE_MARGIN_STEPS
+    from envs.levels import LEVELS
+
+    _, paired = _heldout()
+    lines = []
+    for level in [lv for lv in LEVELS if lv in set(paired["level"])]:
+        mine = paired[paired["level"] == level]
+        fewer = mine[(mine["holm_p"] < ALPHA) & (mine["mean_diff"] < 0)]
+        more = mine[(mine["holm_p"] < ALPHA) & (mine["mean_diff"] > 0)]
+        level_with = mine[(mine["tost_p"] < ALPHA) & ~mine.index.isin(fewer.index.union(more.index))]
+        decided = fewer.index.union(more.index).union(level_with.index)
+        undecided = mine[~mine.index.isin(decided)]
+
+        def names(df: Any) -> str:
+            return ", ".join(f"`{r.agent}` ({r.mean_diff:+.2f})" for r in df.itertuples()) or "none"
+
+        lines.append(
+            f"- **{level}**: fewer steps than `aif`: {names(fewer)}; more: {names(more)}; "
+            f"level with it (within ±{EQUIVALENCE_MARGIN_STEPS:g}): {names(level_with)}; "
+            f"undecided: {names(undecided)}."
+        )
+    return "\n".join(lines)
+
+
+TABLES: dict[str, Callable[[], str]] = {
+    "agents": agents_table,
+    "heldout": heldout_table,
+    "heldout-claims": heldout_claims,
+}
 """Every generated table, by the name its README markers carry."""
 
 

@@ -305,9 +305,10 @@ def test_num_envs_below_one_is_refused(kwargs: dict) -> None:
 
 
 def _readme() -> str:
+    """The user's guide to outside clients (docs/task.md, linked from the README)."""
     from tests.conftest import REPO_ROOT
 
-    return (REPO_ROOT / "README.md").read_text()
+    return (REPO_ROOT / "docs" / "task.md").read_text()
 
 
 def test_async_make_vec_runs_with_the_start_method_the_readme_names() -> None:

@@ -78,12 +78,13 @@ def test_recurrent_ppo_forgets_between_episodes(lstm_run, small_bank):
 
 
 def _readme_command(module: str) -> list[str]:
-    """The README's shell command that runs ``python -m module``, split into arguments."""
-    text = (REPO_ROOT / "README.md").read_text().replace("\\\n", " ")
+    """The guide's shell command that runs ``python -m module`` (docs/task.md, the outside
+    clients' quick start the README links), split into arguments."""
+    text = (REPO_ROOT / "docs" / "task.md").read_text().replace("\\\n", " ")
     for line in text.splitlines():
         if line.startswith(f"python -m {module} "):
             return shlex.split(line)
-    raise AssertionError(f"the README has no python -m {module} command")
+    raise AssertionError(f"docs/task.md has no python -m {module} command")
 
 
 @pytest.mark.parametrize(("algo", "variant"), [("ppo", "ppo"), ("ppo_lstm", "ppo-lstm")])

@@ -1,0 +1,92 @@
+"""Benchmark: ``aif``'s decision time on a quiet machine and beside one CPU-bound process.
+
+    python benchmarks/contended_speed.py [--levels paper large zoom] [--scenes 10]
+
+In one run, per level, on the first ``--scenes`` dev scenes of its view bank: the mean and
+largest decision time with torch threads fixed at 2 (the old default) and chosen by
+``envs.threads.free_cores`` (the suite's way), each quiet and then with one busy-looping
+process at nice 10 beside it. Prints each condition's ratio to the quiet fixed-2 time.
+Run it on an otherwise idle machine: the "quiet" rows assume nothing else is running.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import subprocess
+import sys
+import time
+from typing import Any
+
+import numpy as np
+import torch
+
+from analysis.agents import AGENTS, BuildOptions, build_policy
+from envs.levels import bank_path, get_level
+from envs.policy import episode_seed, run_episode
+from envs.splits import parse_seeds
+from envs.threads import free_cores
+from envs.view_bank import ViewBank, ViewBankSearchEnv
+
+
+def decision_times(level: str, seeds: list[int]) -> list[float]:
+    """Wall time of every ``aif`` decision in the episodes of ``seeds`` (seconds)."""
+    config = get_level(level).config
+    env = ViewBankSearchEnv(ViewBank.load(bank_path(level, "dev"), expect=config))
+    policy: Any = build_policy("aif", env, config, BuildOptions(level=level))
+    times: list[float] = []
+    score = policy.score_poses
+
+    def timed() -> Any:
+        start = time.perf_counter()
+        terms = score()
+        times.append(time.perf_counter() - start)
+        return terms
+
+    policy.score_poses = timed
+    for seed in seeds:
+        run_episode(env, policy, seed, policy_seed=episode_seed(seed))
+    env.close()
+    return times
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--levels", nargs="+", default=["paper", "lookalike", "large", "zoom"])
+    parser.add_argument("--scenes", type=int, default=10, help="first N dev scenes")
+    args = parser.parse_args()
+    os.environ.pop("OMP_NUM_THREADS", None)  # measure the suite's own choice
+    seeds = parse_seeds("dev")[: args.scenes]
+    assert AGENTS["aif"].aif is not None
+    print(f"{platform.machine()}, {os.cpu_count()} cores; aif on {len(seeds)} dev scenes per level")
+    print(f"{'level':>10} {'threads':>14} {'neighbour':>10} {'mean_s':>8} {'max_s':>7} {'ratio':>6}")
+    for level in args.levels:
+        decision_times(level, seeds[:1])  # warm-up: model load, first decode
+        reference = None
+        for neighbour in (False, True):
+            spinner = None
+            if neighbour:
+                spinner = subprocess.Popen(
+                    [sys.executable, "-c", "import os; os.nice(10)\nwhile True: pass"]
+                )
+                time.sleep(0.5)
+            try:
+                for label in ("fixed 2", "free cores"):
+                    threads = 2 if label == "fixed 2" else free_cores()
+                    torch.set_num_threads(threads)
+                    times = np.array(decision_times(level, seeds))
+                    reference = reference or float(times.mean())
+                    print(
+                        f"{level:>10} {f'{label} ({threads})':>14} "
+                        f"{'busy' if neighbour else 'none':>10} {times.mean():>8.3f} "
+                        f"{times.max():>7.3f} {times.mean() / reference:>6.2f}"
+                    )
+            finally:
+                if spinner is not None:
+                    spinner.kill()
+                    spinner.wait()
+
+
+if __name__ == "__main__":
+    main()
