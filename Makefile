@@ -2,7 +2,7 @@
 PY := .venv/bin/python
 SETUP := bash scripts/setup.sh
 
-.PHONY: setup test test-all compare compare-levels demo demo-levels lint format typecheck bench banks banks-levels train-model train-spatial-model train-ppo train-levels train-seeds sweep-test heldout figures tables
+.PHONY: setup test test-all compare compare-levels demo demo-levels lint format typecheck bench banks banks-levels train-model train-spatial-model train-ppo train-levels train-seeds sweep-test heldout report figures tables
 
 LEVELS := lookalike large zoom
 ## The agents of the across-seed table (analysis.sweep; learned ones over 5 training seeds).
@@ -73,6 +73,10 @@ heldout:
 		--agents $(HELDOUT_AGENTS) --out results/sweeps/test
 	$(PY) -m analysis.heldout --sweeps results/sweeps/test
 	$(PY) -m analysis.tables
+
+## One static HTML page of every result record (docs/results/records, results/) -> results/report/index.html
+report:
+	$(SETUP) && $(PY) -m analysis.report
 
 lint:
 	$(PY) -m ruff check envs aif baselines analysis tests benchmarks

@@ -5,6 +5,7 @@
 
 Writes into ``--out``:
   episodes.csv   one row per (agent, scene): steps, success, poses, travel_m, decision_s
+  records/       one result record per agent (analysis.records), for analysis.report
   summary.csv    per agent: mean/median steps, 95% bootstrap CI, success rate, travel, paper figure
   table.md       the same as Markdown, with a paired Wilcoxon test of each agent against aif
   steps_ecdf.png distribution of steps-to-goal per agent
@@ -49,7 +50,8 @@ from analysis.episodes import (
     read_episode_file,
     with_checksum,
 )
-from analysis.regret import Limit
+from analysis.records import make_record, write_record
+from analysis.regret import Limit, expected_regrets
 from analysis.stats import EQUIVALENCE_MARGIN_STEPS, markdown_table, paired_against, summarise
 from envs.config import SearchConfig
 from envs.io import atomic_write, atomic_write_text, sha256_bytes
@@ -274,7 +276,8 @@ def episode_fields(agent: str, scene_seed: int, result: Any) -> dict[str, Any]:
     )
 
 
-def plot_ecdf(episodes: pd.DataFrame, path: Path, caption: str) -> None:
+def ecdf_figure(episodes: pd.DataFrame, caption: str) -> Any:
+    """The steps-to-goal ECDF of every agent of ``episodes`` (a matplotlib figure)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -300,6 +303,13 @@ def plot_ecdf(episodes: pd.DataFrame, path: Path, caption: str) -> None:
     ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
     ax.grid(alpha=0.3)
     fig.tight_layout()
+    return fig
+
+
+def plot_ecdf(episodes: pd.DataFrame, path: Path, caption: str) -> None:
+    import matplotlib.pyplot as plt
+
+    fig = ecdf_figure(episodes, caption)
     atomic_write(path, lambda p: fig.savefig(p, format="png", dpi=110))
     plt.close(fig)
 
@@ -374,9 +384,9 @@ def _compare(
     episodes = episodes[
         episodes["agent"].isin(agents) & episodes["scene_seed"].astype(int).isin(seeds)
     ]
-    summary = summarise(
-        episodes, paper_level=args.level == "paper", limit=Limit.of_level(args.level, args.search)
-    )
+    limit = Limit.of_level(args.level, args.search)
+    episodes = episodes.assign(expected_regret=expected_regrets(episodes, limit))
+    summary = summarise(episodes, paper_level=args.level == "paper", limit=limit)
     paired = paired_against(episodes, "aif")
     caption = (
         f"Steps-to-goal on level {args.level}, {len(seeds)} scenes ({args.scene_seeds}), each with its fixed target colour; "
@@ -393,6 +403,17 @@ def _compare(
         f"Measured {time.strftime('%Y-%m-%d')} on {platform.machine()} with {__import__('os').cpu_count()} CPU cores."
     )
     table = markdown_table(summary, paired, caption)
+    for agent in agents:  # one result record per agent (analysis.records): they travel
+        record = make_record(
+            get_agent(agent),
+            args.level,
+            episodes,
+            args.scene_seeds,
+            current["scenes"],
+            args.policy_seed,
+            fingerprint=args.search.fingerprint(),
+        )
+        write_record(record, out / "records")
     atomic_write(out / "summary.csv", lambda p: summary.to_csv(p, index=False))
     atomic_write_text(out / "table.md", table)
     if timing:

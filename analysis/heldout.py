@@ -6,7 +6,9 @@ reads the shards of finished ``analysis.sweep`` runs on the test split (every ro
 ``analysis.sweep.load_done``), keeps each agent's default checkpoint (training seed 0) and
 writes, under ``--out`` (default ``docs/results``):
 
-- ``heldout_episodes.csv.gz``: the episodes (small: the tables can be recomputed from it);
+- ``records/<level>__<agent>.json``: one result record per agent and level
+  (``analysis.records``: the episodes with their provenance; the tables can be recomputed
+  from them, and ``analysis.report`` merges them with anyone else's);
 - ``heldout_summary.csv`` and ``heldout_paired.csv``: per level, the summary (with regret
   and expected regret, ``analysis.regret``) and each agent against ``aif`` (Wilcoxon,
   Holm over the level's table, TOST at ``EQUIVALENCE_MARGIN_STEPS``);
@@ -19,18 +21,22 @@ renders the README's compact table from ``heldout_summary.csv``.
 from __future__ import annotations
 
 import argparse
+import json
 import platform
-import subprocess
 import time
 from pathlib import Path
+from typing import Any
 
 import pandas as pd
 from tqdm import tqdm
 
-from analysis.regret import Limit
+from analysis.agents import get_agent
+from analysis.records import make_record, write_record
+from analysis.regret import Limit, expected_regrets
 from analysis.stats import EQUIVALENCE_MARGIN_STEPS, markdown_table, paired_against, summarise
 from envs.io import atomic_write, atomic_write_text
 from envs.levels import LEVELS
+from envs.runs import git_commit
 
 __all__ = ["level_tables", "load_sweeps"]
 
@@ -65,18 +71,19 @@ def level_tables(
 ) -> tuple[pd.DataFrame, pd.DataFrame, str]:
     """(summary, paired against aif, Markdown) of one level's episodes."""
     mine = episodes[episodes["level"] == level]
-    summary = summarise(mine, paper_level=level == "paper", limit=Limit.of_level(level))
+    limit = Limit.of_level(level)
+    if "expected_regret" not in mine:
+        mine = mine.assign(expected_regret=expected_regrets(mine, limit))
+    summary = summarise(mine, paper_level=level == "paper", limit=limit)
     paired = paired_against(mine, "aif")
     return summary, paired, markdown_table(summary, paired, caption)
 
 
-def caption(level: str, episodes: pd.DataFrame) -> str:
+def caption(level: str, episodes: pd.DataFrame, commit: str | None = None) -> str:
     """The honest caption of one level's held-out table."""
     mine = episodes[episodes["level"] == level]
     scenes = sorted(set(mine["scene_seed"]))
-    commit = subprocess.run(
-        ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=False
-    ).stdout.strip()
+    commit = commit or git_commit()
     return (
         f"Steps-to-goal on level {level}, the {len(scenes)} test scenes ({scenes[0]}-{scenes[-1]}), "
         "each with its fixed target colour; view-bank backend; learned agents' default "
@@ -92,25 +99,58 @@ def caption(level: str, episodes: pd.DataFrame) -> str:
         "with greedy continuation), with a bootstrap 95% CI (analysis.regret). Not run on the "
         "test split: aif-paper and aif-explore (the paper's own likelihoods; 15 and 29 "
         "validation steps, decisions of a GQN model at every pose: hours here). Made by "
-        f"analysis.heldout on {time.strftime('%Y-%m-%d')} at commit {commit or 'unknown'}, "
+        f"analysis.heldout on {time.strftime('%Y-%m-%d')}; episodes run at commit {commit}, "
         f"{platform.machine()}."
     )
+
+
+def write_records(
+    episodes: pd.DataFrame, sweeps: list[Path], folder: Path, commit: str | None = None
+) -> None:
+    """One result record per (level, agent), its scene source from the sweep's provenance."""
+    provenance: dict[str, Any] = {}
+    for sweep in sweeps:
+        provenance.update(json.loads((sweep / "provenance.json").read_text()))
+    for (level, agent), mine in episodes.groupby(["level", "agent"], sort=False):
+        seed = mine["training_seed"].iloc[0]
+        key = f"{level}/{agent}/{None if pd.isna(seed) else int(seed)}"
+        record = make_record(
+            get_agent(str(agent)),
+            str(level),
+            mine,
+            "test",
+            provenance[key]["scenes"],
+            int(provenance[key]["policy_seed"]),
+            training_seed=0,
+            commit=commit,
+        )
+        write_record(record, folder)
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sweeps", type=Path, nargs="+", required=True, help="sweep folders")
     parser.add_argument("--out", type=Path, default=OUT, help="where the tables go")
+    parser.add_argument(
+        "--commit", default=None, help="the commit that ran the sweeps (default: this checkout)"
+    )
     args = parser.parse_args(argv)
     for folder in args.sweeps:
         if not (folder / "shards").is_dir():
             raise SystemExit(f"{folder} is not a sweep folder (no shards/): run analysis.sweep")
     episodes = load_sweeps(args.sweeps)
     args.out.mkdir(parents=True, exist_ok=True)
-    summaries, pairs = [], []
     levels = [level for level in LEVELS if level in set(episodes["level"])]
-    for level in tqdm(levels, desc="levels", unit="level"):
-        summary, paired, table = level_tables(episodes, level, caption(level, episodes))
+    gaps = pd.Series(float("nan"), index=episodes.index)
+    for level in tqdm(levels, desc="expected regret", unit="level"):
+        mine = episodes["level"] == level
+        gaps[mine] = expected_regrets(episodes[mine], Limit.of_level(level))
+    episodes["expected_regret"] = gaps
+    summaries, pairs = [], []
+    for level in levels:
+        summary, paired, table = level_tables(
+            episodes, level, caption(level, episodes, args.commit)
+        )
         summaries.append(summary.assign(level=level))
         pairs.append(paired.assign(level=level))
         atomic_write_text(args.out / f"heldout_{level}.md", table)
@@ -118,10 +158,7 @@ def main(argv: list[str] | None = None) -> None:
     paired = pd.concat(pairs, ignore_index=True)
     atomic_write(args.out / "heldout_summary.csv", lambda p: summary.to_csv(p, index=False))
     atomic_write(args.out / "heldout_paired.csv", lambda p: paired.to_csv(p, index=False))
-    atomic_write(
-        args.out / "heldout_episodes.csv.gz",
-        lambda p: episodes.to_csv(p, index=False, compression="gzip"),
-    )
+    write_records(episodes, args.sweeps, args.out / "records", args.commit)
     print(f"{len(episodes)} episodes on {levels}: tables in {args.out}")
 
 

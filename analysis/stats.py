@@ -62,7 +62,12 @@ def summarise(
         if limit is not None:
             optimum = limit_expected_steps(limit, ep["scene_seed"].astype(int))
             regret = float(steps.mean() - optimum.mean())
-            gaps = expected_regrets(ep, limit)
+            # a column made earlier (analysis.records carry it) saves recomputing the gaps
+            gaps = (
+                ep["expected_regret"].to_numpy(dtype=float)
+                if "expected_regret" in ep
+                else expected_regrets(ep, limit)
+            )
             gaps_mean = float(gaps.mean())
             gaps_low, gaps_high = bootstrap_ci(gaps, seed)
         rows.append(

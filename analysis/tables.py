@@ -112,7 +112,9 @@ def heldout_claims() -> str:
         mine = paired[paired["level"] == level]
         fewer = mine[(mine["holm_p"] < ALPHA) & (mine["mean_diff"] < 0)]
         more = mine[(mine["holm_p"] < ALPHA) & (mine["mean_diff"] > 0)]
-        level_with = mine[(mine["tost_p"] < ALPHA) & ~mine.index.isin(fewer.index.union(more.index))]
+        level_with = mine[
+            (mine["tost_p"] < ALPHA) & ~mine.index.isin(fewer.index.union(more.index))
+        ]
         decided = fewer.index.union(more.index).union(level_with.index)
         undecided = mine[~mine.index.isin(decided)]
 

@@ -60,7 +60,9 @@ def main() -> None:
     seeds = parse_seeds("dev")[: args.scenes]
     assert AGENTS["aif"].aif is not None
     print(f"{platform.machine()}, {os.cpu_count()} cores; aif on {len(seeds)} dev scenes per level")
-    print(f"{'level':>10} {'threads':>14} {'neighbour':>10} {'mean_s':>8} {'max_s':>7} {'ratio':>6}")
+    print(
+        f"{'level':>10} {'threads':>14} {'neighbour':>10} {'mean_s':>8} {'max_s':>7} {'ratio':>6}"
+    )
     for level in args.levels:
         decision_times(level, seeds[:1])  # warm-up: model load, first decode
         reference = None

@@ -19,12 +19,14 @@ import json
 import os
 import re
 import shlex
+import subprocess
 import sys
 import time
 import types
 import typing
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -305,3 +307,26 @@ def run_cli(main: Callable[[list[str]], Any], argv: Sequence[str] | None = None)
         message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
         print(f"error: {message} (rerun with --debug for the traceback)", file=sys.stderr)
         raise SystemExit(2) from None
+
+
+def suite_version() -> str:
+    """This distribution's installed version (``unknown`` when it is not installed)."""
+    try:
+        return version("yolo-active-search")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+def git_commit(root: Path | None = None) -> str:
+    """The checkout's commit, with ``+dirty`` when tracked files differ from it."""
+    root = root or Path(__file__).resolve().parent.parent
+
+    def git(*args: str) -> str:
+        done = subprocess.run(["git", *args], cwd=root, capture_output=True, text=True, check=False)
+        return done.stdout.strip()
+
+    head = git("rev-parse", "HEAD")
+    if not head:
+        return "unknown"
+    dirty = git("status", "--porcelain", "--untracked-files=no")
+    return head[:12] + ("+dirty" if dirty else "")

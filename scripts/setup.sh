@@ -60,4 +60,15 @@ MSG
   fi
   vulkan_ok || { log "ERROR: still no Vulkan device after installing Mesa lavapipe"; exit 1; }
 fi
+# Headless Chromium, for the report's browser test (tests/test_report.py), from Debian's packages.
+if ! command -v chromium >/dev/null 2>&1; then
+  if [[ "$(id -u)" == 0 ]] && grep -q 'VERSION_CODENAME=bookworm' /etc/os-release 2>/dev/null; then
+    log "installing chromium (Debian's package) for the report's browser test"
+    export DEBIAN_FRONTEND=noninteractive
+    apt-get update -qq
+    apt-get install -y -qq chromium >/dev/null
+  else
+    log "no chromium: the report's browser test will be skipped (install Debian's chromium)"
+  fi
+fi
 log "ready: $("$VENV/bin/python" -c 'import sapien; print(sapien.render.get_device_summary().strip().splitlines()[0] if sapien.render.get_device_summary().strip() else "")')"

@@ -1,0 +1,217 @@
+"""Result records: one agent's episodes on one level, made to travel like leaderboard entries.
+
+Every comparison writes ``records/<agent>.json`` beside its tables, and
+``analysis.heldout`` writes the test split's under ``docs/results/records/``. A record is
+self-contained: the suite's version and commit, the level and its fingerprint (everything
+that changes a rendered view), the scenes' source, the agent's name, origin (``source``:
+its module's hash or distribution, for agents from outside the suite) and what it is told
+or has written into it, the seeds, the machine, and the episodes themselves (scene, steps,
+success, poses), so any table can be recomputed from records alone.
+
+``merge`` joins records from several people's runs (``python -m analysis.report``) and
+refuses, naming the file: a record of another schema, one made under another fingerprint
+of its level than this suite's (its scenes would not be these scenes), and two records
+that disagree about the same episode.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import time
+from collections.abc import Iterable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from analysis.agents import AgentSpec
+from envs.io import atomic_write_text
+from envs.levels import LEVELS, get_level
+from envs.runs import git_commit, suite_version
+
+__all__ = ["RECORD_SCHEMA", "RecordError", "ResultRecord", "make_record", "merge", "read_record"]
+
+RECORD_SCHEMA = 1
+EPISODE_KEYS = (
+    "scene_seed",
+    "target",
+    "steps",
+    "success",
+    "poses",
+    "travel_m",
+    "goal_index",
+    "expected_regret",
+)
+"""The episode columns a record carries (not the decision times: they are the machine's).
+``expected_regret`` is derived from the poses (``analysis.regret``), kept so that a report
+need not recompute it (seconds a scene on ``large``)."""
+
+
+class RecordError(ValueError):
+    """A result record that cannot join a table."""
+
+
+@dataclass(frozen=True)
+class ResultRecord:
+    """One agent's episodes on one level, with where they came from."""
+
+    schema: int
+    level: str
+    level_fingerprint: str
+    """``SearchConfig.fingerprint()`` of the level the episodes ran on."""
+    scenes: str
+    """The scene list as given (a split name, a range)."""
+    scene_source: dict[str, str]
+    """Where the views came from (``analysis.compare.scene_source``)."""
+    agent: str
+    source: str
+    """``suite`` for the suite's own agents; an outside agent's module hash or distribution."""
+    told: list[str]
+    written_in: list[str]
+    dev_tuned: str
+    privileged: bool
+    policy_seed: int
+    training_seed: int
+    suite_version: str
+    commit: str
+    machine: str
+    made: str
+    episodes: dict[str, list[Any]]
+    """Columnar: ``EPISODE_KEYS`` -> one value per episode."""
+
+    def frame(self) -> pd.DataFrame:
+        """The episodes as rows, with the agent's name and the level."""
+        return pd.DataFrame(self.episodes).assign(agent=self.agent, level=self.level)
+
+
+def make_record(
+    spec: AgentSpec,
+    level: str,
+    episodes: pd.DataFrame,
+    scenes: str,
+    scene_source: dict[str, str],
+    policy_seed: int,
+    training_seed: int = 0,
+    fingerprint: str | None = None,
+    commit: str | None = None,
+) -> ResultRecord:
+    """The record of ``spec``'s ``episodes`` (rows of ``episodes.csv`` with an
+    ``expected_regret`` column) on ``level``; ``commit``: the code that ran them (default:
+    this checkout's)."""
+    mine = episodes[episodes["agent"] == spec.name].sort_values("scene_seed")
+    columns: dict[str, list[Any]] = {}
+    for key in EPISODE_KEYS:
+        values = mine[key].tolist()
+        if key in ("scene_seed", "target", "steps", "goal_index"):
+            values = [int(v) for v in values]
+        elif key == "success":
+            values = [str(v) in ("1", "True", "true") for v in values]
+        elif key == "travel_m":
+            values = [round(float(v), 6) for v in values]
+        elif key == "expected_regret":  # unrounded (JSON floats round-trip): tables agree
+            values = [float(v) for v in values]
+        else:
+            values = [str(v) for v in values]
+        columns[key] = values
+    return ResultRecord(
+        schema=RECORD_SCHEMA,
+        level=level,
+        level_fingerprint=fingerprint or get_level(level).config.fingerprint(),
+        scenes=scenes,
+        scene_source=dict(scene_source),
+        agent=spec.name,
+        source=spec.source or "suite",
+        told=[item.value for item in spec.told],
+        written_in=[str(item) for item in spec.written_in],
+        dev_tuned=spec.dev_tuned,
+        privileged=spec.privileged,
+        policy_seed=int(policy_seed),
+        training_seed=int(training_seed),
+        suite_version=suite_version(),
+        commit=commit or git_commit(),
+        machine=f"{platform.machine()}, {platform.system()}, {os.cpu_count()} CPUs",
+        made=time.strftime("%Y-%m-%d"),
+        episodes=columns,
+    )
+
+
+def write_record(record: ResultRecord, folder: Path) -> Path:
+    """Write ``record`` as ``<folder>/<level>__<agent>.json`` (atomically)."""
+    safe = record.agent.replace(":", "_").replace("/", "_")
+    path = folder / f"{record.level}__{safe}.json"
+    data = asdict(record)
+    episodes = data.pop("episodes")
+    head = json.dumps(data, indent=1)[:-2]  # one field a line; each episode column on one
+    columns = ",\n".join(f"  {json.dumps(k)}: {json.dumps(v)}" for k, v in episodes.items())
+    atomic_write_text(path, f'{head},\n "episodes": {{\n{columns}\n }}\n}}\n')
+    return path
+
+
+def read_record(path: Path) -> ResultRecord:
+    """A record file, refused in one line if it is not one of this schema."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise RecordError(f"{path}: not a result record ({exc})") from exc
+    if not isinstance(data, dict) or data.get("schema") != RECORD_SCHEMA:
+        found = data.get("schema") if isinstance(data, dict) else None
+        raise RecordError(f"{path}: record schema {found!r}, this suite reads {RECORD_SCHEMA}")
+    fields = set(ResultRecord.__dataclass_fields__)
+    if set(data) != fields:
+        raise RecordError(
+            f"{path}: fields {sorted(set(data) ^ fields)} differ from a result record's"
+        )
+    record = ResultRecord(**data)
+    lengths = {key: len(record.episodes.get(key, [])) for key in EPISODE_KEYS}
+    if len(set(lengths.values())) != 1 or not lengths["scene_seed"]:
+        raise RecordError(f"{path}: episode columns of unequal or zero length {lengths}")
+    return record
+
+
+def merge(paths: Iterable[Path]) -> tuple[pd.DataFrame, list[ResultRecord]]:
+    """The episodes of every record (columns ``EPISODE_KEYS``, ``agent``, ``level``,
+    ``policy_seed``), and the records. Refused: an unknown level, a record made under another
+    level fingerprint than this suite's, and two records with other steps for one episode."""
+    records, frames = [], []
+    seen: dict[tuple[Any, ...], tuple[Path, Any]] = {}
+    for path in sorted(paths):
+        record = read_record(path)
+        if record.level not in LEVELS:
+            raise RecordError(f"{path}: unknown level {record.level!r}; levels: {list(LEVELS)}")
+        expected = get_level(record.level).config.fingerprint()
+        if record.level_fingerprint != expected:
+            raise RecordError(
+                f"{path}: made under level {record.level!r} fingerprint "
+                f"{record.level_fingerprint}, this suite's is {expected}: its scenes are not "
+                "these scenes"
+            )
+        frame = record.frame().assign(
+            policy_seed=record.policy_seed, training_seed=record.training_seed
+        )
+        for row in frame.itertuples():
+            key = (
+                record.level,
+                record.agent,
+                record.policy_seed,
+                record.training_seed,
+                row.scene_seed,
+            )
+            mine = (row.steps, row.poses)
+            if key in seen and seen[key][1] != mine:
+                raise RecordError(
+                    f"{path}: {record.agent} on {record.level}, scene {row.scene_seed}, has "
+                    f"other steps than in {seen[key][0]}"
+                )
+            seen.setdefault(key, (path, mine))
+        records.append(record)
+        frames.append(frame)
+    if not frames:
+        raise RecordError("no result records given")
+    episodes = pd.concat(frames, ignore_index=True)
+    episodes = episodes.drop_duplicates(
+        ["level", "agent", "policy_seed", "training_seed", "scene_seed"]
+    )
+    return episodes, records

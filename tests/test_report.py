@@ -1,0 +1,136 @@
+"""The HTML report (``make report``) in a real browser, and result records on merge.
+
+Records come from a real comparison on rendered views; headless Chromium (installed by
+scripts/setup.sh from Debian's packages) loads the page: no console message, not blank,
+and the numbers it shows are the comparison's own summary.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import re
+import shutil
+import subprocess
+from html.parser import HTMLParser
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from PIL import Image
+
+from analysis.compare import CompareArgs, compare
+from analysis.records import RecordError, merge, read_record, write_record
+from analysis.report import main as report_main
+
+SCENES = "10000-10003"
+AGENTS = ["grid", "heuristic", "bayes"]
+
+
+@pytest.fixture(scope="module")
+def compared(small_bank, tmp_path_factory) -> Path:
+    _, bank = small_bank
+    out = tmp_path_factory.mktemp("cmp")
+    compare(
+        CompareArgs(
+            out=out, scene_seeds=SCENES, agents=AGENTS, backend="bank", bank=bank, figures=False
+        ),
+        [],
+    )
+    return out
+
+
+class Cells(HTMLParser):
+    """Every summary-table cell with ``data-col``, keyed by (level, agent, column)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.level = self.agent = self.col = None
+        self.cells: dict[tuple[str, str, str], str] = {}
+
+    def handle_starttag(self, tag, attrs):
+        a = dict(attrs)
+        if tag == "table" and "data-level" in a:
+            self.level = a["data-level"]
+        elif tag == "tr" and "data-agent" in a:
+            self.agent = a["data-agent"]
+        elif tag == "td" and "data-col" in a:
+            self.col = a["data-col"]
+
+    def handle_data(self, data):
+        if self.col is not None:
+            self.cells[(self.level, self.agent, self.col)] = data.strip()
+
+    def handle_endtag(self, tag):
+        if tag == "td":
+            self.col = None
+
+
+@pytest.mark.skipif(shutil.which("chromium") is None, reason="scripts/setup.sh installs chromium")
+def test_the_report_in_headless_chromium(compared, tmp_path) -> None:
+    page = tmp_path / "report" / "index.html"
+    report_main(["--records", str(compared / "records"), "--scene", "10001", "--out", str(page)])
+    browser = [
+        "chromium",
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--enable-logging=stderr",
+        "--v=0",
+        f"--user-data-dir={tmp_path / 'profile'}",
+    ]
+    url = page.resolve().as_uri()
+    dom = subprocess.run([*browser, "--dump-dom", url], capture_output=True, text=True, timeout=120)
+    assert dom.returncode == 0, dom.stderr[-2000:]
+    assert "CONSOLE" not in dom.stderr, [
+        line for line in dom.stderr.splitlines() if "CONSOLE" in line
+    ]
+    shot = tmp_path / "shot.png"
+    subprocess.run(
+        [*browser, "--window-size=1200,1600", f"--screenshot={shot}", url],
+        capture_output=True,
+        timeout=120,
+        check=True,
+    )
+    pixels = np.asarray(Image.open(shot).convert("L"))
+    assert (pixels < 200).mean() > 0.02  # text, tables and figures: not a blank page
+    cells = Cells()
+    cells.feed(dom.stdout)
+    summary = pd.read_csv(compared / "summary.csv").set_index("agent")
+    for agent in AGENTS:
+        row = summary.loc[agent]
+        assert cells.cells[("paper", agent, "n")] == str(int(row.n))
+        assert cells.cells[("paper", agent, "mean_steps")] == f"{row.mean_steps:.2f}"
+        assert cells.cells[("paper", agent, "ci")] == f"[{row.ci_low:.2f}, {row.ci_high:.2f}]"
+        assert cells.cells[("paper", agent, "expected_regret")] == f"{row.expected_regret:.2f}"
+    # one trajectory per agent on the chosen scene, with the views it saw
+    assert len(re.findall(r'<figure class="trajectory"', dom.stdout)) == len(AGENTS)
+    assert "Scene 10001" in dom.stdout and 'alt="view from pose' in dom.stdout
+
+
+def test_merge_refuses_other_fingerprints_and_conflicts(compared, tmp_path) -> None:
+    files = sorted((compared / "records").glob("*.json"))
+    episodes, records = merge(files)
+    assert set(episodes["agent"]) == set(AGENTS) and len(episodes) == 4 * len(AGENTS)
+    grid = read_record(compared / "records" / "paper__grid.json")
+    assert (
+        grid.episodes["steps"]
+        == pd.read_csv(compared / "episodes.csv")
+        .query("agent == 'grid'")
+        .sort_values("scene_seed")["steps"]
+        .tolist()
+    )
+    other = tmp_path / "other"
+    write_record(dataclasses.replace(grid, level_fingerprint="0" * 16), other)
+    with pytest.raises(RecordError, match="fingerprint 0000000000000000, this suite's is"):
+        merge([*files, *other.glob("*.json")])
+    lying = tmp_path / "lying"
+    steps = [s + 1 for s in grid.episodes["steps"]]
+    write_record(dataclasses.replace(grid, episodes={**grid.episodes, "steps": steps}), lying)
+    with pytest.raises(RecordError, match="other steps than in"):
+        merge([*files, *lying.glob("*.json")])
+    broken = tmp_path / "broken.json"
+    broken.write_text(json.dumps({"schema": 99}))
+    with pytest.raises(RecordError, match="record schema 99"):
+        read_record(broken)
