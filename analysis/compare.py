@@ -24,6 +24,7 @@ import json
 import platform
 import sys
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -59,7 +60,7 @@ from envs.levels import bank_path, get_level, resolve_config, results_dir
 from envs.policy import check_policy_seed, episode_seed, run_episode
 from envs.runs import command_line, exclusive_folder, file_sha256, parse_args, run_cli
 from envs.splits import TRAINING_SPLITS, parse_seeds, refuse_splits, target_for, unique_in_order
-from envs.threads import configure_threads
+from envs.threads import configure_threads, free_cores
 
 
 @dataclass
@@ -92,6 +93,11 @@ class CompareArgs:
     baselines/zoo/ppo.yml or ppo_lstm.yml)."""
     num_samples: int | None = None
     """Override the active-inference agents' belief samples per candidate."""
+    workers: int | None = None
+    """Worker processes, one thread each, that share the episodes (default: the cores free
+    when the command starts, ``envs.threads``, but at least 50 episodes each: a worker costs
+    seconds to start); 1: everything in this process. Two 1-thread processes run 1.8x faster
+    than one 2-thread process on a 2-core machine."""
     figures: bool = True
     """Also write the ECDF figure."""
     search: SearchConfig = field(default_factory=SearchConfig)
@@ -314,6 +320,67 @@ def plot_ecdf(episodes: pd.DataFrame, path: Path, caption: str) -> None:
     plt.close(fig)
 
 
+EPISODES_PER_WORKER = 50
+"""The fewest episodes that pay for starting one more worker process (by default)."""
+_WORKER: dict[str, Any] = {}
+"""A worker process's env and policies (built on its first job, kept for the next)."""
+
+
+def _run_job(
+    args: CompareArgs, seeds: list[int], agent: str, scenes: list[int]
+) -> tuple[str, list[dict[str, Any]], float]:
+    """Run ``agent`` on ``scenes`` (in a worker or here): its rows and their wall time."""
+    if "env" not in _WORKER:
+        _WORKER["env"] = make_env(args, seeds)
+        _WORKER["policies"] = {}
+    env, policies = _WORKER["env"], _WORKER["policies"]
+    if agent not in policies:
+        policies[agent] = build_policy(agent, env, args.search, build_options(args))
+    rows, start = [], time.perf_counter()
+    for seed in scenes:
+        result = run_episode(
+            env,
+            policies[agent],
+            seed,
+            target=target_for(seed),
+            policy_seed=episode_seed(seed, args.policy_seed),
+        )
+        rows.append(episode_row(agent, seed, result))
+    return agent, rows, time.perf_counter() - start
+
+
+def _start_worker() -> None:
+    configure_threads(1)  # one thread per process: the processes share the cores
+
+
+def run_jobs(
+    args: CompareArgs, seeds: list[int], todo: list[tuple[str, int]], workers: int, env: Any
+) -> Iterator[tuple[str, list[dict[str, Any]], float]]:
+    """The episodes of ``todo`` as (agent, rows, wall seconds) batches, as they finish:
+    here, one episode at a time, with one worker; else in ``workers`` processes (forkserver:
+    a forked SAPIEN or torch hangs), each taking an agent's next few scenes at a time."""
+    if workers <= 1 or len(todo) <= 1:
+        _WORKER.update(env=env, policies={})  # this process's env: no second one
+        for agent, seed in todo:
+            yield _run_job(args, seeds, agent, [seed])
+        _WORKER.clear()
+        return
+    import multiprocessing
+
+    chunk = max(1, min(10, len(todo) // (4 * workers)))
+    jobs: list[tuple[str, list[int]]] = []
+    for agent, seed in todo:
+        if jobs and jobs[-1][0] == agent and len(jobs[-1][1]) < chunk:
+            jobs[-1][1].append(seed)
+        else:
+            jobs.append((agent, [seed]))
+    context = multiprocessing.get_context("forkserver")
+    with context.Pool(workers, initializer=_start_worker) as pool:
+        pending = [pool.apply_async(_run_job, (args, seeds, a, s)) for a, s in jobs]
+        for job in pending:  # in submission order: the file grows in the table's order
+            yield job.get()
+
+
 def compare(args: CompareArgs, argv: list[str] | None = None) -> tuple[pd.DataFrame, str]:
     """Run the comparison; returns the summary DataFrame and the Markdown table.
 
@@ -324,6 +391,8 @@ def compare(args: CompareArgs, argv: list[str] | None = None) -> tuple[pd.DataFr
     names = agents_for(args.level) if args.agents is None else args.agents
     agents = unique_in_order(check_agent_names(names), "--agents", agents_for(args.level))
     check_policy_seed(args.policy_seed)
+    if args.workers is not None and args.workers < 1:
+        raise ValueError(f"--workers must be at least 1 (processes), got {args.workers}")
     if args.num_samples is not None and args.num_samples < 1:
         raise ValueError(
             "--num-samples must be a positive integer (belief samples per candidate pose), "
@@ -358,28 +427,14 @@ def _compare(
     done = set(zip(episodes["agent"], episodes["scene_seed"].astype(int), strict=True))
     todo = [(a, s) for a in agents for s in seeds if (a, s) not in done]
     timing: dict[str, float] = {}
-    policies: dict[str, Any] = {}
+    workers = args.workers or min(free_cores(), max(1, len(todo) // EPISODES_PER_WORKER))
     bar = tqdm(total=len(todo), desc="episodes", unit="ep", mininterval=2.0)
-    for agent in agents:
-        for seed in seeds:
-            if (agent, seed) in done:
-                continue
-            if agent not in policies:
-                policies[agent] = build_policy(agent, env, args.search, build_options(args))
-            t0 = time.perf_counter()
-            result = run_episode(
-                env,
-                policies[agent],
-                seed,
-                target=target_for(seed),
-                policy_seed=episode_seed(seed, args.policy_seed),
-            )
-            timing[agent] = timing.get(agent, 0.0) + time.perf_counter() - t0
-            row = episode_row(agent, seed, result)
-            episodes = pd.concat([episodes, pd.DataFrame([row])], ignore_index=True)
-            save_episodes(episodes_path, episodes)
-            bar.update(1)
-            bar.set_postfix(agent=agent)
+    for agent, rows, wall_s in run_jobs(args, seeds, todo, workers, env):
+        timing[agent] = timing.get(agent, 0.0) + wall_s
+        episodes = pd.concat([episodes, pd.DataFrame(rows)], ignore_index=True)
+        save_episodes(episodes_path, episodes)
+        bar.update(len(rows))
+        bar.set_postfix(agent=agent)
     bar.close()
     episodes = episodes[
         episodes["agent"].isin(agents) & episodes["scene_seed"].astype(int).isin(seeds)

@@ -94,3 +94,29 @@ def test_bootstrap_interval_brackets_the_mean() -> None:
     low, high = bootstrap_ci(values, seed=0)
     assert low < 4.0 < high
     assert bootstrap_ci(values, seed=0) == (low, high)
+
+
+def test_worker_processes_give_the_same_episodes(small_bank, tmp_path) -> None:
+    """Two 1-thread worker processes (issue #26: make compare's speed) run the same
+    episodes as this process alone, and write them in the table's order."""
+    from analysis.compare import CompareArgs, compare
+
+    _, bank = small_bank
+    runs = {}
+    for workers in (1, 2):
+        out = tmp_path / f"w{workers}"
+        compare(
+            CompareArgs(
+                out=out,
+                scene_seeds="10000-10003",
+                agents=["random", "grid", "aif", "bayes"],
+                backend="bank",
+                bank=bank,
+                workers=workers,
+                figures=False,
+            ),
+            [],
+        )
+        runs[workers] = pd.read_csv(out / "episodes.csv").drop(columns=["decision_s", "row_sha256"])
+    pd.testing.assert_frame_equal(runs[1], runs[2])
+    assert runs[2]["agent"].tolist() == ["random"] * 4 + ["grid"] * 4 + ["aif"] * 4 + ["bayes"] * 4
