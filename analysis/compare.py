@@ -58,7 +58,14 @@ from envs.config import SearchConfig
 from envs.io import atomic_write, atomic_write_text, sha256_bytes
 from envs.levels import bank_path, get_level, resolve_config, results_dir
 from envs.policy import check_policy_seed, episode_seed, run_episode
-from envs.runs import command_line, exclusive_folder, file_sha256, parse_args, run_cli
+from envs.runs import (
+    command_line,
+    exclusive_folder,
+    file_sha256,
+    parse_args,
+    run_cli,
+    source_closure,
+)
 from envs.splits import TRAINING_SPLITS, parse_seeds, refuse_splits, target_for, unique_in_order
 from envs.threads import configure_threads, free_cores
 
@@ -158,34 +165,27 @@ def build_options(args: CompareArgs) -> BuildOptions:
     )
 
 
-POLICY_SOURCES: tuple[str, ...] = (
-    "envs/*.py",
-    "analysis/agents.py",
-    "aif/agent.py",
-    "aif/belief.py",
-    "aif/checkpoint.py",
-    "aif/efe.py",
-    "aif/model.py",
-    "baselines/search.py",
-    "baselines/template.py",
-    "baselines/bayes.py",
-    "baselines/pymdp_search.py",
-    "baselines/ppo/memory.py",
-    "baselines/ppo/network.py",
-    "baselines/ppo/policy.py",
-    "baselines/ppo/variants.py",
-)
-"""Source files that decide an episode's poses (task, agent registry, agents, models);
-not training code."""
+POLICY_ROOTS = ("analysis.agents",)
+"""Where the code that decides an episode's poses starts: the agent registry, which imports
+every agent's module; ``policy_sources`` follows the imports from there."""
+
+
+def policy_sources() -> list[Path]:
+    """Source files that decide an episode's poses: the task (``envs/*.py``) and everything
+    the agent registry imports within the suite, directly or not (``envs.runs.source_closure``:
+    derived from the imports, so a new agent module is covered without a list to keep)."""
+    root = Path(__file__).resolve().parent.parent
+    found = set(source_closure(POLICY_ROOTS, ("envs", "aif", "baselines", "analysis")))
+    return sorted(found | set((root / "envs").glob("*.py")))
 
 
 def policy_code_sha256() -> str:
-    """Hash of ``POLICY_SOURCES``: a code change that could alter episodes blocks a resume.
+    """Hash of ``policy_sources``: a code change that could alter episodes blocks a resume.
 
     Conservative (an edited comment counts too), because mixed episodes would be silent.
     """
     root = Path(__file__).resolve().parent.parent
-    files = sorted({f for pattern in POLICY_SOURCES for f in root.glob(pattern)})
+    files = policy_sources()
     return sha256_bytes(*(f.relative_to(root).as_posix().encode() + f.read_bytes() for f in files))[
         :16
     ]

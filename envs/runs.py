@@ -330,3 +330,46 @@ def git_commit(root: Path | None = None) -> str:
         return "unknown"
     dirty = git("status", "--porcelain", "--untracked-files=no")
     return head[:12] + ("+dirty" if dirty else "")
+
+
+def source_closure(roots: Sequence[str], packages: Sequence[str]) -> list[Path]:
+    """The source files of the modules ``roots`` and of every module of ``packages`` they
+    import, directly or not: every import statement counts, also those inside functions
+    (the agent registry imports each agent's module when it builds it). What provenance
+    hashes as "the code that decides an episode", derived rather than kept by hand."""
+    import ast
+    import importlib.util
+
+    def origin(name: str) -> Path | None:
+        try:
+            spec = importlib.util.find_spec(name)
+        except (ImportError, ValueError):
+            return None
+        return Path(spec.origin) if spec and spec.origin and spec.origin.endswith(".py") else None
+
+    def inside(name: str) -> bool:
+        return name.split(".")[0] in packages
+
+    seen: dict[str, Path] = {}
+    todo = [r for r in roots if inside(r)]
+    while todo:
+        name = todo.pop()
+        if name in seen or (path := origin(name)) is None:
+            continue
+        seen[name] = path
+        package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+        parts = name.split(".")
+        todo.extend(".".join(parts[:k]) for k in range(1, len(parts)))  # their __init__ runs
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.Import):
+                todo.extend(a.name for a in node.names if inside(a.name))
+            elif isinstance(node, ast.ImportFrom):
+                if node.level:  # relative: from .x import y
+                    base = package.rsplit(".", node.level - 1)[0] if node.level > 1 else package
+                    target = f"{base}.{node.module}" if node.module else base
+                else:
+                    target = node.module or ""
+                if inside(target):
+                    todo.append(target)
+                    todo.extend(f"{target}.{a.name}" for a in node.names)  # submodules
+    return sorted(set(seen.values()))

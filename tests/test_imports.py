@@ -70,3 +70,28 @@ def test_no_import_circles_in_the_four_packages() -> None:
     graph = module_imports()
     assert "baselines.ppo.config" in graph["baselines.ppo.policy"]  # the finder reads imports
     assert cycles(graph) == []
+
+
+def test_policy_sources_follow_the_imports() -> None:
+    """Provenance's "code that decides an episode" is derived from the agent registry's
+    imports: every agent's module, the models and the task, and no training loop."""
+    from analysis.compare import policy_sources
+
+    root = Path(__file__).resolve().parents[1]
+    files = {p.relative_to(root).as_posix() for p in policy_sources()}
+    for needed in (
+        "analysis/agents.py",
+        "aif/agent.py",
+        "aif/model.py",
+        "aif/efe.py",
+        "aif/__init__.py",
+        "baselines/bayes.py",
+        "baselines/pymdp_search.py",
+        "baselines/template.py",
+        "baselines/ppo/policy.py",
+        "baselines/ppo/variants.py",
+        "envs/active_search.py",
+        "envs/view_bank.py",
+    ):
+        assert needed in files, needed
+    assert "aif/train.py" not in files and "analysis/compare.py" not in files
