@@ -32,6 +32,7 @@ from safetensors.torch import save as save_safetensors
 
 from aif.model import GenerativeModel, ModelConfig
 from envs.config import SearchConfig
+from envs.errors import UserError
 from envs.io import atomic_write, atomic_write_json, refuse_non_finite, sha256_bytes
 from envs.runs import check_format, json_sha256, run_cli
 
@@ -45,7 +46,7 @@ GQN_MODEL = CHECKPOINTS / "gqn_default"
 SEAL_COMMAND = "python -m aif.checkpoint --seal"
 
 
-class CheckpointError(ValueError):
+class CheckpointError(UserError):
     """A checkpoint that is missing, damaged or made for another configuration."""
 
 

@@ -62,6 +62,7 @@ from aif.train_data import Banks, batch_loss, dev_error, load_banks, sample_batc
 from aif.train_state import CHECKPOINT_NAME, TrainingState, saved_iteration
 from envs.active_search import ENV_ID
 from envs.config import SearchConfig
+from envs.errors import TrainingDivergedError
 from envs.io import atomic_write_json, atomic_write_text, non_finite_counts
 from envs.levels import task_id
 from envs.runs import (
@@ -144,10 +145,6 @@ def open_log(path: Path, start_iter: int) -> None:
         writer = csv.DictWriter(fh, LOG_FIELDS)
         writer.writeheader()
         writer.writerows(kept)
-
-
-class TrainingDivergedError(RuntimeError):
-    """The loss or the weights became NaN or infinite: training stops, nothing is saved."""
 
 
 DIVERGED_REMEDY = (

@@ -19,6 +19,7 @@ from typing import Any
 import pandas as pd
 
 from envs.config import COLOURS, SearchConfig
+from envs.errors import UserError
 from envs.io import sha256_bytes
 from envs.splits import target_for
 
@@ -66,7 +67,7 @@ def with_checksum(row: dict[str, Any], fields: Sequence[str]) -> dict[str, Any]:
     return {**row, CHECKSUM_COLUMN: row_checksum(row, fields)}
 
 
-class EpisodeFileError(ValueError):
+class EpisodeFileError(UserError):
     """A results file whose rows cannot be trusted on resume."""
 
 

@@ -28,6 +28,7 @@ from typing import Any
 import pandas as pd
 
 from analysis.agents import AgentSpec
+from envs.errors import UserError
 from envs.io import atomic_write_text
 from envs.levels import LEVELS, get_level
 from envs.runs import git_commit, suite_version
@@ -50,7 +51,7 @@ EPISODE_KEYS = (
 need not recompute it (seconds a scene on ``large``)."""
 
 
-class RecordError(ValueError):
+class RecordError(UserError):
     """A result record that cannot join a table."""
 
 

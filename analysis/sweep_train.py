@@ -26,6 +26,7 @@ from tqdm import tqdm
 
 from analysis.agents import AGENTS
 from analysis.ray_cluster import check_num_cpus, start_ray
+from envs.errors import UserError
 from envs.levels import get_level
 from envs.runs import parse_args
 from envs.splits import parse_seeds, unique_in_order
@@ -160,7 +161,7 @@ def run_job(job: TrainJob) -> str:
             if "{run}" in command:  # the one run folder this job's training made
                 new = sorted(set(job.log.parent.glob(pattern)) - before)
                 if len(new) != 1:
-                    raise RuntimeError(
+                    raise UserError(
                         f"{job.agent}/{job.level}/seed {job.seed}: expected one new run folder "
                         f"{pattern} in {job.log.parent}, found {len(new)}; export it by hand"
                     )
@@ -170,7 +171,7 @@ def run_job(job: TrainJob) -> str:
             log.flush()
             done = subprocess.run(command, cwd=REPO, stdout=log, stderr=subprocess.STDOUT)
             if done.returncode != 0:
-                raise RuntimeError(f"{job.agent}/{job.level}/seed {job.seed} failed; see {job.log}")
+                raise UserError(f"{job.agent}/{job.level}/seed {job.seed} failed; see {job.log}")
     return f"{job.agent}/{job.level}/seed {job.seed}: {time.perf_counter() - t0:.0f} s"
 
 
@@ -208,7 +209,7 @@ def train_sweep(args: TrainSweepArgs) -> list[str]:
                     failed.append(str(exc).strip().splitlines()[-1])
             bar.update(len(ready))
         if failed:
-            raise RuntimeError(f"{len(failed)} training run(s) failed: {'; '.join(failed)}")
+            raise UserError(f"{len(failed)} training run(s) failed: {'; '.join(failed)}")
     finally:
         bar.close()
         if started:

@@ -30,6 +30,7 @@ from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any, TypeVar
 
+from envs.errors import UserError
 from envs.io import atomic_write_json, atomic_write_text, sha256_bytes
 
 T = TypeVar("T")
@@ -108,7 +109,7 @@ CONFIG_CHECKSUM_NAME = "config_sha256.json"
 with it, so that a resumption can refuse an edited config and name what was edited."""
 
 
-class RunConfigChangedError(ValueError):
+class RunConfigChangedError(UserError):
     """A run folder's ``config.json`` no longer matches the checksums it was written with."""
 
 
@@ -206,7 +207,7 @@ def check_format(
         raise error(f"{what} has format {found}; this code reads {expected}: {remedy}")
 
 
-class FolderBusyError(RuntimeError):
+class FolderBusyError(UserError, RuntimeError):
     """Another process is writing the same output folder."""
 
 
@@ -301,7 +302,7 @@ def run_cli(main: Callable[[list[str]], Any], argv: Sequence[str] | None = None)
             file=sys.stderr,
         )
         raise SystemExit(EXIT_INTERRUPTED) from None
-    except (ValueError, TypeError, KeyError, OSError, RuntimeError) as exc:
+    except (UserError, ValueError, OSError) as exc:  # anything else is a bug: its traceback
         if debug:
             raise
         message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc

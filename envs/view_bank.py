@@ -28,6 +28,7 @@ from tqdm import tqdm
 
 from envs.active_search import observation_space
 from envs.config import COLOURS, TASK_VERSION, SearchConfig, colour_index
+from envs.errors import UserError
 from envs.io import atomic_write, sha256_bytes
 from envs.levels import bank_path, resolve_config
 from envs.runs import check_format, exclusive_folder, parse_args, run_cli
@@ -49,8 +50,12 @@ CHECKSUMMED_ARRAYS = (
 )
 
 
-class ViewBankError(ValueError):
+class ViewBankError(UserError):
     """A view bank that is damaged or was made for another configuration."""
+
+
+class SceneNotInBankError(UserError, KeyError):
+    """A scene seed the bank does not hold (a ``KeyError`` too: a lookup that missed)."""
 
 
 @dataclass
@@ -79,7 +84,7 @@ class ViewBank:
         hits = np.flatnonzero(self.seeds == seed)
         if len(hits) == 0:
             lo, hi = int(self.seeds.min()), int(self.seeds.max())
-            raise KeyError(
+            raise SceneNotInBankError(
                 f"scene seed {seed} is not in this view bank ({len(self.seeds)} scenes, {lo}..{hi})"
             )
         return int(hits[0])

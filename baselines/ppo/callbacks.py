@@ -20,6 +20,7 @@ from tqdm import tqdm
 
 from baselines.ppo.evaluation import EvalSummary, evaluate_on_bank
 from baselines.ppo.policy import PPOPolicy
+from envs.errors import TrainingDivergedError
 from envs.io import atomic_write_text, non_finite_counts
 from envs.view_bank import ViewBank
 
@@ -173,10 +174,6 @@ class TrainLogCallback(BaseCallback):
             row[f"train_{name}"] = values.get(f"train/{name}", float("nan"))
         self.rows.append(row)
         write_csv(self.csv_path, self.rows)
-
-
-class TrainingDivergedError(RuntimeError):
-    """PPO's loss or weights became NaN or infinite: training stops, no model is saved."""
 
 
 def check_finite_training(model: Any) -> None:

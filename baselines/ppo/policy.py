@@ -25,6 +25,7 @@ from stable_baselines3.common.utils import ConstantSchedule
 from baselines.ppo.config import TrainConfig
 from baselines.ppo.variants import Variant, get_variant
 from envs.config import SearchConfig
+from envs.errors import UserError
 from envs.io import refuse_non_finite
 from envs.runs import check_format
 from envs.scene import validate_action
@@ -38,7 +39,7 @@ DEFAULT_CHECKPOINT = Path(__file__).resolve().parent.parent / "checkpoints" / "p
 """The shipped checkpoint (``baselines/checkpoints/ppo_default.zip``)."""
 
 
-class PPOCheckpointError(ValueError):
+class PPOCheckpointError(UserError):
     """A PPO checkpoint that is missing, damaged, or made for another configuration."""
 
 
