@@ -115,8 +115,10 @@ class ModelConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> ModelConfig:
-        fixed: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
-        return cls(**fixed)
+        """From ``to_dict`` or JSON output (``envs.runs.from_json``; unknown fields refused)."""
+        from envs.runs import from_json
+
+        return from_json(cls, data)
 
 
 def viewpoint_normalisation(poses: np.ndarray, view_half_width_m: float = 0.0) -> dict[str, Any]:

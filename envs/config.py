@@ -216,17 +216,10 @@ class SearchConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> SearchConfig:
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(data) - known
-        if unknown:
-            raise ValueError(f"unknown SearchConfig fields: {sorted(unknown)}")
-        fixed: dict[str, Any] = {
-            k: tuple(tuple(x) if isinstance(x, list) else x for x in v)
-            if isinstance(v, list)
-            else v
-            for k, v in data.items()
-        }
-        return cls(**fixed)
+        """From ``to_dict`` or JSON output (``envs.runs.from_json``; unknown fields refused)."""
+        from envs.runs import from_json
+
+        return from_json(cls, data)
 
     def fingerprint(self) -> str:
         """Short hash of everything that changes a rendered view (and the task version)."""

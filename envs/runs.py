@@ -75,7 +75,9 @@ def to_json(config: Any) -> dict[str, Any]:
 
 def from_json(cls: type[T], data: dict[str, Any]) -> T:
     """Rebuild dataclass ``cls`` from ``to_json`` output, with nested dataclasses, paths
-    and tuples restored from the field types; unknown fields are refused by name."""
+    and (nested) tuples restored from the field types; unknown fields are refused by name.
+    The suite's one dataclass-from-dict path (``SearchConfig.from_dict`` and
+    ``ModelConfig.from_dict`` are this)."""
     if not isinstance(data, dict):
         raise ValueError(f"{cls.__name__} must be a JSON object, got {type(data).__name__}")
     fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
@@ -99,6 +101,11 @@ def _restore(hint: Any, value: Any) -> Any:
     if hint is Path or hint == Path:
         return Path(value)
     if origin is tuple or hint is tuple:
+        args = typing.get_args(hint)
+        if len(args) == 2 and args[1] is Ellipsis:  # tuple[X, ...]
+            return tuple(_restore(args[0], v) for v in value)
+        if args and len(args) == len(value):  # tuple[A, B, C]
+            return tuple(_restore(a, v) for a, v in zip(args, value, strict=True))
         return tuple(value)
     return value
 
