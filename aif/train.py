@@ -52,6 +52,7 @@ from aif.checkpoint import load_model, save_model
 from aif.geco import geco_update
 from aif.model import ModelConfig, check_map_fits_task, viewpoint_normalisation
 from aif.train_config import (
+    PRESETS,
     TrainConfig,
     check_config,
     config_from_json,
@@ -333,8 +334,15 @@ def resumed_config(cli: TrainConfig, run_dir: Path) -> TrainConfig:
 
 
 def main(argv: list[str]) -> None:
-    """``python -m aif.train``: a new run folder, or ``--resume`` one."""
-    cli = parse_args(TrainConfig, argv, MODULE)
+    """``python -m aif.train``: a new run folder, or ``--resume`` one. ``--preset NAME``
+    (first) starts from a shipped model's recipe (``aif.train_config.PRESETS``); the other
+    flags override it."""
+    preset = None
+    if argv[:1] == ["--preset"]:
+        if len(argv) < 2 or argv[1] not in PRESETS:
+            raise ValueError(f"--preset takes one of {sorted(PRESETS)}")
+        preset, argv = PRESETS[argv[1]](), argv[2:]
+    cli = parse_args(TrainConfig, argv, MODULE, default=preset)
     check_config(cli)
     if cli.resume is not None:
         run_dir = cli.resume

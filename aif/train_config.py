@@ -130,3 +130,41 @@ def config_from_json(data: dict[str, Any]) -> TrainConfig:
                 f"(only {name}={kept!r} is trained now)"
             )
     return from_json(TrainConfig, data)
+
+
+def spatial_preset(level: str) -> TrainConfig:
+    """The shipped ``spatial_default`` map model's recipe on ``level`` (what ``aif`` and
+    ``aif-no-memory`` load): 10,000 GECO steps at tolerance 35 (SSE at 64 x 64), on the
+    level's ``train-large`` bank (``large``: scenes 0-999), gradient norms clipped at 1e5."""
+    from envs.levels import bank_path, get_level
+
+    config = get_level(level).config
+    rows, cols = config.grid_rows, config.grid_cols
+    train_bank = bank_path(level, "0-999" if level == "large" else "train-large")
+    if level == "paper":
+        train_bank = Path("data/banks/train_large.npz")
+    return TrainConfig(
+        iterations=10_000,
+        warmup_iterations=3_000,
+        train_split="train-large",
+        train_bank=train_bank,
+        dev_bank=bank_path(level, "dev"),
+        tolerance_per_value=0.0028483073,  # 35 / (64 * 64 * 3), as the shipped runs recorded it
+        max_grad_norm=100_000.0,
+        model=ModelConfig(
+            architecture="spatial",
+            map_rows=rows,
+            map_cols=cols,
+            cell_dim=8,
+            latent_dim=8 * rows * cols,
+            high_side=5 if config.high_grid else 0,
+        ),
+    )
+
+
+PRESETS: dict[str, Any] = {
+    f"spatial-{level}": (lambda level=level: spatial_preset(level))
+    for level in ("paper", "lookalike", "large", "zoom")
+}
+"""The shipped models' recipes, by name (``python -m aif.train --preset NAME``; further
+flags override them). ``analysis/recipes.toml`` names these presets."""

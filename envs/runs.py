@@ -261,8 +261,9 @@ def _one_line(panel: str) -> str:
     return " ".join(" ".join(words).split()) or "could not parse the command line"
 
 
-def parse_args(spec: Any, argv: Sequence[str] | None, module: str) -> Any:
-    """``tyro.cli(spec)`` on ``argv``, with a bad option raised as a one-line ``ValueError``.
+def parse_args(spec: Any, argv: Sequence[str] | None, module: str, default: Any = None) -> Any:
+    """``tyro.cli(spec)`` on ``argv`` (its defaults from ``default``, a preset, when given),
+    with a bad option raised as a one-line ``ValueError``.
 
     tyro reports parse errors (and a config's own ``ValueError``) as a multi-line panel
     and exits 2; ``run_cli`` turns the ``ValueError`` into the suite's one-line error.
@@ -274,7 +275,10 @@ def parse_args(spec: Any, argv: Sequence[str] | None, module: str) -> Any:
     try:
         with contextlib.redirect_stderr(panel):
             return tyro.cli(
-                spec, args=None if argv is None else list(argv), prog=f"python -m {module}"
+                spec,
+                args=None if argv is None else list(argv),
+                prog=f"python -m {module}",
+                default=default,
             )
     except SystemExit as exc:
         if exc.code in (0, None):

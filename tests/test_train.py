@@ -283,3 +283,41 @@ def test_cli_trains_resumes_and_exports(banks, tmp_path) -> None:
         f"error: --stop-at 5 is below the iteration 6 that {run_dir} was saved at "
         "(rerun with --debug for the traceback)"
     ]
+
+
+@pytest.mark.parametrize("level", ["paper", "lookalike", "large", "zoom"])
+def test_presets_are_the_shipped_models_recipes(level: str) -> None:
+    """The shipped configuration lives in code (issue #26): each level's ``spatial``
+    preset is the training config its shipped ``spatial_default`` recorded."""
+    import dataclasses
+    import json
+
+    from aif.train_config import PRESETS
+    from analysis.agents import AGENTS
+
+    stem = AGENTS["aif"].checkpoint_for(level)
+    shipped = json.loads(stem.with_suffix(".json").read_text())["train_config"]
+    preset = json.loads(json.dumps(dataclasses.asdict(PRESETS[f"spatial-{level}"]()), default=str))
+    where = ("runs_dir", "export", "threads", "resume", "stop_at")  # where and how it ran
+    differ = {
+        k: (shipped.get(k), v)
+        for k, v in preset.items()
+        if k not in where and k != "model" and shipped.get(k) != v
+    }
+    # the task fills in the viewpoint normalisation and the high views' geometry at training
+    derived = (
+        "view_half_width",
+        "viewpoint_center",
+        "viewpoint_scale",
+        "high_above_m",
+        "high_view_half_width",
+    )
+    model = shipped["model"]
+    differ.update(
+        {
+            f"model.{k}": (model.get(k), v)
+            for k, v in preset["model"].items()
+            if k not in derived and model.get(k, v if k == "high_side" else None) != v
+        }
+    )
+    assert not differ
