@@ -454,7 +454,8 @@ def _compare(
         "minus bayes's expected steps (perfect perception, Bayes-optimal plan) on the same scenes' "
         "target colours; 'expected regret': the mean over episodes of the summed gaps Q*(b, a) - V*(b) "
         "of the episode's decisions under bayes's programme (b: the perfect-perception belief after "
-        "the views so far), free of scene luck, with a bootstrap 95% CI (analysis.regret). "
+        "the views so far), free of scene luck, with a bootstrap 95% CI (analysis.regret; blank for "
+        "an agent told the goal). "
         f"Measured {time.strftime('%Y-%m-%d')} on {platform.machine()} with {__import__('os').cpu_count()} CPU cores."
     )
     table = markdown_table(summary, paired, caption)

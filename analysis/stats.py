@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from analysis.agents import PAPER_STEPS, table_order
+from analysis.agents import PAPER_STEPS, Told, get_agent, table_order
 from analysis.regret import Limit, expected_regrets, limit_expected_steps
 
 SUMMARY_COLUMNS = [
@@ -42,6 +42,17 @@ def bootstrap_ci(
     return float(np.quantile(means, alpha)), float(np.quantile(means, 1 - alpha))
 
 
+def reads_the_goal(agent: str) -> bool:
+    """Whether ``agent`` is told the goal pose (``oracle``): its choices then depend on
+    what the belief does not know, so summing their gaps under that belief measures
+    nothing (its one step to the goal "costs" the prior's bad odds); expected regret is
+    left blank for it."""
+    try:
+        return Told.GOAL in get_agent(agent).told
+    except ValueError:
+        return False
+
+
 def summarise(
     episodes: pd.DataFrame, seed: int = 0, paper_level: bool = True, limit: Limit | None = None
 ) -> pd.DataFrame:
@@ -50,7 +61,8 @@ def summarise(
     With the level's ``limit`` (``analysis.regret``): ``regret`` is mean steps minus
     ``bayes``'s expected steps on the same scenes, and ``expected_regret`` the mean (with a
     bootstrap interval) of each episode's summed decision gaps, free of scene luck; without
-    it both are NaN. ``paper_steps`` only on the paper level (the paper has no other levels).
+    it both are NaN; ``expected_regret`` is NaN too for an agent told the goal
+    (``reads_the_goal``). ``paper_steps`` only on the paper level (the paper has no other levels).
     """
     rows = []
     order = table_order(episodes["agent"])
@@ -62,6 +74,7 @@ def summarise(
         if limit is not None:
             optimum = limit_expected_steps(limit, ep["scene_seed"].astype(int))
             regret = float(steps.mean() - optimum.mean())
+        if limit is not None and not reads_the_goal(agent):
             # a column made earlier (analysis.records carry it) saves recomputing the gaps
             gaps = (
                 ep["expected_regret"].to_numpy(dtype=float)

@@ -76,6 +76,8 @@ def _heldout() -> tuple[Any, Any]:
 def heldout_table() -> str:
     """Mean steps on every level's 300 test scenes, with the 95% CI and the expected regret
     (``docs/results/heldout_summary.csv``, made by ``analysis.heldout``)."""
+    import pandas as pd
+
     from analysis.agents import table_order
     from envs.levels import LEVELS
 
@@ -93,7 +95,8 @@ def heldout_table() -> str:
             cells.append(
                 ""
                 if r is None
-                else f"{r.mean_steps:.2f} [{r.ci_low:.2f}, {r.ci_high:.2f}] ({r.expected_regret:.2f})"
+                else f"{r.mean_steps:.2f} [{r.ci_low:.2f}, {r.ci_high:.2f}]"
+                + ("" if pd.isna(r.expected_regret) else f" ({r.expected_regret:.2f})")
             )
         rows.append(f"| `{agent}` | " + " | ".join(cells) + " |")
     return "\n".join(rows)
@@ -119,7 +122,15 @@ def heldout_claims() -> str:
         undecided = mine[~mine.index.isin(decided)]
 
         def names(df: Any) -> str:
-            return ", ".join(f"`{r.agent}` ({r.mean_diff:+.2f})" for r in df.itertuples()) or "none"
+            return (
+                ", ".join(
+                    f"`{r.agent}` ({r.mean_diff:+.2f}"
+                    + (f", within ±{EQUIVALENCE_MARGIN_STEPS:g}" if r.tost_p < ALPHA else "")
+                    + ")"
+                    for r in df.itertuples()
+                )
+                or "none"
+            )
 
         lines.append(
             f"- **{level}**: fewer steps than `aif`: {names(fewer)}; more: {names(more)}; "
