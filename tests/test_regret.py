@@ -115,5 +115,14 @@ def test_summary_columns_use_the_expectation() -> None:
     assert (
         summary.expected_regret_ci_low <= summary.expected_regret <= summary.expected_regret_ci_high
     )
+    told_goal = episodes.assign(
+        agent="oracle",
+        steps=1,
+        poses=episodes["scene_seed"].map(
+            lambda s: str(int(sample_scene(s, limit.config).goal_index[target_for(s)]))
+        ),
+    )
+    oracle = summarise(told_goal, paper_level=True, limit=limit).iloc[0]
+    assert np.isnan(oracle.expected_regret) and oracle.regret < 0  # below the limit: it is told
     without = summarise(episodes, paper_level=True).iloc[0]
     assert np.isnan(without.regret) and np.isnan(without.expected_regret)
