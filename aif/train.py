@@ -335,14 +335,16 @@ def resumed_config(cli: TrainConfig, run_dir: Path) -> TrainConfig:
 
 def main(argv: list[str]) -> None:
     """``python -m aif.train``: a new run folder, or ``--resume`` one. ``--preset NAME``
-    (first) starts from a shipped model's recipe (``aif.train_config.PRESETS``); the other
+    (anywhere; recorded in command.txt as given) starts from a shipped model's recipe (``aif.train_config.PRESETS``); the other
     flags override it."""
-    preset = None
-    if argv[:1] == ["--preset"]:
-        if len(argv) < 2 or argv[1] not in PRESETS:
+    preset, given = None, list(argv)
+    if "--preset" in given:
+        at = given.index("--preset")
+        if at + 1 >= len(given) or given[at + 1] not in PRESETS:
             raise ValueError(f"--preset takes one of {sorted(PRESETS)}")
-        preset, argv = PRESETS[argv[1]](), argv[2:]
-    cli = parse_args(TrainConfig, argv, MODULE, default=preset)
+        preset = PRESETS[given[at + 1]]()
+        given = given[:at] + given[at + 2 :]
+    cli = parse_args(TrainConfig, given, MODULE, default=preset)
     check_config(cli)
     if cli.resume is not None:
         run_dir = cli.resume

@@ -18,7 +18,7 @@ from typing import NamedTuple
 import pandas as pd
 from tqdm import tqdm
 
-from analysis.agents import AgentFactory, BuildOptions, get_agent
+from analysis.agents import AgentFactory, BuildOptions, build_policy, get_agent
 from analysis.compare import episode_row, open_env
 from analysis.regret import Limit
 from analysis.stats import summarise
@@ -65,7 +65,8 @@ def evaluate(
     try:
         if isinstance(agent, str):
             label = name or agent
-            policy = get_agent(agent).build(get_agent(agent), env, config, options)
+            get_agent(agent)  # an unknown name: one line, before anything runs
+            policy = build_policy(agent, env, config, options)  # refuses a level it skips
         else:
             label = name or str(getattr(agent, "__name__", "agent"))
             policy = agent(config, options)

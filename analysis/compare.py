@@ -5,7 +5,7 @@
 
 Writes into ``--out``:
   episodes.csv   one row per (agent, scene): steps, success, poses, travel_m, decision_s
-  records/       one result record per agent (analysis.records), for analysis.report
+  records/       <level>__<agent>.json: one result record per agent (analysis.records)
   summary.csv    per agent: mean/median steps, 95% bootstrap CI, success rate, travel, paper figure
   table.md       the same as Markdown, with a paired Wilcoxon test of each agent against aif
   steps_ecdf.png distribution of steps-to-goal per agent
@@ -150,6 +150,21 @@ def scene_source(bank: Any | None) -> dict[str, str]:
     return {package: version(package) for package in ("mani_skill", "sapien")}
 
 
+def overrides_of(args: CompareArgs, agent: str) -> dict[str, str]:
+    """What this comparison replaced of ``agent``'s own settings (for its result record)."""
+    spec = get_agent(agent)
+    found: dict[str, str] = {}
+    if spec.aif is not None and args.model is not None:
+        found["model"] = str(args.model)
+    if spec.aif is not None and args.num_samples is not None:
+        found["num_samples"] = str(args.num_samples)
+    if agent == "ppo" and args.ppo is not None:
+        found["ppo"] = str(args.ppo)
+    if agent == "zoo" and args.zoo_model is not None:
+        found["zoo_model"] = str(args.zoo_model)
+    return found
+
+
 def checkpoint_sha256(spec: AgentSpec, options: BuildOptions) -> dict[str, str]:
     """SHA-256 of each file of the checkpoint ``spec`` would load (empty: none)."""
     return {path.suffix.lstrip("."): file_sha256(path) for path in checkpoint_files(spec, options)}
@@ -202,7 +217,12 @@ def check_provenance(out: Path, episodes: pd.DataFrame, current: dict[str, Any])
             "use a new --out folder, or move the old one away"
         )
     saved = json.loads(path.read_text())
-    changed = sorted(k for k in set(saved) | set(current) if saved.get(k) != current.get(k))
+    # outside agents are checked one by one: a folder may gain or drop some between runs
+    theirs, mine = saved.pop("outside_agents", {}), current.get("outside_agents", {})
+    ours = {k: v for k, v in current.items() if k != "outside_agents"}
+    changed = sorted(k for k in set(saved) | set(ours) if saved.get(k) != ours.get(k))
+    if any(theirs[name] != mine[name] for name in set(theirs) & set(mine)):
+        changed.append("outside_agents")
     if changed:
         raise ValueError(
             f"{out} holds episodes made with other {', '.join(changed)}: resuming would mix "
@@ -423,7 +443,10 @@ def _compare(
     episodes = load_episodes(episodes_path, args.search)
     current = provenance(args, env)
     check_provenance(out, episodes, current)
-    atomic_write_text(out / "provenance.json", json.dumps(current, indent=2) + "\n")
+    kept = json.loads((out / "provenance.json").read_text()) if len(episodes) else {}
+    outside = {**kept.get("outside_agents", {}), **current.get("outside_agents", {})}
+    recorded = {**current, **({"outside_agents": outside} if outside else {})}
+    atomic_write_text(out / "provenance.json", json.dumps(recorded, indent=2) + "\n")
     done = set(zip(episodes["agent"], episodes["scene_seed"].astype(int), strict=True))
     todo = [(a, s) for a in agents for s in seeds if (a, s) not in done]
     timing: dict[str, float] = {}
@@ -468,6 +491,8 @@ def _compare(
             current["scenes"],
             args.policy_seed,
             fingerprint=args.search.fingerprint(),
+            checkpoint_sha256=current["checkpoint_sha256"].get(agent, {}),
+            overrides=overrides_of(args, agent),
         )
         write_record(record, out / "records")
     atomic_write(out / "summary.csv", lambda p: summary.to_csv(p, index=False))

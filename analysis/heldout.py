@@ -37,6 +37,7 @@ from analysis.stats import EQUIVALENCE_MARGIN_STEPS, markdown_table, paired_agai
 from envs.io import atomic_write, atomic_write_text
 from envs.levels import LEVELS
 from envs.runs import git_commit
+from envs.splits import parse_seeds
 
 __all__ = ["level_tables", "load_sweeps"]
 
@@ -112,18 +113,22 @@ def write_records(
     provenance: dict[str, Any] = {}
     for sweep in sweeps:
         provenance.update(json.loads((sweep / "provenance.json").read_text()))
+    test = set(parse_seeds("test"))
     for (level, agent), mine in episodes.groupby(["level", "agent"], sort=False):
         seed = mine["training_seed"].iloc[0]
+        ran = set(mine["scene_seed"])
+        scenes = "test" if ran == test else f"{min(ran)}-{max(ran)} ({len(ran)} scenes)"
         key = f"{level}/{agent}/{None if pd.isna(seed) else int(seed)}"
         record = make_record(
             get_agent(str(agent)),
             str(level),
             mine,
-            "test",
+            scenes,
             provenance[key]["scenes"],
             int(provenance[key]["policy_seed"]),
             training_seed=0,
             commit=commit,
+            checkpoint_sha256=provenance[key]["checkpoint_sha256"],
         )
         write_record(record, folder)
 

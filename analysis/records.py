@@ -1,6 +1,6 @@
 """Result records: one agent's episodes on one level, made to travel like leaderboard entries.
 
-Every comparison writes ``records/<agent>.json`` beside its tables, and
+Every comparison writes ``records/<level>__<agent>.json`` beside its tables, and
 ``analysis.heldout`` writes the test split's under ``docs/results/records/``. A record is
 self-contained: the suite's version and commit, the level and its fingerprint (everything
 that changes a rendered view), the scenes' source, the agent's name, origin (``source``:
@@ -76,6 +76,11 @@ class ResultRecord:
     privileged: bool
     policy_seed: int
     training_seed: int
+    checkpoint_sha256: dict[str, str]
+    """SHA-256 of each file of the checkpoint the agent loaded (empty: none)."""
+    overrides: dict[str, str]
+    """What the run replaced of the agent's own settings (``--model``, ``--ppo``,
+    ``--num-samples``; empty: none)."""
     suite_version: str
     commit: str
     machine: str
@@ -98,6 +103,8 @@ def make_record(
     training_seed: int = 0,
     fingerprint: str | None = None,
     commit: str | None = None,
+    checkpoint_sha256: dict[str, str] | None = None,
+    overrides: dict[str, str] | None = None,
 ) -> ResultRecord:
     """The record of ``spec``'s ``episodes`` (rows of ``episodes.csv`` with an
     ``expected_regret`` column) on ``level``; ``commit``: the code that ran them (default:
@@ -131,6 +138,8 @@ def make_record(
         privileged=spec.privileged,
         policy_seed=int(policy_seed),
         training_seed=int(training_seed),
+        checkpoint_sha256=dict(checkpoint_sha256 or {}),
+        overrides=dict(overrides or {}),
         suite_version=suite_version(),
         commit=commit or git_commit(),
         machine=f"{platform.machine()}, {platform.system()}, {os.cpu_count()} CPUs",
@@ -178,6 +187,7 @@ def merge(paths: Iterable[Path]) -> tuple[pd.DataFrame, list[ResultRecord]]:
     level fingerprint than this suite's, and two records with other steps for one episode."""
     records, frames = [], []
     seen: dict[tuple[Any, ...], tuple[Path, Any]] = {}
+    made_by: dict[tuple[Any, ...], tuple[Path, Any]] = {}
     for path in sorted(paths):
         record = read_record(path)
         if record.level not in LEVELS:
@@ -189,8 +199,18 @@ def merge(paths: Iterable[Path]) -> tuple[pd.DataFrame, list[ResultRecord]]:
                 f"{record.level_fingerprint}, this suite's is {expected}: its scenes are not "
                 "these scenes"
             )
+        run = (record.level, record.agent, record.scenes, record.policy_seed, record.training_seed)
+        what = (record.checkpoint_sha256, record.overrides, record.source)
+        if run in made_by and made_by[run][1] != what:
+            raise RecordError(
+                f"{path}: {record.agent} on {record.level} was made with another checkpoint, "
+                f"settings or source than in {made_by[run][0]}: rename one of the two agents"
+            )
+        made_by.setdefault(run, (path, what))
         frame = record.frame().assign(
-            policy_seed=record.policy_seed, training_seed=record.training_seed
+            policy_seed=record.policy_seed,
+            training_seed=record.training_seed,
+            scenes=record.scenes,
         )
         for row in frame.itertuples():
             key = (

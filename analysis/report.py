@@ -237,20 +237,27 @@ def report_html(
 ) -> str:
     """The whole page."""
     sections, nav = [], []
-    for level in [lv for lv in LEVELS if lv in set(episodes["level"])]:
-        mine = episodes[episodes["level"] == level]
+    groups = episodes.groupby(["level", "scenes", "policy_seed", "training_seed"], sort=False)
+    order = sorted(groups.groups, key=lambda g: (list(LEVELS).index(g[0]), str(g[1]), g[2], g[3]))
+    for level, scene_set, policy_seed, training_seed in order:
+        # one table per scene set and seeds: test and validation never pool
+        mine = groups.get_group((level, scene_set, policy_seed, training_seed))
+        anchor = f"{level}-{scene_set}-{policy_seed}-{training_seed}".replace(" ", "_")
         summary = summarise(mine, paper_level=level == "paper", limit=Limit.of_level(level))
         paired = paired_against(mine, "aif")
         scenes = sorted(set(mine["scene_seed"]))
         chosen = scene if scene is not None else scenes[0]
         caption = f"level {level}, {len(scenes)} scenes ({scenes[0]}-{scenes[-1]})"
-        nav.append(f'<a href="#level-{level}">{level}</a>')
+        title = (
+            f"{level}, {scene_set} scenes, policy seed {policy_seed}, training seed {training_seed}"
+        )
+        nav.append(f'<a href="#{anchor}">{html.escape(title)}</a>')
         sections.append(
-            f'<section id="level-{level}"><h2>{level}</h2>'
+            f'<section id="{anchor}"><h2>{html.escape(title)}</h2>'
             f"<p>{html.escape(get_level(level).summary)}.</p>"
             f"{summary_table(level, summary, paired)}"
             f"<figure>{ecdf_svg(mine, caption)}</figure>"
-            f"{trajectories(level, episodes, chosen)}</section>"
+            f"{trajectories(level, mine, chosen)}</section>"
         )
     return (
         '<!doctype html><html lang="en"><head><meta charset="utf-8">'

@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from analysis.agents import PAPER_STEPS, Told, get_agent, table_order
+from analysis.agents import AGENTS, PAPER_STEPS, Told, table_order
 from analysis.regret import Limit, expected_regrets, limit_expected_steps
 
 SUMMARY_COLUMNS = [
@@ -47,10 +47,8 @@ def reads_the_goal(agent: str) -> bool:
     what the belief does not know, so summing their gaps under that belief measures
     nothing (its one step to the goal "costs" the prior's bad odds); expected regret is
     left blank for it."""
-    try:
-        return Told.GOAL in get_agent(agent).told
-    except ValueError:
-        return False
+    spec = AGENTS.get(agent)  # the registry's: an outside name is not imported here
+    return spec is not None and Told.GOAL in spec.told
 
 
 def summarise(

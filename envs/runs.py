@@ -104,7 +104,9 @@ def _restore(hint: Any, value: Any) -> Any:
         args = typing.get_args(hint)
         if len(args) == 2 and args[1] is Ellipsis:  # tuple[X, ...]
             return tuple(_restore(args[0], v) for v in value)
-        if args and len(args) == len(value):  # tuple[A, B, C]
+        if args:  # tuple[A, B, C]
+            if len(args) != len(value):
+                raise ValueError(f"expected {len(args)} values for {hint}, got {value!r}")
             return tuple(_restore(a, v) for a, v in zip(args, value, strict=True))
         return tuple(value)
     return value
@@ -344,20 +346,24 @@ def git_commit(root: Path | None = None) -> str:
     return head[:12] + ("+dirty" if dirty else "")
 
 
-def source_closure(roots: Sequence[str], packages: Sequence[str]) -> list[Path]:
+def source_closure(
+    roots: Sequence[str], packages: Sequence[str], root: Path | None = None
+) -> list[Path]:
     """The source files of the modules ``roots`` and of every module of ``packages`` they
     import, directly or not: every import statement counts, also those inside functions
-    (the agent registry imports each agent's module when it builds it). What provenance
-    hashes as "the code that decides an episode", derived rather than kept by hand."""
+    (the agent registry imports each agent's module when it builds it), and a module's
+    package ``__init__`` too. Resolved from the files alone (nothing is imported): what
+    provenance hashes as "the code that decides an episode", derived, not kept by hand."""
     import ast
-    import importlib.util
+
+    base = root or Path(__file__).resolve().parent.parent
 
     def origin(name: str) -> Path | None:
-        try:
-            spec = importlib.util.find_spec(name)
-        except (ImportError, ValueError):
-            return None
-        return Path(spec.origin) if spec and spec.origin and spec.origin.endswith(".py") else None
+        path = base.joinpath(*name.split("."))
+        for candidate in (path.with_suffix(".py"), path / "__init__.py"):
+            if candidate.is_file():
+                return candidate
+        return None  # a name imported from a module, not a module
 
     def inside(name: str) -> bool:
         return name.split(".")[0] in packages
@@ -369,16 +375,16 @@ def source_closure(roots: Sequence[str], packages: Sequence[str]) -> list[Path]:
         if name in seen or (path := origin(name)) is None:
             continue
         seen[name] = path
-        package = name if path.name == "__init__.py" else name.rpartition(".")[0]
         parts = name.split(".")
         todo.extend(".".join(parts[:k]) for k in range(1, len(parts)))  # their __init__ runs
+        package = name if path.name == "__init__.py" else name.rpartition(".")[0]
         for node in ast.walk(ast.parse(path.read_text(), str(path))):
             if isinstance(node, ast.Import):
                 todo.extend(a.name for a in node.names if inside(a.name))
             elif isinstance(node, ast.ImportFrom):
                 if node.level:  # relative: from .x import y
-                    base = package.rsplit(".", node.level - 1)[0] if node.level > 1 else package
-                    target = f"{base}.{node.module}" if node.module else base
+                    anchor = package.rsplit(".", node.level - 1)[0] if node.level > 1 else package
+                    target = f"{anchor}.{node.module}" if node.module else anchor
                 else:
                     target = node.module or ""
                 if inside(target):

@@ -17,7 +17,7 @@ import resource
 import time
 from pathlib import Path
 
-__all__ = ["configure_threads", "free_cores", "others_busy_cores"]
+__all__ = ["configure_threads", "free_cores", "others_busy_cores", "usable_cores"]
 
 SAMPLE_S = 0.2
 """How long ``others_busy_cores`` watches the machine (paid once per command)."""
@@ -55,6 +55,20 @@ def others_busy_cores(sample_s: float = SAMPLE_S) -> float:
     return max(0.0, (after[0] - before[0]) - (own_after - own_before)) / elapsed
 
 
+def usable_cores() -> int:
+    """Cores this process may use: its affinity mask, capped by a cgroup CPU quota (a
+    container's ``cpu.max``), else ``os.cpu_count()``."""
+    affinity = getattr(os, "sched_getaffinity", None)
+    cores = len(affinity(0)) if affinity else (os.cpu_count() or 1)
+    try:
+        quota, period = Path("/sys/fs/cgroup/cpu.max").read_text().split()[:2]
+        if quota != "max":
+            cores = min(cores, max(1, math.ceil(int(quota) / int(period))))
+    except (OSError, ValueError):
+        pass
+    return cores
+
+
 def free_cores() -> int:
     """Cores this process may run on that other work does not keep busy, at least 1.
 
@@ -65,7 +79,7 @@ def free_cores() -> int:
     given = os.environ.get("OMP_NUM_THREADS", "").strip()
     if given.isdigit() and int(given) > 0:
         return int(given)
-    cores = len(os.sched_getaffinity(0))
+    cores = usable_cores()
     busy = math.floor(others_busy_cores() + 0.5)
     return max(1, min(cores, cores - busy))
 
