@@ -38,6 +38,7 @@ from envs.io import atomic_write, atomic_write_text
 from envs.levels import LEVELS
 from envs.runs import git_commit
 from envs.splits import parse_seeds
+from envs.threads import free_cores
 
 __all__ = ["level_tables", "load_sweeps"]
 
@@ -106,6 +107,25 @@ def caption(level: str, episodes: pd.DataFrame, commit: str | None = None) -> st
     )
 
 
+def _gaps(level: str, rows: pd.DataFrame) -> pd.Series:
+    return pd.Series(expected_regrets(rows, Limit.of_level(level)), index=rows.index)
+
+
+def expected_regret_column(episodes: pd.DataFrame, workers: int) -> pd.Series:
+    """Each episode's expected regret (``analysis.regret``), one (level, agent) group per
+    task, in ``workers`` 1-thread processes (the gaps on ``large`` take seconds a scene)."""
+    groups = [(str(lv), rows) for (lv, _), rows in episodes.groupby(["level", "agent"])]
+    if workers <= 1:
+        parts = [_gaps(lv, rows) for lv, rows in tqdm(groups, desc="expected regret")]
+    else:
+        import multiprocessing
+
+        with multiprocessing.get_context("forkserver").Pool(workers) as pool:
+            jobs = [pool.apply_async(_gaps, group) for group in groups]
+            parts = [job.get() for job in tqdm(jobs, desc="expected regret")]
+    return pd.concat(parts).reindex(episodes.index)
+
+
 def write_records(
     episodes: pd.DataFrame, sweeps: list[Path], folder: Path, commit: str | None = None
 ) -> None:
@@ -147,11 +167,7 @@ def main(argv: list[str] | None = None) -> None:
     episodes = load_sweeps(args.sweeps)
     args.out.mkdir(parents=True, exist_ok=True)
     levels = [level for level in LEVELS if level in set(episodes["level"])]
-    gaps = pd.Series(float("nan"), index=episodes.index)
-    for level in tqdm(levels, desc="expected regret", unit="level"):
-        mine = episodes["level"] == level
-        gaps[mine] = expected_regrets(episodes[mine], Limit.of_level(level))
-    episodes["expected_regret"] = gaps
+    episodes["expected_regret"] = expected_regret_column(episodes, free_cores())
     summaries, pairs = [], []
     for level in levels:
         summary, paired, table = level_tables(
