@@ -67,7 +67,7 @@ from envs.runs import (
     source_closure,
 )
 from envs.splits import TRAINING_SPLITS, parse_seeds, refuse_splits, target_for, unique_in_order
-from envs.threads import configure_threads, free_cores
+from envs.threads import configure_threads
 
 
 @dataclass
@@ -100,11 +100,11 @@ class CompareArgs:
     baselines/zoo/ppo.yml or ppo_lstm.yml)."""
     num_samples: int | None = None
     """Override the active-inference agents' belief samples per candidate."""
-    workers: int | None = None
-    """Worker processes, one thread each, that share the episodes (default: the cores free
-    when the command starts, ``envs.threads``, but at least 50 episodes each: a worker costs
-    seconds to start); 1: everything in this process. Two 1-thread processes run 1.8x faster
-    than one 2-thread process on a 2-core machine."""
+    workers: int = 1
+    """Worker processes, one thread each, that share the episodes (1: everything in this
+    process, at the free cores' thread count). Not the default: ``make compare`` on 2
+    workers had done 120 of 450 episodes after 319 s on this 2-core machine, where one
+    2-thread process did all 450 in 325 s (issue #26, not yet explained)."""
     figures: bool = True
     """Also write the ECDF figure."""
     search: SearchConfig = field(default_factory=SearchConfig)
@@ -340,8 +340,6 @@ def plot_ecdf(episodes: pd.DataFrame, path: Path, caption: str) -> None:
     plt.close(fig)
 
 
-EPISODES_PER_WORKER = 50
-"""The fewest episodes that pay for starting one more worker process (by default)."""
 _WORKER: dict[str, Any] = {}
 """A worker process's env and policies (built on its first job, kept for the next)."""
 
@@ -411,7 +409,7 @@ def compare(args: CompareArgs, argv: list[str] | None = None) -> tuple[pd.DataFr
     names = agents_for(args.level) if args.agents is None else args.agents
     agents = unique_in_order(check_agent_names(names), "--agents", agents_for(args.level))
     check_policy_seed(args.policy_seed)
-    if args.workers is not None and args.workers < 1:
+    if args.workers < 1:
         raise ValueError(f"--workers must be at least 1 (processes), got {args.workers}")
     if args.num_samples is not None and args.num_samples < 1:
         raise ValueError(
@@ -450,7 +448,7 @@ def _compare(
     done = set(zip(episodes["agent"], episodes["scene_seed"].astype(int), strict=True))
     todo = [(a, s) for a in agents for s in seeds if (a, s) not in done]
     timing: dict[str, float] = {}
-    workers = args.workers or min(free_cores(), max(1, len(todo) // EPISODES_PER_WORKER))
+    workers = args.workers
     bar = tqdm(total=len(todo), desc="episodes", unit="ep", mininterval=2.0)
     for agent, rows, wall_s in run_jobs(args, seeds, todo, workers, env):
         timing[agent] = timing.get(agent, 0.0) + wall_s

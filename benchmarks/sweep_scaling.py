@@ -49,8 +49,10 @@ def main() -> None:
         ray1 = timed(SweepArgs(**{**vars(base), "out": root / "ray1", "num_cpus": 1}))
         ray2 = timed(SweepArgs(**{**vars(base), "out": root / "ray2", "num_cpus": 2}))
         episodes = pd.read_csv(root / "local" / "episodes.csv")
-        same = pd.read_csv(root / "ray2" / "episodes.csv").drop(columns="decision_s")
-        assert same.equals(episodes.drop(columns="decision_s")), "Ray changed the episodes"
+        # the machine's timings (and so each row's checksum) differ run to run; nothing else may
+        timed_columns = ["decision_s", "row_sha256"]
+        same = pd.read_csv(root / "ray2" / "episodes.csv").drop(columns=timed_columns)
+        assert same.equals(episodes.drop(columns=timed_columns)), "Ray changed the episodes"
     per_shard = local / shards
     print(f"machine: {platform.machine()}, {os.cpu_count()} CPU cores; {platform.python_version()}")
     print(
