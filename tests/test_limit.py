@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from baselines.bayes import BayesSearch, object_cells, planners_by_target, privileged_scene
+from baselines.bayes import BayesSearch, object_cells, observe, planners_by_target, privileged_scene
 from baselines.ideal_observer import (
     SightedBayes,
     SizeRule,
@@ -67,8 +67,8 @@ def test_a_high_view_shows_which_same_colour_object_is_the_cube(level_bank) -> N
             assert size_order(sizes, lookalike_shapes(config, target))[0] == cells[target]
             bayes = BayesSearch(config, lambda scene=scene: scene)  # type: ignore[misc]
             bayes.reset(target, bank.preferred[target])
-            bayes._observe(centre)
-            assert bayes.located and bayes.goal == cells[target], (seed, target)
+            belief = observe(bayes.planners[target], bayes.belief, centre, bayes.facts)
+            assert belief.located and bayes.facts.goal == cells[target], (seed, target)
 
 
 def test_no_ideal_observer_rule_beats_bayes(level_bank) -> None:
