@@ -154,8 +154,11 @@ def trajectory_svg(config: SearchConfig, poses: list[int], goal: int) -> str:
     return "".join(parts)
 
 
-def trajectories(level: str, episodes: pd.DataFrame, scene: int) -> str:
-    """Each agent's trajectory on ``scene``, with its views where the level's bank has it."""
+def trajectories(
+    level: str, episodes: pd.DataFrame, scene: int, banks: list[Path] | None = None
+) -> str:
+    """Each agent's trajectory on ``scene``, with its views where a bank of the level has
+    it: one of ``banks``, else the level's test, validation or dev bank."""
     from envs.view_bank import ViewBank
 
     config = get_level(level).config
@@ -163,13 +166,14 @@ def trajectories(level: str, episodes: pd.DataFrame, scene: int) -> str:
     if mine.empty:
         return f"<p>No agent ran scene {scene} on this level.</p>"
     bank = None
-    for split in ("test", "validation", "dev"):
-        path = bank_path(level, split)
-        if path.exists():
-            loaded = ViewBank.load(path, expect=config)
-            if scene in set(loaded.seeds.tolist()):
-                bank = loaded
-                break
+    candidates = [*(banks or []), *(bank_path(level, s) for s in ("test", "validation", "dev"))]
+    for path in candidates:
+        if not path.exists() or ViewBank.read_config(path).fingerprint() != config.fingerprint():
+            continue  # another level's bank
+        loaded = ViewBank.load(path, expect=config)
+        if scene in set(loaded.seeds.tolist()):
+            bank = loaded
+            break
     figures = []
     for agent in table_order(mine["agent"]):
         row = mine[mine["agent"] == agent].iloc[0]
@@ -233,7 +237,11 @@ def records_section(records: list[ResultRecord]) -> str:
 
 
 def report_html(
-    episodes: pd.DataFrame, records: list[ResultRecord], scene: int | None, sweeps: list[Path]
+    episodes: pd.DataFrame,
+    records: list[ResultRecord],
+    scene: int | None,
+    sweeps: list[Path],
+    banks: list[Path] | None = None,
 ) -> str:
     """The whole page."""
     sections, nav = [], []
@@ -257,7 +265,7 @@ def report_html(
             f"<p>{html.escape(get_level(level).summary)}.</p>"
             f"{summary_table(level, summary, paired)}"
             f"<figure>{ecdf_svg(mine, caption)}</figure>"
-            f"{trajectories(level, mine, chosen)}</section>"
+            f"{trajectories(level, mine, chosen, banks)}</section>"
         )
     return (
         '<!doctype html><html lang="en"><head><meta charset="utf-8">'
@@ -298,6 +306,9 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument("--scene", type=int, default=None, help="the scene of the trajectories")
     parser.add_argument("--sweeps", type=Path, nargs="*", default=[], help="sweep folders")
+    parser.add_argument(
+        "--banks", type=Path, nargs="*", default=[], help="view banks to draw the views from"
+    )
     parser.add_argument("--out", type=Path, default=REPORT)
     args = parser.parse_args(argv)
     given = args.records or [p for p in DEFAULT_RECORDS if p.exists()]
@@ -305,7 +316,7 @@ def main(argv: list[str] | None = None) -> None:
         episodes, records = merge(find_records(given))
     except RecordError as exc:
         raise SystemExit(f"error: {exc}") from None
-    atomic_write_text(args.out, report_html(episodes, records, args.scene, args.sweeps))
+    atomic_write_text(args.out, report_html(episodes, records, args.scene, args.sweeps, args.banks))
     print(f"{len(records)} records -> {args.out}")
 
 

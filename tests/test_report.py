@@ -68,9 +68,21 @@ class Cells(HTMLParser):
 
 
 @pytest.mark.skipif(shutil.which("chromium") is None, reason="scripts/setup.sh installs chromium")
-def test_the_report_in_headless_chromium(compared, tmp_path) -> None:
+def test_the_report_in_headless_chromium(compared, small_bank, tmp_path) -> None:
     page = tmp_path / "report" / "index.html"
-    report_main(["--records", str(compared / "records"), "--scene", "10001", "--out", str(page)])
+    _, bank = small_bank
+    report_main(
+        [
+            "--records",
+            str(compared / "records"),
+            "--scene",
+            "10001",
+            "--banks",
+            str(bank),
+            "--out",
+            str(page),
+        ]
+    )
     browser = [
         "chromium",
         "--headless",
