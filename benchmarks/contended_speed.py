@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from agent_speed import timed_decisions  # this folder: run as python benchmarks/...
 
 from analysis.agents import AGENTS, BuildOptions, build_policy
 from envs.levels import bank_path, get_level
@@ -35,16 +36,7 @@ def decision_times(level: str, seeds: list[int]) -> list[float]:
     config = get_level(level).config
     env = ViewBankSearchEnv(ViewBank.load(bank_path(level, "dev"), expect=config))
     policy: Any = build_policy("aif", env, config, BuildOptions(level=level))
-    times: list[float] = []
-    score = policy.score_poses
-
-    def timed() -> Any:
-        start = time.perf_counter()
-        terms = score()
-        times.append(time.perf_counter() - start)
-        return terms
-
-    policy.score_poses = timed
+    times = timed_decisions(policy)  # the same timing as benchmarks/agent_speed.py
     for seed in seeds:
         run_episode(env, policy, seed, policy_seed=episode_seed(seed))
     env.close()
