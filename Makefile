@@ -101,13 +101,9 @@ bench:
 ## (fine-tuned from it on train-large at tolerance 50, ~35 min), then gqn_default (stage 3:
 ## an autoencoding re-warm-up and GECO at tolerance 50, ~11 min); one thread each.
 train-model:
-	$(SETUP) && $(PY) -m aif.train --threads 1 --iterations 30000 --export aif/checkpoints/gqn_paper
-	$(PY) -m aif.train --threads 1 --init-from aif/checkpoints/gqn_paper --iterations 24000 \
-		--warmup-iterations 0 --train-split train-large --train-bank data/banks/train_large.npz \
-		--tolerance-per-value 0.0040690104 --max-grad-norm 100000 --export runs/gqn_stage2
-	$(PY) -m aif.train --threads 1 --init-from runs/gqn_stage2 --seed 1 --iterations 8000 \
-		--warmup-iterations 3000 --train-split train-large --train-bank data/banks/train_large.npz \
-		--tolerance-per-value 0.0040690104 --max-grad-norm 100000 --export aif/checkpoints/gqn_default
+	$(SETUP) && $(PY) -m aif.train --preset gqn-paper
+	$(PY) -m aif.train --preset gqn-stage2
+	$(PY) -m aif.train --preset gqn-default
 
 ## Retrain the spatial-map model that aif uses (spatial_default): one command from scratch,
 ## about 20 min on one thread (868 s and 1,211 s measured; see README, Training).

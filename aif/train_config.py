@@ -162,9 +162,56 @@ def spatial_preset(level: str) -> TrainConfig:
     )
 
 
+def gqn_preset(stage: str) -> TrainConfig:
+    """The paper-faithful GQN models' recipes (what ``aif-paper`` and ``aif-gqn`` load), one
+    thread each, in order:
+
+    - ``paper``: ``gqn_paper``, the paper's configuration, 30,000 GECO steps on ``train``
+      (about 45 min);
+    - ``stage2``: fine-tuned from ``gqn_paper`` on ``train-large`` at tolerance 50, 24,000
+      steps, no warm-up (about 35 min), into ``runs/gqn_stage2``;
+    - ``default``: ``gqn_default``, stage 2 with an autoencoding re-warm-up and GECO at
+      tolerance 50, 8,000 steps, seed 1 (about 11 min).
+    """
+    if stage == "paper":
+        return TrainConfig(threads=1, iterations=30_000, export=Path("aif/checkpoints/gqn_paper"))
+    fine_tuned = dict(
+        threads=1,
+        train_split="train-large",
+        train_bank=Path("data/banks/train_large.npz"),
+        tolerance_per_value=0.0040690104,  # 50 / (64 * 64 * 3), as the shipped runs recorded it
+        max_grad_norm=100_000.0,
+    )
+    if stage == "stage2":
+        return TrainConfig(
+            **fine_tuned,  # type: ignore[arg-type]
+            init_from=Path("aif/checkpoints/gqn_paper"),
+            iterations=24_000,
+            warmup_iterations=0,
+            export=Path("runs/gqn_stage2"),
+        )
+    if stage == "default":
+        return TrainConfig(
+            **fine_tuned,  # type: ignore[arg-type]
+            init_from=Path("runs/gqn_stage2"),
+            seed=1,
+            iterations=8_000,
+            warmup_iterations=3_000,
+            export=Path("aif/checkpoints/gqn_default"),
+        )
+    raise ValueError(f"unknown GQN stage {stage!r}; choose from paper, stage2, default")
+
+
 PRESETS: dict[str, Any] = {
-    f"spatial-{level}": (lambda level=level: spatial_preset(level))
-    for level in ("paper", "lookalike", "large", "zoom")
+    **{
+        f"spatial-{level}": (lambda level=level: spatial_preset(level))
+        for level in ("paper", "lookalike", "large", "zoom")
+    },
+    **{
+        f"gqn-{stage}": (lambda stage=stage: gqn_preset(stage))
+        for stage in ("paper", "stage2", "default")
+    },
 }
 """The shipped models' recipes, by name (``python -m aif.train --preset NAME``; further
-flags override them). ``analysis/recipes.toml`` names these presets."""
+flags override them). ``analysis/recipes.toml`` names the spatial presets, ``make
+train-model`` the GQN ones."""

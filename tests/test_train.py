@@ -285,20 +285,29 @@ def test_cli_trains_resumes_and_exports(banks, tmp_path) -> None:
     ]
 
 
-@pytest.mark.parametrize("level", ["paper", "lookalike", "large", "zoom"])
-def test_presets_are_the_shipped_models_recipes(level: str) -> None:
-    """The shipped configuration lives in code (issue #26): each level's ``spatial``
-    preset is the training config its shipped ``spatial_default`` recorded."""
+PRESET_MODELS = [
+    *[(f"spatial-{level}", level, "aif") for level in ("paper", "lookalike", "large", "zoom")],
+    ("gqn-paper", "paper", None),  # no agent loads it: the first stage of gqn_default
+    ("gqn-default", "paper", "aif-gqn"),
+]
+
+
+@pytest.mark.parametrize(("name", "level", "agent"), PRESET_MODELS)
+def test_presets_are_the_shipped_models_recipes(name: str, level: str, agent: str | None) -> None:
+    """The shipped configuration lives in code (issue #26): each preset is the training
+    config the shipped model it names recorded (``spatial_default`` per level, the GQNs)."""
     import dataclasses
     import json
 
     from aif.train_config import PRESETS
     from analysis.agents import AGENTS
 
-    stem = AGENTS["aif"].checkpoint_for(level)
+    gqn_paper = REPO_ROOT / "aif/checkpoints/gqn_paper"
+    stem = AGENTS[agent].checkpoint_for(level) if agent else gqn_paper
     shipped = json.loads(stem.with_suffix(".json").read_text())["train_config"]
-    preset = json.loads(json.dumps(dataclasses.asdict(PRESETS[f"spatial-{level}"]()), default=str))
-    where = ("runs_dir", "export", "threads", "resume", "stop_at")  # where and how it ran
+    preset = json.loads(json.dumps(dataclasses.asdict(PRESETS[name]()), default=str))
+    # where and how it ran (init_from: the stage-2 folder is a run folder, not shipped)
+    where = ("runs_dir", "export", "threads", "resume", "stop_at", "init_from")
     differ = {
         k: (shipped.get(k), v)
         for k, v in preset.items()
@@ -312,12 +321,15 @@ def test_presets_are_the_shipped_models_recipes(level: str) -> None:
         "high_above_m",
         "high_view_half_width",
     )
-    model = shipped["model"]
+    # a field a model predates (the GQNs record no architecture) took its default
+    from aif.model import ModelConfig
+
+    model = {**dataclasses.asdict(ModelConfig()), **shipped["model"]}
     differ.update(
         {
             f"model.{k}": (model.get(k), v)
             for k, v in preset["model"].items()
-            if k not in derived and model.get(k, v if k == "high_side" else None) != v
+            if k not in derived and json.loads(json.dumps(model.get(k))) != v
         }
     )
     assert not differ
