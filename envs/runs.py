@@ -11,13 +11,10 @@ traceback behind ``--debug``).
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import fcntl
-import io
 import json
 import os
-import re
 import shlex
 import subprocess
 import sys
@@ -246,46 +243,19 @@ def exclusive_folder(folder: str | Path, what: str = "output folder") -> Iterato
         os.close(fd)
 
 
-_BOX = re.compile(r"[\u2500-\u257f]+")  # the box-drawing characters of tyro's error panel
-
-
-def _one_line(panel: str) -> str:
-    """The message of tyro's error panel, on one line (the help text under it left out)."""
-    words: list[str] = []
-    for line in panel.splitlines():
-        if line.lstrip().startswith("\u256d"):  # the panel's top edge, with its title
-            continue
-        if "\u2500\u2500\u2500" in line and words:  # the rule between message and help text
-            break
-        text = _BOX.sub(" ", line).strip()
-        if text:
-            words.append(text)
-    return " ".join(" ".join(words).split()) or "could not parse the command line"
-
-
 def parse_args(spec: Any, argv: Sequence[str] | None, module: str, default: Any = None) -> Any:
-    """``tyro.cli(spec)`` on ``argv`` (its defaults from ``default``, a preset, when given),
-    with a bad option raised as a one-line ``ValueError``.
+    """``tyro.cli(spec)`` on ``argv``, its defaults from ``default`` (a preset) when given.
 
-    tyro reports parse errors (and a config's own ``ValueError``) as a multi-line panel
-    and exits 2; ``run_cli`` turns the ``ValueError`` into the suite's one-line error.
-    ``--help`` still prints tyro's help and exits 0.
+    tyro reports a bad option itself (its panel names the option and what it expected)
+    and exits 2; ``--help`` prints tyro's help and exits 0. What the suite checks after
+    parsing raises ``UserError`` or ``ValueError``, which ``run_cli`` prints as one line.
     """
     import tyro
 
-    panel = io.StringIO()
-    try:
-        with contextlib.redirect_stderr(panel):
-            return tyro.cli(
-                spec,
-                args=None if argv is None else list(argv),
-                prog=f"python -m {module}",
-                default=default,
-            )
-    except SystemExit as exc:
-        if exc.code in (0, None):
-            raise
-        raise ValueError(_one_line(panel.getvalue())) from None
+    preset = {} if default is None else {"default": default}  # a None default warns
+    return tyro.cli(
+        spec, args=None if argv is None else list(argv), prog=f"python -m {module}", **preset
+    )
 
 
 EXIT_INTERRUPTED = 130

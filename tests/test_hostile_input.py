@@ -169,11 +169,13 @@ def test_command_line_errors_are_one_line(command: tuple[str, ...], message: str
         (("analysis.compare", "--no-such-flag"), "no-such-flag"),
     ],
 )
-def test_bad_flags_are_one_line_errors(command: tuple[str, ...], message: str) -> None:
+def test_bad_flags_get_tyros_own_report(command: tuple[str, ...], message: str) -> None:
+    """A flag tyro cannot parse is tyro's to report (issue #26: no scraping of its panel):
+    its panel names the flag, exit status 2, no traceback, nothing on stdout."""
     result = _run(*command)
     assert result.returncode == 2, result.stderr
-    lines = [line for line in result.stderr.strip().splitlines() if line.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], lines
+    assert message in result.stderr and "Traceback" not in result.stderr, result.stderr
+    assert result.stdout == ""
 
 
 def test_debug_flag_shows_the_traceback() -> None:

@@ -295,7 +295,6 @@ def test_cli_eval_scores_the_trained_model(cli_run, cli_bank) -> None:
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["train", "--total-timesteps", "many"], "--total-timesteps"),
         (["train", "--n-envs", "0"], "--n-envs 0"),
         (["train", "--eval-scenes", "5"], "'train' split"),
         (["eval", "--scenes", "20000"], "'validation' split"),
@@ -308,6 +307,12 @@ def test_cli_user_error_is_one_line_and_exit_2(args, message, tmp_path) -> None:
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], done.stderr
     assert done.stdout == "" and not list(tmp_path.iterdir())  # nothing written
+
+
+def test_an_unparsable_flag_gets_tyros_report_and_writes_nothing(tmp_path) -> None:
+    done = _cli("train", "--total-timesteps", "many", "--output-dir", str(tmp_path), timeout=60)
+    assert done.returncode == 2 and "--total-timesteps" in done.stderr, done.stderr
+    assert "Traceback" not in done.stderr and done.stdout == "" and not list(tmp_path.iterdir())
 
 
 def test_cli_debug_shows_the_traceback() -> None:
