@@ -15,6 +15,7 @@ unpickling it, ``policy.load_ppo``).
 
 from __future__ import annotations
 
+from functools import partial
 from typing import Any, NamedTuple
 
 import gymnasium as gym
@@ -27,11 +28,18 @@ from sb3_contrib.common.recurrent.buffers import RecurrentDictRolloutBuffer
 from sb3_contrib.common.recurrent.policies import RecurrentMultiInputActorCriticPolicy
 from stable_baselines3 import PPO
 from stable_baselines3.common.buffers import DictRolloutBuffer
+from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
 from baselines.ppo.config import TrainConfig
-from baselines.ppo.memory import MemoryCanvas, SearchMemory, check_cell_px, downsample
+from baselines.ppo.memory import (
+    MemoryCanvas,
+    SearchMemory,
+    check_cell_px,
+    downsample,
+    high_pose_cells,
+)
 from baselines.ppo.network import GridActorCriticPolicy, cell_head, grid_defaults
 from baselines.ppo.network import policy_kwargs as grid_policy_kwargs
 from envs.config import COLOURS, SearchConfig
@@ -44,6 +52,8 @@ __all__ = [
     "TaskViewLstmPolicy",
     "TaskViewObservation",
     "Variant",
+    "offset_classes",
+    "square_layout",
 ]
 
 
@@ -135,14 +145,107 @@ class TaskViewExtractor(BaseFeaturesExtractor):
         return torch.cat([features, observations["pose"], observations["target"]], dim=1)
 
 
+def square_layout(num_poses: int) -> tuple[int, int]:
+    """(grid side, high-grid side) of a task with ``num_poses`` poses: a square grid of low
+    poses plus, on the zoom level, a smaller square grid of high ones (the largest grid that
+    fits wins, so 34 poses are 5 x 5 + 3 x 3, not 3 x 3 + 5 x 5)."""
+    for side in range(int(num_poses**0.5), 0, -1):
+        high = int(round((num_poses - side * side) ** 0.5))
+        if high * high == num_poses - side * side and (high == 0 or (side - high) % 2 == 0):
+            return side, high
+    raise ValueError(f"{num_poses} poses are not a square grid (plus a centred high grid)")
+
+
+def offset_classes(side: int, high_side: int) -> np.ndarray:
+    """(N + 1, N) int64: which pose-relative logit each target pose takes, for each pose the
+    latest view came from (row N: no view yet).
+
+    From a low pose at cell (r, c) the view shows the 3 x 3 cells around it, so a target
+    cell at offset (dr, dc) with |dr|, |dc| <= 1 gets logit 3 (dr + 1) + (dc + 1); from a
+    high pose the 5 x 5 cells around the cell under it get 9 + 5 (dr + 2) + (dc + 2). Every
+    other (view, target) pair, high targets and the first decision take the last logit,
+    "elsewhere", and only their absolute logits tell them apart.
+    """
+    cells = side * side
+    num_poses = cells + high_side * high_side
+    elsewhere = 9 + (25 if high_side else 0)
+    classes = np.full((num_poses + 1, num_poses), elsewhere, np.int64)
+    under = list(range(cells)) + high_pose_cells(side, side, high_side * high_side)
+    for current, cell in enumerate(under):
+        reach, first = (1, 0) if current < cells else (2, 9)
+        r, c = divmod(cell, side)
+        for target in range(cells):
+            dr, dc = target // side - r, target % side - c
+            if abs(dr) <= reach and abs(dc) <= reach:
+                width = 2 * reach + 1
+                classes[current, target] = first + width * (dr + reach) + dc + reach
+    return classes
+
+
 class TaskViewLstmPolicy(RecurrentMultiInputActorCriticPolicy):
-    """``ppo-lstm``'s network (``TaskViewExtractor``, the LSTM, a 64-unit policy layer)
-    whose unset arguments are the training command's defaults (``TrainConfig``), so
-    rl-zoo can name it as a class (``baselines/zoo/ppo_lstm.yml``)."""
+    """``ppo-lstm``'s network: ``TaskViewExtractor``, the LSTM, a 64-unit policy layer, and
+    an action head aligned with what the view shows.
+
+    Pose ``p``'s logit is an absolute term (SB3's dense head on the LSTM's latent, one logit
+    per pose) plus a pose-relative one: the offset of ``p`` from the cell of the latest
+    view (``offset_classes``: 9 offsets a low view shows, 25 a high one, one "elsewhere"),
+    scored from the LSTM's latent and the latest view's features. "The cube is at the top
+    of this view, look one cell up" is then one logit for every pose, as ``ppo``'s per-cell
+    head has it; with the absolute head alone it is 25 separate pose-offset pairs, and the
+    policy stayed uniform over 1 M steps (``docs/experiments.md``). The LSTM is still its
+    only memory: the latest view is what the task shows now, not what was seen before.
+
+    Unset arguments are the training command's defaults (``TrainConfig``), so rl-zoo can
+    name it as a class (``baselines/zoo/ppo_lstm.yml``).
+    """
+
+    offset_class: torch.Tensor
+    """(N + 1, N): ``offset_classes`` of the task, a buffer."""
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         defaults = VARIANTS["ppo-lstm"].policy_kwargs(TrainConfig())
         super().__init__(*args, **{**defaults, **kwargs})
+
+    def _build(self, lr_schedule: Any) -> None:
+        super()._build(lr_schedule)
+        side, high_side = square_layout(int(self.action_space.n))  # type: ignore[attr-defined]
+        classes = torch.as_tensor(offset_classes(side, high_side))
+        # derived from the task's layout, so not saved: a checkpoint holds only weights
+        self.register_buffer("offset_class", classes, persistent=False)
+        width = self.mlp_extractor.latent_dim_pi + self.features_dim
+        self.offset_net = nn.Linear(width, int(classes.max()) + 1)
+        if self.ortho_init:  # SB3's small output gain: a near-uniform policy at start
+            self.offset_net.apply(partial(self.init_weights, gain=0.01))
+        # rebuilt because the optimizer was created before the head existed
+        self.optimizer = self.optimizer_class(  # type: ignore[call-arg]
+            self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
+        )
+        self._obs: Any = None
+
+    # SB3 hands the action head the LSTM's latent only; the three ways in to it keep the
+    # observations first (``predict`` goes through get_distribution).
+    def forward(self, obs: Any, *args: Any, **kwargs: Any) -> Any:
+        self._obs = obs
+        return super().forward(obs, *args, **kwargs)
+
+    def get_distribution(self, obs: Any, *args: Any, **kwargs: Any) -> Any:
+        self._obs = obs
+        return super().get_distribution(obs, *args, **kwargs)
+
+    def evaluate_actions(self, obs: Any, *args: Any, **kwargs: Any) -> Any:
+        self._obs = obs
+        return super().evaluate_actions(obs, *args, **kwargs)
+
+    def _get_action_dist_from_latent(self, latent_pi: torch.Tensor) -> Any:
+        obs, self._obs = self._obs, None  # one latent, one batch: never reuse a stale one
+        if obs is None or obs["pose"].shape[0] != latent_pi.shape[0]:
+            raise RuntimeError("the pose-relative head needs the observations of its latent")
+        # BaseModel's extract_features: SB3's preprocessing, then the view extractor
+        view = super(ActorCriticPolicy, self).extract_features(obs, self.pi_features_extractor)
+        offsets = self.offset_class[obs["pose"].argmax(dim=1)]
+        relative = self.offset_net(torch.cat([latent_pi, view], dim=1)).gather(1, offsets)
+        logits = self.action_net(latent_pi) + relative
+        return self.action_dist.proba_distribution(action_logits=logits)
 
 
 class MaskableGridPolicy(MaskableMultiInputActorCriticPolicy):
