@@ -14,6 +14,11 @@ writes, under ``--out`` (default ``docs/results``):
   Holm over the level's table, TOST at ``EQUIVALENCE_MARGIN_STEPS``);
 - ``heldout_<level>.md``: each level's table with its caption.
 
+With ``--records docs/results/records`` the tables are rebuilt from the shipped result
+records (their episodes and expected regrets as recorded), and a sweep's (level, agent)
+replaces that pair's record, said on the console: e.g. after retraining one agent, only
+its test sweep is rerun.
+
 The README's and docs' comparative sentences come from these files; ``analysis.tables``
 renders the README's compact table from ``heldout_summary.csv``.
 """
@@ -31,7 +36,7 @@ import pandas as pd
 from tqdm import tqdm
 
 from analysis.agents import get_agent
-from analysis.records import make_record, write_record
+from analysis.records import ResultRecord, make_record, merge, write_record
 from analysis.regret import Limit, expected_regrets
 from analysis.stats import EQUIVALENCE_MARGIN_STEPS, markdown_table, paired_against, summarise
 from envs.io import atomic_write, atomic_write_text
@@ -40,7 +45,7 @@ from envs.runs import git_commit
 from envs.splits import parse_seeds
 from envs.threads import free_cores
 
-__all__ = ["level_tables", "load_sweeps"]
+__all__ = ["level_tables", "load_sweeps", "with_records"]
 
 OUT = Path("docs/results")
 
@@ -82,10 +87,16 @@ def level_tables(
 
 
 def caption(level: str, episodes: pd.DataFrame, commit: str | None = None) -> str:
-    """The honest caption of one level's held-out table."""
+    """The honest caption of one level's held-out table (``commit``: the code that ran
+    episodes with no ``commit`` column of their own)."""
     mine = episodes[episodes["level"] == level]
     scenes = sorted(set(mine["scene_seed"]))
     commit = commit or git_commit()
+    if "commit" in mine:  # records keep the commit that ran them: name each one
+        ran = mine["commit"].fillna(commit).groupby(mine["agent"]).first()
+        most = ran.value_counts().index[0]
+        others = ", ".join(f"{agent} at {c}" for agent, c in ran.items() if c != most)
+        commit = f"{most}" + (f" ({others})" if others else "")
     return (
         f"Steps-to-goal on level {level}, the {len(scenes)} test scenes ({scenes[0]}-{scenes[-1]}), "
         "each with its fixed target colour; view-bank backend; learned agents' default "
@@ -126,15 +137,55 @@ def expected_regret_column(episodes: pd.DataFrame, workers: int) -> pd.Series:
     return pd.concat(parts).reindex(episodes.index)
 
 
+def with_records(
+    episodes: pd.DataFrame | None, record_paths: list[Path]
+) -> tuple[pd.DataFrame, dict[tuple[str, str], ResultRecord]]:
+    """The sweeps' ``episodes`` (None: none) joined with the default-checkpoint episodes of
+    the result records at ``record_paths`` (files or folders of them), and the records kept.
+
+    A (level, agent) the sweeps ran replaces that pair's record, printed; records of other
+    training seeds or policy seeds than 0 are left out, as ``load_sweeps`` leaves them out.
+    """
+    files = [f for p in record_paths for f in (sorted(p.glob("*.json")) if p.is_dir() else [p])]
+    recorded, records = merge(files)
+    ran = set() if episodes is None else set(zip(episodes["level"], episodes["agent"], strict=True))
+    kept: dict[tuple[str, str], ResultRecord] = {}
+    for record in records:
+        pair = (record.level, record.agent)
+        if record.training_seed != 0 or record.policy_seed != 0:
+            continue
+        if pair in ran:
+            print(f"{record.agent} on {record.level}: the sweep's episodes replace its record")
+            continue
+        kept[pair] = record
+    pairs = list(zip(recorded["level"], recorded["agent"], strict=True))
+    recorded = recorded[[pair in kept for pair in pairs]]  # kept: seeds 0 only
+    commits = {pair: record.commit for pair, record in kept.items()}
+    recorded = recorded.assign(
+        commit=[commits[p] for p in zip(recorded["level"], recorded["agent"], strict=True)]
+    ).drop(columns=["scenes", "policy_seed"])
+    if episodes is None:
+        return recorded.reset_index(drop=True), kept
+    return pd.concat([episodes, recorded], ignore_index=True), kept
+
+
 def write_records(
-    episodes: pd.DataFrame, sweeps: list[Path], folder: Path, commit: str | None = None
+    episodes: pd.DataFrame,
+    sweeps: list[Path],
+    folder: Path,
+    commit: str | None = None,
+    kept: dict[tuple[str, str], ResultRecord] | None = None,
 ) -> None:
-    """One result record per (level, agent), its scene source from the sweep's provenance."""
+    """One result record per (level, agent): a kept record as it was, the others with their
+    scene source from the sweep's provenance."""
     provenance: dict[str, Any] = {}
     for sweep in sweeps:
         provenance.update(json.loads((sweep / "provenance.json").read_text()))
     test = set(parse_seeds("test"))
     for (level, agent), mine in episodes.groupby(["level", "agent"], sort=False):
+        if kept and (str(level), str(agent)) in kept:
+            write_record(kept[(str(level), str(agent))], folder)
+            continue
         seed = mine["training_seed"].iloc[0]
         ran = set(mine["scene_seed"])
         scenes = "test" if ran == test else f"{min(ran)}-{max(ran)} ({len(ran)} scenes)"
@@ -155,7 +206,15 @@ def write_records(
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sweeps", type=Path, nargs="+", required=True, help="sweep folders")
+    parser.add_argument("--sweeps", type=Path, nargs="*", default=[], help="sweep folders")
+    parser.add_argument(
+        "--records",
+        type=Path,
+        nargs="*",
+        default=[],
+        help="result records (files or folders) to rebuild the tables from; a sweep's "
+        "(level, agent) replaces its record",
+    )
     parser.add_argument("--out", type=Path, default=OUT, help="where the tables go")
     parser.add_argument(
         "--commit", default=None, help="the commit that ran the sweeps (default: this checkout)"
@@ -164,10 +223,17 @@ def main(argv: list[str] | None = None) -> None:
     for folder in args.sweeps:
         if not (folder / "shards").is_dir():
             raise SystemExit(f"{folder} is not a sweep folder (no shards/): run analysis.sweep")
-    episodes = load_sweeps(args.sweeps)
+    if not args.sweeps and not args.records:
+        raise SystemExit("give --sweeps, --records or both")
+    episodes = load_sweeps(args.sweeps) if args.sweeps else None
+    if episodes is not None:
+        episodes["expected_regret"] = expected_regret_column(episodes, free_cores())
+    kept: dict[tuple[str, str], ResultRecord] = {}
+    if args.records:
+        episodes, kept = with_records(episodes, args.records)
+    assert episodes is not None
     args.out.mkdir(parents=True, exist_ok=True)
     levels = [level for level in LEVELS if level in set(episodes["level"])]
-    episodes["expected_regret"] = expected_regret_column(episodes, free_cores())
     summaries, pairs = [], []
     for level in levels:
         summary, paired, table = level_tables(
@@ -180,7 +246,7 @@ def main(argv: list[str] | None = None) -> None:
     paired = pd.concat(pairs, ignore_index=True)
     atomic_write(args.out / "heldout_summary.csv", lambda p: summary.to_csv(p, index=False))
     atomic_write(args.out / "heldout_paired.csv", lambda p: paired.to_csv(p, index=False))
-    write_records(episodes, args.sweeps, args.out / "records", args.commit)
+    write_records(episodes, args.sweeps, args.out / "records", args.commit, kept)
     print(f"{len(episodes)} episodes on {levels}: tables in {args.out}")
 
 

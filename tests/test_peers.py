@@ -182,6 +182,54 @@ def test_task_view_lstm_policy_defaults_are_the_shipped_network() -> None:
     assert built.lstm_actor.hidden_size == 128
 
 
+def test_offset_classes_follow_the_grid() -> None:
+    """From a low pose its 3 x 3 neighbours get offset logits 0-8 (row-major, 4: itself),
+    from a high pose the 5 x 5 cells around the cell under it 9-33, all else "elsewhere"."""
+    from baselines.ppo.variants import offset_classes, square_layout
+
+    assert [square_layout(n) for n in (25, 49, 34)] == [(5, 0), (7, 0), (5, 3)]
+    paper = offset_classes(5, 0)
+    assert paper.shape == (26, 25) and set(paper[25]) == {9}  # no view yet: elsewhere
+    centre = paper[12].reshape(5, 5)
+    assert (centre[1:4, 1:4] == np.arange(9).reshape(3, 3)).all()
+    assert (centre[0] == 9).all() and (centre[:, 4] == 9).all()
+    assert (paper[0].reshape(5, 5)[:2, :2] == [[4, 5], [7, 8]]).all()  # corner: clipped
+    zoom = offset_classes(5, 3)
+    assert zoom.shape == (35, 34) and (zoom[:, 25:] == 34).all()  # high targets: elsewhere
+    assert (zoom[25 + 4, :25].reshape(5, 5) == np.arange(9, 34).reshape(5, 5)).all()
+
+
+def test_the_relative_head_points_each_view_at_its_own_offset() -> None:
+    """With the absolute logits zeroed and only the "one row up" offset scored, each row of
+    a batch goes one cell up from its own view's pose (row 2 of the view has none: the
+    head spreads it evenly)."""
+    import torch
+
+    from baselines.ppo.variants import TaskView, TaskViewLstmPolicy
+
+    config = SearchConfig()
+    policy = TaskViewLstmPolicy(
+        TaskView(config).space, gym.spaces.Discrete(config.num_poses), lambda _: 3e-4
+    )
+    with torch.no_grad():
+        for layer in (policy.action_net, policy.offset_net):
+            layer.weight.zero_()
+            layer.bias.zero_()
+        policy.offset_net.bias[1] = 20.0  # offset (-1, 0): one row up
+    poses = [12, 8, 2]
+    obs = {
+        "image": torch.zeros(3, 3, 8, 8),
+        "pose": torch.nn.functional.one_hot(torch.tensor(poses), 26).float(),
+        "target": torch.eye(3)[:1].repeat(3, 1),
+    }
+    lstm = policy.lstm_actor
+    zeros = torch.zeros(lstm.num_layers, 3, lstm.hidden_size)
+    distribution, _ = policy.get_distribution(obs, (zeros, zeros), torch.ones(3))
+    probs = distribution.distribution.probs
+    assert probs[0].argmax() == 7 and probs[1].argmax() == 3 and probs[0, 7] > 0.99
+    assert torch.allclose(probs[2], torch.full((25,), 1 / 25))  # the top row: no cell above
+
+
 @pytest.mark.parametrize("cell_px", [3, 7])
 def test_a_view_size_that_cannot_tile_the_image_is_refused(cell_px: int) -> None:
     from baselines.ppo.memory import MemoryCanvas
