@@ -9,7 +9,8 @@ Writes into ``--out``:
   summary.csv    per agent: mean/median steps, 95% bootstrap CI, success rate, travel, paper figure
   table.md       the same as Markdown, with a paired Wilcoxon test of each agent against aif
   steps_ecdf.png distribution of steps-to-goal per agent
-  timing.csv     wall time per agent
+  timing.csv     per agent: seconds spent in its episodes (episode_s, summed over the
+                 worker processes that ran them) and the episodes run
 Episodes are saved as they finish (atomic rewrite), so a killed run resumes without
 losing or repeating an episode. One process writes a folder at a time (a second one is
 refused), each episode's agent seed comes from its scene seed alone
@@ -448,10 +449,12 @@ def _compare(
     done = set(zip(episodes["agent"], episodes["scene_seed"].astype(int), strict=True))
     todo = [(a, s) for a in agents for s in seeds if (a, s) not in done]
     timing: dict[str, float] = {}
+    counts: dict[str, int] = {}
     workers = args.workers
     bar = tqdm(total=len(todo), desc="episodes", unit="ep", mininterval=2.0)
     for agent, rows, wall_s in run_jobs(args, seeds, todo, workers, env):
         timing[agent] = timing.get(agent, 0.0) + wall_s
+        counts[agent] = counts.get(agent, 0) + len(rows)
         episodes = pd.concat([episodes, pd.DataFrame(rows)], ignore_index=True)
         save_episodes(episodes_path, episodes)
         bar.update(len(rows))
@@ -496,7 +499,10 @@ def _compare(
     atomic_write(out / "summary.csv", lambda p: summary.to_csv(p, index=False))
     atomic_write_text(out / "table.md", table)
     if timing:
-        timing_df = pd.DataFrame([dict(agent=a, wall_s=round(t, 2)) for a, t in timing.items()])
+        # with --workers the agents' episodes overlap in time: seconds in episodes, not wall
+        timing_df = pd.DataFrame(
+            [dict(agent=a, episodes=counts[a], episode_s=round(t, 2)) for a, t in timing.items()]
+        )
         atomic_write(out / "timing.csv", lambda p: timing_df.to_csv(p, index=False))
     atomic_write_text(
         out / "args.json", json.dumps(dataclasses.asdict(args), default=str, indent=2) + "\n"
