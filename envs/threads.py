@@ -1,5 +1,5 @@
-"""How many CPU threads a process of the suite uses: the one owner of torch's and llvmpipe's
-thread counts.
+"""How many CPU threads a process of the suite uses: the one owner of the thread counts of
+torch, llvmpipe, numpy's BLAS and JAX's XLA (``aif-pymdp``).
 
 Two torch threads on a 2-core machine stall whenever one core is busy with other work (an
 ``aif`` decision went from 0.05-0.09 s to 0.34-1.65 s beside one CPU-bound process, issue
@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 import os
 import resource
+import sys
 import time
 from pathlib import Path
 
@@ -84,15 +85,30 @@ def free_cores() -> int:
     return max(1, min(cores, cores - busy))
 
 
+XLA_ONE_THREAD = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+"""XLA's flags for one CPU thread (it reads ``XLA_FLAGS`` once, when JAX first runs)."""
+
+
 def configure_threads(threads: int | None = None) -> int:
-    """Set torch's intra-op threads and llvmpipe's render threads to ``threads`` (default
-    :func:`free_cores`); returns the count. Call before the first render: llvmpipe reads
-    ``LP_NUM_THREADS`` when its device is made."""
+    """Set the thread counts of torch (intra-op), llvmpipe (rendering), numpy's BLAS and,
+    for one thread, JAX's XLA to ``threads`` (default :func:`free_cores`); returns the
+    count.
+
+    Call before the first render and before JAX is imported: llvmpipe reads
+    ``LP_NUM_THREADS`` when its device is made, XLA ``XLA_FLAGS`` at its first use. BLAS
+    is limited in place (``threadpoolctl``): numpy's OpenBLAS starts one thread per core,
+    so two 1-thread workers would otherwise each run two in every matrix product.
+    """
     if threads is not None and threads < 1:
         raise ValueError(f"threads must be at least 1, got {threads}")
     count = free_cores() if threads is None else threads
     import torch
+    from threadpoolctl import threadpool_limits
 
     torch.set_num_threads(count)
     os.environ["LP_NUM_THREADS"] = str(count)
+    threadpool_limits(limits=count, user_api="blas")
+    flags = os.environ.get("XLA_FLAGS", "")
+    if count == 1 and "jax" not in sys.modules and "intra_op_parallelism" not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} {XLA_ONE_THREAD}".strip()
     return count

@@ -46,3 +46,30 @@ def test_configure_sets_torch_and_llvmpipe(monkeypatch: pytest.MonkeyPatch) -> N
             configure_threads(0)
     finally:
         torch.set_num_threads(before)
+
+
+def test_one_thread_limits_blas_and_xla_too() -> None:
+    """A 1-thread worker must not run numpy's OpenBLAS (one thread per core by default) or
+    JAX's XLA (aif-pymdp) on every core: a fresh interpreter, as a worker process is."""
+    probe = (
+        "import os, numpy\n"
+        "from threadpoolctl import threadpool_info\n"
+        "before = max(i['num_threads'] for i in threadpool_info() if i['user_api'] == 'blas')\n"
+        "from envs.threads import configure_threads\n"
+        "configure_threads(1)\n"
+        "after = max(i['num_threads'] for i in threadpool_info() if i['user_api'] == 'blas')\n"
+        "print(before, after, os.environ.get('XLA_FLAGS', ''))\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "XLA_FLAGS")}
+    env.pop("OPENBLAS_NUM_THREADS", None)
+    done = subprocess.run(
+        [sys.executable, "-c", probe], capture_output=True, text=True, env=env, timeout=120
+    )
+    assert done.returncode == 0, done.stderr
+    before, after, *flags = done.stdout.split()
+    assert int(after) == 1, done.stdout
+    assert "intra_op_parallelism_threads=1" in flags and (
+        "--xla_cpu_multi_thread_eigen=false" in flags
+    )
+    if len(os.sched_getaffinity(0)) > 1:
+        assert int(before) > 1  # the default it corrects
