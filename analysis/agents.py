@@ -486,12 +486,17 @@ _SPECS = (
         _ppo,
         PPO_CHECKPOINT.with_name("ppo_lstm_default.zip"),
         golden=True,
-        reads=(TaskFact.POSE_COUNT,),
+        reads=(TaskFact.GRID, TaskFact.POSE_COUNT, TaskFact.HIGH_POSES),
         written_in=(
             Structure(
                 Kind.LEARNED,
                 "policy trained for 1 M steps on the level's 250 train scenes; its LSTM "
                 "is its only memory",
+            ),
+            Structure(
+                Kind.RULES,
+                "action head: each pose also scored by its offset from the latest view's cell "
+                "(the 3 x 3 cells around a low pose, 5 x 5 around a high one's)",
             ),
         ),
         dev_tuned="",
