@@ -348,7 +348,8 @@ _PPO_READS = (
 )
 _PPO_POLICY = Structure(
     Kind.LEARNED,
-    "policy trained for 1 M steps on the level's 250 train scenes, over a hand-built canvas: "
+    "policy trained for 1 M steps on the level's train scenes (250; zoom: the 3,000 of train-large), "
+    "over a hand-built canvas: "
     "each view pasted at its pose's cell (high views projected)",
 )
 
@@ -490,7 +491,8 @@ _SPECS = (
         written_in=(
             Structure(
                 Kind.LEARNED,
-                "policy trained for 1 M steps on the level's 250 train scenes; its LSTM "
+                "policy trained for 1 M steps on the level's train scenes (250; zoom: the 3,000 "
+                "of train-large); its LSTM "
                 "is its only memory",
             ),
             Structure(
