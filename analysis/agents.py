@@ -348,9 +348,9 @@ _PPO_READS = (
 )
 _PPO_POLICY = Structure(
     Kind.LEARNED,
-    "policy trained for 1 M steps on the level's train scenes (250; zoom: the 3,000 of train-large), "
-    "over a hand-built canvas: "
-    "each view pasted at its pose's cell (high views projected)",
+    "policy trained for 1 M steps on the level's train scenes (250; zoom: the 3,000 of "
+    "train-large), over a hand-built canvas: each view pasted at its pose's cell (high views "
+    "projected)",
 )
 
 _SPECS = (
@@ -492,8 +492,7 @@ _SPECS = (
             Structure(
                 Kind.LEARNED,
                 "policy trained for 1 M steps on the level's train scenes (250; zoom: the 3,000 "
-                "of train-large); its LSTM "
-                "is its only memory",
+                "of train-large); its LSTM is its only memory",
             ),
             Structure(
                 Kind.RULES,
