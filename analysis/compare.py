@@ -20,6 +20,7 @@ decides an episode (checkpoints, agent settings, code), checked on every resume.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import platform
@@ -125,7 +126,7 @@ def provenance(args: CompareArgs, env: Any) -> dict[str, Any]:
         level=args.level,
         search_fingerprint=args.search.fingerprint(),
         backend=args.backend,
-        scenes=scene_source(getattr(env.unwrapped, "bank", None)),
+        scenes=scene_source(getattr(getattr(env, "unwrapped", None), "bank", None)),
         policy_seed=args.policy_seed,
         num_samples=args.num_samples,
         checkpoint_sha256={
@@ -349,6 +350,8 @@ def _run_job(
     args: CompareArgs, seeds: list[int], agent: str, scenes: list[int]
 ) -> tuple[str, list[dict[str, Any]], float]:
     """Run ``agent`` on ``scenes`` (in a worker or here): its rows and their wall time."""
+    if "error" in _WORKER:
+        raise _WORKER["error"]
     if "env" not in _WORKER:
         _WORKER["env"] = make_env(args, seeds)
         _WORKER["policies"] = {}
@@ -368,24 +371,47 @@ def _run_job(
     return agent, rows, time.perf_counter() - start
 
 
-def _start_worker() -> None:
-    configure_threads(1)  # one thread per process: the processes share the cores
+def _start_worker(args: CompareArgs, seeds: list[int]) -> None:
+    """A worker's start: one thread (the processes share the cores), then a live env, made
+    while the parent is still checking provenance (a bank env waits for the first job: the
+    parent renders a missing bank first)."""
+    configure_threads(1)
+    if args.backend != "live":
+        return
+    try:
+        _WORKER["env"] = make_env(args, seeds)
+        _WORKER["policies"] = {}
+    except Exception as exc:  # an initializer that raises makes the pool respawn forever
+        _WORKER["error"] = exc
+
+
+@contextlib.contextmanager
+def worker_pool(args: CompareArgs, seeds: list[int], workers: int) -> Iterator[Any]:
+    """``workers`` processes (forkserver: a forked SAPIEN or torch hangs), started at once so
+    that their imports and envs overlap the parent's set-up; None for one worker."""
+    if workers <= 1:
+        yield None
+        return
+    import multiprocessing
+
+    context = multiprocessing.get_context("forkserver")
+    with context.Pool(workers, initializer=_start_worker, initargs=(args, seeds)) as pool:
+        yield pool
 
 
 def run_jobs(
-    args: CompareArgs, seeds: list[int], todo: list[tuple[str, int]], workers: int, env: Any
+    args: CompareArgs, seeds: list[int], todo: list[tuple[str, int]], pool: Any, env: Any
 ) -> Iterator[tuple[str, list[dict[str, Any]], float]]:
     """The episodes of ``todo`` as (agent, rows, wall seconds) batches, as they finish:
-    here, one episode at a time, with one worker; else in ``workers`` processes (forkserver:
-    a forked SAPIEN or torch hangs), each taking an agent's next few scenes at a time."""
-    if workers <= 1 or len(todo) <= 1:
+    here in ``env``, one episode at a time, without a ``pool``; else in the pool's
+    processes, each taking an agent's next few scenes at a time."""
+    if pool is None:
         _WORKER.update(env=env, policies={})  # this process's env: no second one
         for agent, seed in todo:
             yield _run_job(args, seeds, agent, [seed])
         _WORKER.clear()
         return
-    import multiprocessing
-
+    workers = pool._processes
     chunk = max(1, min(10, len(todo) // (4 * workers)))
     jobs: list[tuple[str, list[int]]] = []
     for agent, seed in todo:
@@ -393,11 +419,9 @@ def run_jobs(
             jobs[-1][1].append(seed)
         else:
             jobs.append((agent, [seed]))
-    context = multiprocessing.get_context("forkserver")
-    with context.Pool(workers, initializer=_start_worker) as pool:
-        pending = [pool.apply_async(_run_job, (args, seeds, a, s)) for a, s in jobs]
-        for job in pending:  # in submission order: the file grows in the table's order
-            yield job.get()
+    pending = [pool.apply_async(_run_job, (args, seeds, a, s)) for a, s in jobs]
+    for job in pending:  # in submission order: the file grows in the table's order
+        yield job.get()
 
 
 def compare(args: CompareArgs, argv: list[str] | None = None) -> tuple[pd.DataFrame, str]:
@@ -429,15 +453,18 @@ def compare(args: CompareArgs, argv: list[str] | None = None) -> tuple[pd.DataFr
     search = resolve_config(args.level, args.search)
     args = dataclasses.replace(args, agents=agents, out=out, search=search)
     with exclusive_folder(out, "comparison folder"):
-        return _compare(args, seeds, argv)
+        with worker_pool(args, seeds, args.workers) as pool:
+            return _compare(args, seeds, argv, pool)
 
 
 def _compare(
-    args: CompareArgs, seeds: list[int], argv: list[str] | None
+    args: CompareArgs, seeds: list[int], argv: list[str] | None, pool: Any
 ) -> tuple[pd.DataFrame, str]:
     out, agents = args.out, args.agents
     assert out is not None and agents is not None  # set by compare()
-    env = make_env(args, seeds)
+    # the workers run the episodes: the parent needs a live env for nothing (a bank env
+    # for the provenance of its views)
+    env = make_env(args, seeds) if pool is None or args.backend == "bank" else None
     episodes_path = out / "episodes.csv"
     episodes = load_episodes(episodes_path, args.search)
     current = provenance(args, env)
@@ -450,9 +477,8 @@ def _compare(
     todo = [(a, s) for a in agents for s in seeds if (a, s) not in done]
     timing: dict[str, float] = {}
     counts: dict[str, int] = {}
-    workers = args.workers
     bar = tqdm(total=len(todo), desc="episodes", unit="ep", mininterval=2.0)
-    for agent, rows, wall_s in run_jobs(args, seeds, todo, workers, env):
+    for agent, rows, wall_s in run_jobs(args, seeds, todo, pool if todo else None, env):
         timing[agent] = timing.get(agent, 0.0) + wall_s
         counts[agent] = counts.get(agent, 0) + len(rows)
         episodes = pd.concat([episodes, pd.DataFrame(rows)], ignore_index=True)
@@ -514,7 +540,8 @@ def _compare(
             out / "steps_ecdf.png",
             f"level {args.level}, {args.scene_seeds} scenes, {args.backend} backend",
         )
-    env.close()
+    if env is not None:
+        env.close()
     return summary, table
 
 

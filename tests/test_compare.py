@@ -96,22 +96,27 @@ def test_bootstrap_interval_brackets_the_mean() -> None:
     assert bootstrap_ci(values, seed=0) == (low, high)
 
 
-def test_worker_processes_give_the_same_episodes(small_bank, tmp_path) -> None:
+@pytest.mark.parametrize("backend", ["bank", "live"])
+def test_worker_processes_give_the_same_episodes(small_bank, tmp_path, backend: str) -> None:
     """Two 1-thread worker processes (issue #26: make compare's speed) run the same
-    episodes as this process alone, and write them in the table's order."""
+    episodes as this process alone, and write them in the table's order; on the live task
+    each worker renders in its own env (the parent makes none)."""
     from analysis.compare import CompareArgs, compare
 
     _, bank = small_bank
+    live = backend == "live"
+    agents = ["random", "grid"] if live else ["random", "grid", "aif", "bayes"]
+    scenes = 2 if live else 4
     runs = {}
     for workers in (1, 2):
         out = tmp_path / f"w{workers}"
         compare(
             CompareArgs(
                 out=out,
-                scene_seeds="10000-10003",
-                agents=["random", "grid", "aif", "bayes"],
-                backend="bank",
-                bank=bank,
+                scene_seeds=f"10000-{10000 + scenes - 1}",
+                agents=agents,
+                backend=backend,
+                bank=None if live else bank,
                 workers=workers,
                 figures=False,
             ),
@@ -119,4 +124,4 @@ def test_worker_processes_give_the_same_episodes(small_bank, tmp_path) -> None:
         )
         runs[workers] = pd.read_csv(out / "episodes.csv").drop(columns=["decision_s", "row_sha256"])
     pd.testing.assert_frame_equal(runs[1], runs[2])
-    assert runs[2]["agent"].tolist() == ["random"] * 4 + ["grid"] * 4 + ["aif"] * 4 + ["bayes"] * 4
+    assert runs[2]["agent"].tolist() == [a for a in agents for _ in range(scenes)]
