@@ -155,6 +155,9 @@ class AgentSpec:
     checkpoint there, ``runs_on``)."""
     on_request: bool = False
     """Only run when named (it needs a user's file, e.g. ``zoo``): not in the defaults."""
+    stochastic: bool = False
+    """Whether its choices draw on the episode seed (``envs.policy.episode_seed``, from the
+    scene and ``--policy-seed``): its held-out row is reported over several policy seeds."""
     reads: tuple[TaskFact, ...] = field(kw_only=True)
     """The facts of the task's configuration it is built from (empty: none)."""
     written_in: tuple[Structure, ...] = field(kw_only=True)
@@ -369,6 +372,7 @@ _SPECS = (
         ),
         paper_steps=3.7,
         golden=True,
+        stochastic=True,
         reads=(TaskFact.VIEWPOINTS,),
         written_in=(_MAP_MODEL, _AIF_RULES),
         dev_tuned=f"{_MAP_DEV}; the variance clamp (the paper's kept) and reuse_unchanged",
@@ -382,6 +386,7 @@ _SPECS = (
         AgentConfig(mode="centre", remember_views=True, visited_not_goal=True),
         paper_steps=3.7,
         only_levels=("paper",),
+        stochastic=True,
         reads=(TaskFact.VIEWPOINTS,),
         written_in=(_GQN_MODEL, _AIF_RULES),
         dev_tuned=f"{_GQN_DEV}; the variance clamp (the paper's kept)",
@@ -394,6 +399,7 @@ _SPECS = (
         DEFAULT_MODEL,
         AgentConfig(mode="centre", remember_views=False),
         only_levels=("paper",),  # an ablation of the paper level
+        stochastic=True,
         reads=(TaskFact.VIEWPOINTS,),
         written_in=(_MAP_MODEL,),
         dev_tuned=_MAP_DEV,
@@ -407,6 +413,7 @@ _SPECS = (
         AgentConfig(mode="paper", remember_views=False),
         paper_steps=3.7,
         only_levels=("paper",),
+        stochastic=True,
         reads=(TaskFact.VIEWPOINTS,),
         written_in=(_GQN_MODEL,),
         dev_tuned=_GQN_DEV,
@@ -419,6 +426,7 @@ _SPECS = (
         GQN_MODEL,
         AgentConfig(mode="explore", remember_views=False),
         only_levels=("paper",),
+        stochastic=True,
         reads=(TaskFact.VIEWPOINTS,),
         written_in=(_GQN_MODEL,),
         dev_tuned=_GQN_DEV,
@@ -523,6 +531,7 @@ _SPECS = (
         (),
         _random,
         golden=True,
+        stochastic=True,
         reads=(TaskFact.POSE_COUNT,),
         written_in=(Structure(Kind.RULES, "uniform over the poses not yet visited"),),
         dev_tuned="",

@@ -84,6 +84,7 @@ def _poses(
     other_target: bool,
     blank: bool,
     max_poses: int,
+    policy_seed: int = 0,
 ) -> list[int]:
     """The first ``max_poses`` poses ``policy`` visits on ``scene``, told another colour's
     index or a blank preferred image if asked (at reset and in every observation alike)."""
@@ -96,7 +97,7 @@ def _poses(
     def told(o: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         return {**o, "target": np.asarray(target, o["target"].dtype), "preferred": preferred}
 
-    policy.reset(target, preferred, seed=episode_seed(scene))
+    policy.reset(target, preferred, seed=episode_seed(scene, policy_seed))
     poses: list[int] = []
     done = False
     while not done and len(poses) < max_poses:
@@ -157,3 +158,23 @@ def _hand_written_told_target(spec: AgentSpec) -> bool:
 def test_a_hand_written_agent_told_the_target_index_reads_it(name, bank_env, policies) -> None:
     plain, other = _episodes(name, policies, bank_env, other_target=True)
     assert other != plain
+
+
+@pytest.mark.parametrize("name", _agents(lambda spec: True))
+def test_the_registry_says_which_agents_draw_on_the_policy_seed(name, bank_env, policies) -> None:
+    """An agent registered ``stochastic`` (reported over several policy seeds) takes other
+    poses under another policy seed on some scene; any other takes the same poses."""
+    policy = policies(name)
+    scenes = [int(s) for s in bank_env.bank.seeds]
+    max_poses = bank_env.search_config.max_steps
+    if AGENTS[name].aif is not None:  # decoding at every pose: its first poses suffice
+        scenes, max_poses = scenes[:2], 3
+    asked = {"other_target": False, "blank": False, "max_poses": max_poses}
+    runs = [
+        [_poses(policy, bank_env, s, **asked, policy_seed=seed) for s in scenes]
+        for seed in (range(4) if AGENTS[name].stochastic else range(2))
+    ]
+    if AGENTS[name].stochastic:
+        assert any(run != runs[0] for run in runs[1:]), f"{name}: the same poses under 4 seeds"
+    else:
+        assert runs[1] == runs[0], f"{name} is registered deterministic but draws on the seed"
