@@ -45,17 +45,38 @@ from envs.runs import git_commit
 from envs.splits import parse_seeds
 from envs.threads import free_cores
 
-__all__ = ["level_tables", "load_sweeps", "with_records"]
+__all__ = ["level_tables", "load_sweeps", "policy_seed_spread", "with_records"]
 
 OUT = Path("docs/results")
 
 
+def _run_key(level: Any, agent: Any, training_seed: Any) -> str:
+    """A run's key in a sweep's ``provenance.json``: ``<level>/<agent>/<training seed>``."""
+    seed = pd.to_numeric(training_seed, errors="coerce")
+    return f"{level}/{agent}/{None if pd.isna(seed) else int(seed)}"
+
+
 def load_sweeps(folders: list[Path]) -> pd.DataFrame:
     """The checked episodes of the sweeps' shards, default checkpoints only (training seed
-    0; agents without training have none). An episode in two folders is refused."""
+    0; agents without training have none), each with its sweep's ``policy_seed`` and its
+    ``sweep`` folder. An episode (level, agent, policy seed, scene) in two folders is
+    refused."""
     from analysis.sweep import load_done
 
-    frames = [load_done(folder) for folder in folders]
+    frames = []
+    for folder in folders:
+        frame = load_done(folder)
+        provenance = json.loads((folder / "provenance.json").read_text())
+        keys = [
+            _run_key(*row)
+            for row in zip(frame["level"], frame["agent"], frame["training_seed"], strict=True)
+        ]
+        frames.append(
+            frame.assign(
+                policy_seed=[int(provenance[key]["policy_seed"]) for key in keys],
+                sweep=str(folder),
+            )
+        )
     episodes = pd.concat(frames, ignore_index=True)
     seed = pd.to_numeric(episodes["training_seed"], errors="coerce")
     episodes = episodes[seed.isna() | (seed == 0)].copy()
@@ -64,13 +85,65 @@ def load_sweeps(folders: list[Path]) -> pd.DataFrame:
     episodes["success"] = episodes["success"].map(lambda v: str(v) in ("1", "True", "true"))
     for column in ("travel_m", "decision_s"):
         episodes[column] = episodes[column].astype(float)
-    repeated = episodes.duplicated(["level", "agent", "scene_seed"])
+    repeated = episodes.duplicated(["level", "agent", "policy_seed", "scene_seed"])
     if repeated.any():
         row = episodes[repeated].iloc[0]
         raise ValueError(
-            f"{row.agent} on {row.level}, scene {row.scene_seed}, is in two sweep folders"
+            f"{row.agent} on {row.level}, policy seed {row.policy_seed}, scene "
+            f"{row.scene_seed}, is in two sweep folders"
         )
     return episodes
+
+
+def policy_seed_spread(episodes: pd.DataFrame) -> pd.DataFrame:
+    """Per stochastic agent (``AgentSpec.stochastic``) and level run under several policy
+    seeds: each seed's mean steps and mean expected regret, their mean and their SD across
+    seeds (the agent's own randomness, which a bootstrap over scenes leaves out; a
+    deterministic agent's is 0 by its registry test). Every seed must have run the same
+    scenes."""
+    rows = []
+    for (level, agent), mine in episodes.groupby(["level", "agent"], sort=False):
+        by_seed = mine.groupby("policy_seed")
+        if by_seed.ngroups < 2 or not get_agent(str(agent)).stochastic:
+            continue
+        scenes = {seed: frozenset(rows_["scene_seed"]) for seed, rows_ in by_seed}
+        if len(set(scenes.values())) != 1:
+            raise ValueError(f"{agent} on {level}: its policy seeds ran different scenes")
+        steps = by_seed["steps"].mean()
+        regret = by_seed["expected_regret"].mean()
+        rows.append(
+            dict(
+                level=level,
+                agent=agent,
+                policy_seeds=" ".join(str(int(s)) for s in steps.index),
+                scenes=len(next(iter(scenes.values()))),
+                steps_per_seed=" ".join(f"{v:.2f}" for v in steps),
+                mean_steps=float(steps.mean()),
+                sd_steps_across_seeds=float(steps.std(ddof=1)),
+                mean_expected_regret=float(regret.mean()),
+                sd_expected_regret_across_seeds=float(regret.std(ddof=1)),
+            )
+        )
+    return pd.DataFrame(rows)
+
+
+def spread_markdown(spread: pd.DataFrame) -> str:
+    """One level's across-policy-seed rows as a Markdown table with its caption."""
+    lines = [
+        "Across policy seeds (the agents whose choices draw on the episode seed, each seed on "
+        "the same scenes; SD: of the seeds' means, n - 1):",
+        "",
+        "| agent | policy seeds | mean steps per seed | mean | SD across seeds "
+        "| expected regret (mean, SD) |",
+        "|---|---|---|---:|---:|---|",
+    ]
+    for r in spread.itertuples():
+        lines.append(
+            f"| {r.agent} | {r.policy_seeds} | {r.steps_per_seed} | {r.mean_steps:.2f} | "
+            f"{r.sd_steps_across_seeds:.3f} | {r.mean_expected_regret:.2f}, "
+            f"{r.sd_expected_regret_across_seeds:.3f} |"
+        )
+    return "\n".join(lines) + "\n"
 
 
 def level_tables(
@@ -139,31 +212,41 @@ def expected_regret_column(episodes: pd.DataFrame, workers: int) -> pd.Series:
 
 def with_records(
     episodes: pd.DataFrame | None, record_paths: list[Path]
-) -> tuple[pd.DataFrame, dict[tuple[str, str], ResultRecord]]:
+) -> tuple[pd.DataFrame, dict[tuple[str, str, int], ResultRecord]]:
     """The sweeps' ``episodes`` (None: none) joined with the default-checkpoint episodes of
-    the result records at ``record_paths`` (files or folders of them), and the records kept.
+    the result records at ``record_paths`` (files or folders of them), and the records kept,
+    by (level, agent, policy seed).
 
-    A (level, agent) the sweeps ran replaces that pair's record, printed; records of other
-    training seeds or policy seeds than 0 are left out, as ``load_sweeps`` leaves them out.
+    A (level, agent, policy seed) the sweeps ran replaces that record, printed; records of
+    other training seeds than 0 are left out, as ``load_sweeps`` leaves them out.
     """
     files = [f for p in record_paths for f in (sorted(p.glob("*.json")) if p.is_dir() else [p])]
     recorded, records = merge(files)
-    ran = set() if episodes is None else set(zip(episodes["level"], episodes["agent"], strict=True))
-    kept: dict[tuple[str, str], ResultRecord] = {}
+    ran: set[tuple[str, str, int]] = set()
+    if episodes is not None:
+        ran = set(zip(episodes["level"], episodes["agent"], episodes["policy_seed"], strict=True))
+    kept: dict[tuple[str, str, int], ResultRecord] = {}
     for record in records:
-        pair = (record.level, record.agent)
-        if record.training_seed != 0 or record.policy_seed != 0:
+        run = (record.level, record.agent, record.policy_seed)
+        if record.training_seed != 0:
             continue
-        if pair in ran:
-            print(f"{record.agent} on {record.level}: the sweep's episodes replace its record")
+        if run in ran:
+            print(
+                f"{record.agent} on {record.level} (policy seed {record.policy_seed}): "
+                "the sweep's episodes replace its record"
+            )
             continue
-        kept[pair] = record
-    pairs = list(zip(recorded["level"], recorded["agent"], strict=True))
-    recorded = recorded[[pair in kept for pair in pairs]]  # kept: seeds 0 only
-    commits = {pair: record.commit for pair, record in kept.items()}
+        kept[run] = record
+    runs = list(zip(recorded["level"], recorded["agent"], recorded["policy_seed"], strict=True))
+    recorded = recorded[[run in kept for run in runs]]  # kept: training seed 0 only
     recorded = recorded.assign(
-        commit=[commits[p] for p in zip(recorded["level"], recorded["agent"], strict=True)]
-    ).drop(columns=["scenes", "policy_seed"])
+        commit=[
+            kept[run].commit
+            for run in zip(
+                recorded["level"], recorded["agent"], recorded["policy_seed"], strict=True
+            )
+        ]
+    ).drop(columns=["scenes"])
     if episodes is None:
         return recorded.reset_index(drop=True), kept
     return pd.concat([episodes, recorded], ignore_index=True), kept
@@ -171,32 +254,30 @@ def with_records(
 
 def write_records(
     episodes: pd.DataFrame,
-    sweeps: list[Path],
     folder: Path,
     commit: str | None = None,
-    kept: dict[tuple[str, str], ResultRecord] | None = None,
+    kept: dict[tuple[str, str, int], ResultRecord] | None = None,
 ) -> None:
-    """One result record per (level, agent): a kept record as it was, the others with their
-    scene source from the sweep's provenance."""
-    provenance: dict[str, Any] = {}
-    for sweep in sweeps:
-        provenance.update(json.loads((sweep / "provenance.json").read_text()))
+    """One result record per (level, agent, policy seed): a kept record as it was, the
+    others with their scene source from their sweep's provenance."""
     test = set(parse_seeds("test"))
-    for (level, agent), mine in episodes.groupby(["level", "agent"], sort=False):
-        if kept and (str(level), str(agent)) in kept:
-            write_record(kept[(str(level), str(agent))], folder)
+    groups = episodes.groupby(["level", "agent", "policy_seed"], sort=False)
+    for (level, agent, policy_seed), mine in groups:
+        run = (str(level), str(agent), int(policy_seed))
+        if kept and run in kept:
+            write_record(kept[run], folder)
             continue
-        seed = mine["training_seed"].iloc[0]
+        provenance = json.loads((Path(mine["sweep"].iloc[0]) / "provenance.json").read_text())
         ran = set(mine["scene_seed"])
         scenes = "test" if ran == test else f"{min(ran)}-{max(ran)} ({len(ran)} scenes)"
-        key = f"{level}/{agent}/{None if pd.isna(seed) else int(seed)}"
+        key = _run_key(level, agent, mine["training_seed"].iloc[0])
         record = make_record(
             get_agent(str(agent)),
             str(level),
             mine,
             scenes,
             provenance[key]["scenes"],
-            int(provenance[key]["policy_seed"]),
+            int(policy_seed),
             training_seed=0,
             commit=commit,
             checkpoint_sha256=provenance[key]["checkpoint_sha256"],
@@ -228,25 +309,30 @@ def main(argv: list[str] | None = None) -> None:
     episodes = load_sweeps(args.sweeps) if args.sweeps else None
     if episodes is not None:
         episodes["expected_regret"] = expected_regret_column(episodes, free_cores())
-    kept: dict[tuple[str, str], ResultRecord] = {}
+    kept: dict[tuple[str, str, int], ResultRecord] = {}
     if args.records:
         episodes, kept = with_records(episodes, args.records)
     assert episodes is not None
     args.out.mkdir(parents=True, exist_ok=True)
     levels = [level for level in LEVELS if level in set(episodes["level"])]
+    first = episodes[episodes["policy_seed"] == 0]  # the tables: policy seed 0, as before
+    spread = policy_seed_spread(episodes)
     summaries, pairs = [], []
     for level in levels:
-        summary, paired, table = level_tables(
-            episodes, level, caption(level, episodes, args.commit)
-        )
+        summary, paired, table = level_tables(first, level, caption(level, first, args.commit))
         summaries.append(summary.assign(level=level))
         pairs.append(paired.assign(level=level))
+        if len(spread) and (spread["level"] == level).any():
+            table += "\n" + spread_markdown(spread[spread["level"] == level])
         atomic_write_text(args.out / f"heldout_{level}.md", table)
     summary = pd.concat(summaries, ignore_index=True)
     paired = pd.concat(pairs, ignore_index=True)
     atomic_write(args.out / "heldout_summary.csv", lambda p: summary.to_csv(p, index=False))
     atomic_write(args.out / "heldout_paired.csv", lambda p: paired.to_csv(p, index=False))
-    write_records(episodes, args.sweeps, args.out / "records", args.commit, kept)
+    if len(spread):
+        path = args.out / "heldout_policy_seeds.csv"
+        atomic_write(path, lambda p: spread.to_csv(p, index=False))
+    write_records(episodes, args.out / "records", args.commit, kept)
     print(f"{len(episodes)} episodes on {levels}: tables in {args.out}")
 
 

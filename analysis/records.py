@@ -149,9 +149,11 @@ def make_record(
 
 
 def write_record(record: ResultRecord, folder: Path) -> Path:
-    """Write ``record`` as ``<folder>/<level>__<agent>.json`` (atomically)."""
+    """Write ``record`` as ``<folder>/<level>__<agent>.json`` (atomically; another policy
+    seed than 0 adds ``__policy<seed>``, so a run of several seeds keeps each one)."""
     safe = record.agent.replace(":", "_").replace("/", "_")
-    path = folder / f"{record.level}__{safe}.json"
+    seed = f"__policy{record.policy_seed}" if record.policy_seed else ""
+    path = folder / f"{record.level}__{safe}{seed}.json"
     data = asdict(record)
     episodes = data.pop("episodes")
     head = json.dumps(data, indent=1)[:-2]  # one field a line; each episode column on one

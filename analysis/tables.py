@@ -73,6 +73,13 @@ def _heldout() -> tuple[Any, Any]:
     return summary, paired
 
 
+def _seed_spread(row: Any) -> str:
+    """`` ±SD/k``: the SD of the mean steps across an agent's k policy seeds (none: "")."""
+    if row is None:
+        return ""
+    return f" ±{row.sd_steps_across_seeds:.2f}/{len(str(row.policy_seeds).split())}"
+
+
 def heldout_table() -> str:
     """Mean steps on every level's 300 test scenes, with the 95% CI and the expected regret
     (``docs/results/heldout_summary.csv``, made by ``analysis.heldout``)."""
@@ -84,6 +91,10 @@ def heldout_table() -> str:
     summary, _ = _heldout()
     levels = [level for level in LEVELS if level in set(summary["level"])]
     cell = {(r.level, r.agent): r for r in summary.itertuples()}
+    seeds = HELDOUT / "heldout_policy_seeds.csv"
+    spread = (
+        {(r.level, r.agent): r for r in pd.read_csv(seeds).itertuples()} if seeds.exists() else {}
+    )
     rows = [
         "| agent | " + " | ".join(levels) + " |",
         "|---|" + "---:|" * len(levels),
@@ -97,6 +108,7 @@ def heldout_table() -> str:
                 if r is None
                 else f"{r.mean_steps:.2f} [{r.ci_low:.2f}, {r.ci_high:.2f}]"
                 + ("" if pd.isna(r.expected_regret) else f" ({r.expected_regret:.2f})")
+                + _seed_spread(spread.get((level, agent)))
             )
         rows.append(f"| `{agent}` | " + " | ".join(cells) + " |")
     return "\n".join(rows)

@@ -5,7 +5,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from analysis.heldout import main, with_records
+import numpy as np
+import pandas as pd
+import pytest
+
+from analysis.heldout import main, policy_seed_spread, with_records
 from analysis.records import read_record
 from tests.conftest import REPO_ROOT
 
@@ -26,14 +30,45 @@ def test_the_shipped_tables_rebuild_from_the_shipped_records(tmp_path: Path) -> 
 
 def test_a_sweep_replaces_only_its_own_pairs_record(capsys) -> None:
     record = read_record(RESULTS / "records/paper__random.json")
-    swept = record.frame().assign(training_seed=float("nan"))
+    swept = record.frame().assign(training_seed=float("nan"), policy_seed=0)
     swept["steps"] = swept["steps"] + 1  # other episodes than recorded
     episodes, kept = with_records(swept, [RESULTS / "records"])
-    assert ("paper", "random") not in kept and ("paper", "grid") in kept
+    assert ("paper", "random", 0) not in kept and ("paper", "grid", 0) in kept
     mine = episodes[(episodes["level"] == "paper") & (episodes["agent"] == "random")]
     assert len(mine) == len(swept) and (mine["steps"].to_numpy() == swept["steps"]).all()
-    assert "random on paper: the sweep's episodes replace its record" in capsys.readouterr().out
+    said = capsys.readouterr().out
+    assert "random on paper (policy seed 0): the sweep's episodes replace its record" in said
     others = episodes[episodes["agent"] == "grid"]
     assert len(others) == 4 * 300 and set(others["commit"]) == {
         read_record(RESULTS / "records/paper__grid.json").commit
     }
+
+
+def test_the_spread_across_policy_seeds_is_the_sd_of_the_seeds_means() -> None:
+    steps = {0: [3, 4, 5], 1: [3, 3, 3], 2: [6, 4, 5]}
+    rows = [
+        dict(
+            level="paper",
+            agent="aif",
+            policy_seed=k,
+            scene_seed=30000 + i,
+            steps=v,
+            expected_regret=v / 10,
+        )
+        for k, values in steps.items()
+        for i, v in enumerate(values)
+    ]
+    one_seed = dict(
+        level="paper", agent="grid", policy_seed=0, scene_seed=30000, steps=9, expected_regret=1.0
+    )
+    spread = policy_seed_spread(pd.DataFrame([*rows, one_seed]))
+    assert list(spread["agent"]) == ["aif"]  # one seed: no spread to report
+    (row,) = spread.itertuples()
+    means = [np.mean(v) for v in steps.values()]
+    assert row.policy_seeds == "0 1 2" and row.scenes == 3
+    assert row.steps_per_seed == "4.00 3.00 5.00"
+    assert row.mean_steps == pytest.approx(np.mean(means))
+    assert row.sd_steps_across_seeds == pytest.approx(np.std(means, ddof=1))
+    assert row.sd_expected_regret_across_seeds == pytest.approx(np.std(means, ddof=1) / 10)
+    with pytest.raises(ValueError, match="different scenes"):
+        policy_seed_spread(pd.DataFrame(rows[:-1]))

@@ -224,3 +224,43 @@ def test_train_sweep_runs_the_recipe_per_seed_on_ray(small_bank, tmp_path) -> No
     assert line.endswith("--to " + str(REGISTRY["ppo"].checkpoint_for("paper", 5).with_suffix("")))
     with pytest.raises(ValueError, match="no training recipe"):
         train_sweep(TrainSweepArgs(**{**vars(args), "agents": ["grid"]}))
+
+
+def test_heldout_reports_an_agent_over_the_policy_seeds_of_its_sweeps(banks, tmp_path) -> None:
+    """Two sweeps under policy seeds 0 and 1 (issue #23: stochastic agents over several
+    seeds): the tables keep seed 0, the spread table and a record per seed hold both."""
+    from analysis.heldout import main as heldout
+
+    folders = []
+    for seed in (0, 1):
+        out = tmp_path / f"p{seed}"
+        sweep(
+            SweepArgs(
+                agents=["random", "grid"],
+                scene_seeds=SCENES,
+                out=out,
+                banks=banks,
+                engine="local",
+                policy_seed=seed,
+                progress_bar=False,
+            ),
+            [],
+        )
+        folders.append(out)
+    tables = tmp_path / "tables"
+    heldout(["--sweeps", *map(str, folders), "--out", str(tables)])
+    spread = pd.read_csv(tables / "heldout_policy_seeds.csv")
+    assert list(spread["agent"]) == ["random"] and spread["scenes"].item() == 4  # grid: same
+    runs = [pd.read_csv(f / "episodes.csv") for f in folders]
+    means = [run[run["agent"] == "random"]["steps"].mean() for run in runs]
+    assert spread["steps_per_seed"].item() == " ".join(f"{m:.2f}" for m in means)
+    summary = pd.read_csv(tables / "heldout_summary.csv").set_index("agent")
+    assert summary.loc["random", "mean_steps"] == pytest.approx(means[0])  # seed 0's
+    names = sorted(p.name for p in (tables / "records").glob("*.json"))
+    assert names == [
+        "paper__grid.json",
+        "paper__grid__policy1.json",
+        "paper__random.json",
+        "paper__random__policy1.json",
+    ]
+    assert "Across policy seeds" in (tables / "heldout_paper.md").read_text()
