@@ -260,6 +260,7 @@ def _ppo(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOptions) ->
 
     override = _ppo_override(spec, opts)
     policy = load_ppo(override or _shipped(spec, opts), expect=config)
+    policy.sample = spec.stochastic  # a stochastic PPO agent draws its actions, seeded
     # a variant's model run under another's name gets the wrong observation and masking
     # (and its steps land in the other's row of the table)
     if policy.name != spec.name:
@@ -490,11 +491,12 @@ _SPECS = (
     AgentSpec(
         "ppo-lstm",
         "sb3-contrib RecurrentPPO on the latest view (8 x 8 px), pose and colour: no canvas, "
-        "its own memory",
+        "its own memory; actions sampled from its policy, seeded",
         (Told.TARGET,),
         _ppo,
         PPO_CHECKPOINT.with_name("ppo_lstm_default.zip"),
         golden=True,
+        stochastic=True,  # greedy, its LSTM policy repeats poses (docs/experiments.md)
         reads=(TaskFact.GRID, TaskFact.POSE_COUNT, TaskFact.HIGH_POSES),
         written_in=(
             Structure(
@@ -508,7 +510,7 @@ _SPECS = (
                 "(the 3 x 3 cells around a low pose, 5 x 5 around a high one's)",
             ),
         ),
-        dev_tuned="",
+        dev_tuned="sampled, not greedy, actions (lookalike dev: 11.7 steps against 29.4)",
     ),
     AgentSpec(
         "zoo",

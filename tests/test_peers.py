@@ -77,6 +77,29 @@ def test_recurrent_ppo_forgets_between_episodes(lstm_run, small_bank):
     assert set(obs) == {"image", "pose", "target"} and obs["image"].shape == (3, 8, 8)
 
 
+def test_sampled_actions_follow_the_episode_seed_alone(lstm_run, small_bank) -> None:
+    """A sampling PPO policy (ppo-lstm as registered) draws from its own stream, seeded by
+    the episode seed: the same seed gives the same poses whatever ran before, and torch's
+    global stream is left as it was."""
+    import torch
+
+    bank, _ = small_bank
+    env = ViewBankSearchEnv(bank)
+    policy = load_ppo(lstm_run.model_path)
+    policy.sample = True
+    before = torch.get_rng_state()
+    runs = {
+        seed: run_episode(env, policy, 10002, target=1, policy_seed=seed).poses for seed in range(4)
+    }
+    assert torch.equal(torch.get_rng_state(), before)
+    torch.manual_seed(123)  # another global state: no effect on the episode
+    assert run_episode(env, policy, 10002, target=1, policy_seed=2).poses == runs[2]
+    assert len({tuple(poses) for poses in runs.values()}) > 1  # the seed is used
+    policy.sample = False
+    greedy = [run_episode(env, policy, 10002, target=1, policy_seed=s).poses for s in (0, 1)]
+    assert greedy[0] == greedy[1]
+
+
 def _readme_command(module: str) -> list[str]:
     """The guide's shell command that runs ``python -m module`` (docs/task.md, the outside
     clients' quick start the README links), split into arguments."""

@@ -44,8 +44,11 @@ class PPOCheckpointError(UserError):
 
 
 class PPOPolicy:
-    """A trained PPO model (any ``variants.VARIANTS``) as an ``envs.policy.Policy``
-    (deterministic actions).
+    """A trained PPO model (any ``variants.VARIANTS``) as an ``envs.policy.Policy``:
+    the most probable action (SB3's ``deterministic=True``), or with ``sample`` an action
+    drawn from the policy, from a torch stream of its own seeded by ``reset``'s seed (the
+    episode seed), so the same seeds give the same episode and torch's global stream is
+    left untouched.
 
     It keeps its own observation builder (the memory canvas, or ``TaskView`` and the
     LSTM state for ``ppo-lstm``), fed from the raw observations given to ``act``, so it
@@ -54,9 +57,16 @@ class PPOPolicy:
     """
 
     def __init__(
-        self, model: Any, config: SearchConfig, cell_px: int = 8, algorithm: str = "ppo"
+        self,
+        model: Any,
+        config: SearchConfig,
+        cell_px: int = 8,
+        algorithm: str = "ppo",
+        sample: bool = False,
     ) -> None:
         self.variant = get_variant(algorithm)
+        self.sample = sample
+        self._rng_state = torch.Generator().manual_seed(0).get_state()
         self.name = algorithm
         self.model = model
         self.config = config
@@ -71,7 +81,9 @@ class PPOPolicy:
         self._episode_start = np.ones(1, dtype=bool)
 
     def reset(self, target: int, preferred: np.ndarray, seed: int = 0) -> None:
-        """Start an episode; ``preferred`` is implied by ``target``, ``seed`` unused (greedy)."""
+        """Start an episode; ``preferred`` is implied by ``target``; ``seed`` seeds the
+        sampled actions (unused when greedy)."""
+        self._rng_state = torch.Generator().manual_seed(int(seed)).get_state()
         self._target = int(target)
         self.memory.reset(self._target)
         self._lstm_state = None
@@ -85,23 +97,30 @@ class PPOPolicy:
             )
         self.memory.update(obs)
         observation = self.memory.observation()
+        with torch.random.fork_rng(devices=[]):  # SB3 samples from torch's global stream
+            torch.set_rng_state(self._rng_state)
+            action = self._predict(observation)
+            self._rng_state = torch.get_rng_state()
+        # Discrete(N) makes an off-grid action impossible; still, never hand the env
+        # anything but a valid int (validate_action raises a clear error otherwise).
+        return validate_action(np.asarray(action), self.config.num_poses)
+
+    def _predict(self, observation: dict[str, np.ndarray]) -> Any:
+        greedy = not self.sample
         if self.variant.recurrent:
             action, self._lstm_state = self.model.predict(
                 observation,
                 state=self._lstm_state,
                 episode_start=self._episode_start,
-                deterministic=True,
+                deterministic=greedy,
             )
             self._episode_start = np.zeros(1, dtype=bool)
-        elif self.variant.masked:
+            return action
+        if self.variant.masked:
             unvisited = ~np.asarray(self.memory.visited, dtype=bool)
             mask = unvisited if unvisited.any() else np.ones_like(unvisited)
-            action, _ = self.model.predict(observation, action_masks=mask, deterministic=True)
-        else:
-            action, _ = self.model.predict(observation, deterministic=True)
-        # Discrete(N) makes an off-grid action impossible; still, never hand the env
-        # anything but a valid int (validate_action raises a clear error otherwise).
-        return validate_action(np.asarray(action), self.config.num_poses)
+            return self.model.predict(observation, action_masks=mask, deterministic=greedy)[0]
+        return self.model.predict(observation, deterministic=greedy)[0]
 
 
 PICKLED_KEYS = (
