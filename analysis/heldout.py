@@ -35,7 +35,7 @@ from typing import Any
 import pandas as pd
 from tqdm import tqdm
 
-from analysis.agents import get_agent
+from analysis.agents import get_agent, table_order
 from analysis.records import ResultRecord, make_record, merge, write_record
 from analysis.regret import Limit, expected_regrets
 from analysis.stats import EQUIVALENCE_MARGIN_STEPS, markdown_table, paired_against, summarise
@@ -103,6 +103,7 @@ def policy_seed_spread(episodes: pd.DataFrame) -> pd.DataFrame:
     scenes."""
     rows = []
     for (level, agent), mine in episodes.groupby(["level", "agent"], sort=False):
+        mine = mine.sort_values(["policy_seed", "scene_seed"])  # one float sum order
         by_seed = mine.groupby("policy_seed")
         if by_seed.ngroups < 2 or not get_agent(str(agent)).stochastic:
             continue
@@ -124,7 +125,15 @@ def policy_seed_spread(episodes: pd.DataFrame) -> pd.DataFrame:
                 sd_expected_regret_across_seeds=float(regret.std(ddof=1)),
             )
         )
-    return pd.DataFrame(rows)
+    if not rows:
+        return pd.DataFrame(rows)
+    spread = pd.DataFrame(rows)
+    order = {agent: i for i, agent in enumerate(table_order(spread["agent"]))}
+    # the tables' order, whatever order the sweeps and records came in
+    return spread.sort_values(
+        ["level", "agent"],
+        key=lambda c: c.map(list(LEVELS).index) if c.name == "level" else c.map(order),
+    ).reset_index(drop=True)
 
 
 def spread_markdown(spread: pd.DataFrame) -> str:
@@ -279,7 +288,7 @@ def write_records(
             provenance[key]["scenes"],
             int(policy_seed),
             training_seed=0,
-            commit=commit,
+            commit=str(mine["commit"].iloc[0]) if "commit" in mine else commit,
             checkpoint_sha256=provenance[key]["checkpoint_sha256"],
         )
         write_record(record, folder)
@@ -300,6 +309,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--commit", default=None, help="the commit that ran the sweeps (default: this checkout)"
     )
+    parser.add_argument(
+        "--sweep-commit",
+        nargs=2,
+        action="append",
+        default=[],
+        metavar=("FOLDER", "COMMIT"),
+        help="the commit that ran one sweep, where it differs from --commit (repeatable)",
+    )
     args = parser.parse_args(argv)
     for folder in args.sweeps:
         if not (folder / "shards").is_dir():
@@ -309,6 +326,12 @@ def main(argv: list[str] | None = None) -> None:
     episodes = load_sweeps(args.sweeps) if args.sweeps else None
     if episodes is not None:
         episodes["expected_regret"] = expected_regret_column(episodes, free_cores())
+        ran_at = {str(Path(folder)): commit for folder, commit in args.sweep_commit}
+        unknown = set(ran_at) - {str(folder) for folder in args.sweeps}
+        if unknown:
+            raise SystemExit(f"--sweep-commit names folders not in --sweeps: {sorted(unknown)}")
+        default = args.commit or git_commit()
+        episodes["commit"] = [ran_at.get(str(Path(f)), default) for f in episodes["sweep"]]
     kept: dict[tuple[str, str, int], ResultRecord] = {}
     if args.records:
         episodes, kept = with_records(episodes, args.records)

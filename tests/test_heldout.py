@@ -18,7 +18,7 @@ RESULTS = REPO_ROOT / "docs/results"
 
 def test_the_shipped_tables_rebuild_from_the_shipped_records(tmp_path: Path) -> None:
     main(["--records", str(RESULTS / "records"), "--out", str(tmp_path)])
-    for name in ("heldout_summary.csv", "heldout_paired.csv"):
+    for name in ("heldout_summary.csv", "heldout_paired.csv", "heldout_policy_seeds.csv"):
         assert (tmp_path / name).read_bytes() == (RESULTS / name).read_bytes(), name
     shipped = sorted(p.name for p in (RESULTS / "records").glob("*.json"))
     assert sorted(p.name for p in (tmp_path / "records").glob("*.json")) == shipped
@@ -34,7 +34,11 @@ def test_a_sweep_replaces_only_its_own_pairs_record(capsys) -> None:
     swept["steps"] = swept["steps"] + 1  # other episodes than recorded
     episodes, kept = with_records(swept, [RESULTS / "records"])
     assert ("paper", "random", 0) not in kept and ("paper", "grid", 0) in kept
-    mine = episodes[(episodes["level"] == "paper") & (episodes["agent"] == "random")]
+    mine = episodes[
+        (episodes["level"] == "paper")
+        & (episodes["agent"] == "random")
+        & (episodes["policy_seed"] == 0)
+    ]
     assert len(mine) == len(swept) and (mine["steps"].to_numpy() == swept["steps"]).all()
     said = capsys.readouterr().out
     assert "random on paper (policy seed 0): the sweep's episodes replace its record" in said
