@@ -104,9 +104,9 @@ class CompareArgs:
     """Override the active-inference agents' belief samples per candidate."""
     workers: int = 1
     """Worker processes, one thread each, that share the episodes (1: everything in this
-    process, at the free cores' thread count). Not the default: ``make compare`` on 2
-    workers had done 120 of 450 episodes after 319 s on this 2-core machine, where one
-    2-thread process did all 450 in 325 s (issue #26, not yet explained)."""
+    process, at the free cores' thread count). Not the default: ``make compare`` on this
+    2-core machine took 313 s on 2 workers and 356 s in one 2-thread process, quiet
+    (docs/scale.md); the GQN agents that dominate it already use both cores."""
     figures: bool = True
     """Also write the ECDF figure."""
     search: SearchConfig = field(default_factory=SearchConfig)
