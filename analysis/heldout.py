@@ -264,11 +264,11 @@ def with_records(
 def write_records(
     episodes: pd.DataFrame,
     folder: Path,
-    commit: str | None = None,
     kept: dict[tuple[str, str, int], ResultRecord] | None = None,
 ) -> None:
     """One result record per (level, agent, policy seed): a kept record as it was, the
-    others with their scene source from their sweep's provenance."""
+    others with their sweep's commit (the ``commit`` column) and scene source."""
+    provenances: dict[str, dict[str, Any]] = {}
     test = set(parse_seeds("test"))
     groups = episodes.groupby(["level", "agent", "policy_seed"], sort=False)
     for (level, agent, policy_seed), mine in groups:
@@ -276,7 +276,10 @@ def write_records(
         if kept and run in kept:
             write_record(kept[run], folder)
             continue
-        provenance = json.loads((Path(mine["sweep"].iloc[0]) / "provenance.json").read_text())
+        sweep = str(mine["sweep"].iloc[0])
+        if sweep not in provenances:  # one read per sweep folder
+            provenances[sweep] = json.loads((Path(sweep) / "provenance.json").read_text())
+        provenance = provenances[sweep]
         ran = set(mine["scene_seed"])
         scenes = "test" if ran == test else f"{min(ran)}-{max(ran)} ({len(ran)} scenes)"
         key = _run_key(level, agent, mine["training_seed"].iloc[0])
@@ -288,7 +291,7 @@ def write_records(
             provenance[key]["scenes"],
             int(policy_seed),
             training_seed=0,
-            commit=str(mine["commit"].iloc[0]) if "commit" in mine else commit,
+            commit=str(mine["commit"].iloc[0]),
             checkpoint_sha256=provenance[key]["checkpoint_sha256"],
         )
         write_record(record, folder)
@@ -355,7 +358,7 @@ def main(argv: list[str] | None = None) -> None:
     if len(spread):
         path = args.out / "heldout_policy_seeds.csv"
         atomic_write(path, lambda p: spread.to_csv(p, index=False))
-    write_records(episodes, args.out / "records", args.commit, kept)
+    write_records(episodes, args.out / "records", kept)
     print(f"{len(episodes)} episodes on {levels}: tables in {args.out}")
 
 

@@ -97,10 +97,13 @@ class PPOPolicy:
             )
         self.memory.update(obs)
         observation = self.memory.observation()
-        with torch.random.fork_rng(devices=[]):  # SB3 samples from torch's global stream
-            torch.set_rng_state(self._rng_state)
+        if not self.sample:  # the most probable action draws nothing
             action = self._predict(observation)
-            self._rng_state = torch.get_rng_state()
+        else:
+            with torch.random.fork_rng(devices=[]):  # SB3 samples from torch's global stream
+                torch.set_rng_state(self._rng_state)
+                action = self._predict(observation)
+                self._rng_state = torch.get_rng_state()
         # Discrete(N) makes an off-grid action impossible; still, never hand the env
         # anything but a valid int (validate_action raises a clear error otherwise).
         return validate_action(np.asarray(action), self.config.num_poses)
