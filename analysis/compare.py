@@ -411,8 +411,7 @@ def run_jobs(
             yield _run_job(args, seeds, agent, [seed])
         _WORKER.clear()
         return
-    workers = pool._processes
-    chunk = max(1, min(10, len(todo) // (4 * workers)))
+    chunk = max(1, min(10, len(todo) // (4 * args.workers)))
     jobs: list[tuple[str, list[int]]] = []
     for agent, seed in todo:
         if jobs and jobs[-1][0] == agent and len(jobs[-1][1]) < chunk:
@@ -478,7 +477,7 @@ def _compare(
     timing: dict[str, float] = {}
     counts: dict[str, int] = {}
     bar = tqdm(total=len(todo), desc="episodes", unit="ep", mininterval=2.0)
-    for agent, rows, wall_s in run_jobs(args, seeds, todo, pool if todo else None, env):
+    for agent, rows, wall_s in run_jobs(args, seeds, todo, pool, env):
         timing[agent] = timing.get(agent, 0.0) + wall_s
         counts[agent] = counts.get(agent, 0) + len(rows)
         episodes = pd.concat([episodes, pd.DataFrame(rows)], ignore_index=True)
