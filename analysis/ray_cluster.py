@@ -29,7 +29,9 @@ def start_ray(address: str | None, num_cpus: int | None) -> bool:
     # its tasks starve (measured: 18 s instead of 0.6 s per aif decision). Equal priority.
     os.environ.setdefault("RAY_worker_niceness", "0")
     ray.init(
-        address=address,
+        # "local": a new instance here, even where `ray start` left a cluster's address
+        # (ray.init's default would join that one, or fail on the num_cpus cap)
+        address=address or "local",
         num_cpus=num_cpus,
         include_dashboard=False,
         configure_logging=False,

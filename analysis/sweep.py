@@ -133,8 +133,43 @@ class ShardSettings:
     suite (``--agents module:factory``) imports there as it did here."""
 
 
-def run_shard(shard: Shard, settings: ShardSettings) -> list[dict[str, Any]]:
-    """Run one shard's episodes (in a Ray worker or here): rows of ``SWEEP_COLUMNS``."""
+BANKS_ENV = "YOLO_BANKS"
+"""Environment variable of a cluster node (set where its ``ray start`` runs): the folder
+where that node keeps view banks, ``<folder>/<level>/<file>`` as ``--banks`` lays them out.
+Unset, a node reads each bank at the driver's path."""
+
+
+def node_bank(level: str, driver_path: str, copy: Any | None) -> Path:
+    """Where this node reads ``level``'s bank: its ``YOLO_BANKS`` folder, else the driver's
+    path. A node that lacks it there takes the driver's bytes (``copy``, a Ray object) and
+    keeps them at that path (atomic); the scene-source check then confirms they are the
+    driver's views."""
+    root = os.environ.get(BANKS_ENV)
+    path = Path(root) / level / Path(driver_path).name if root else Path(driver_path)
+    if path.exists():
+        return path
+    if copy is None:
+        raise FileNotFoundError(
+            f"view bank {path} is not on this node ({os.uname().nodename}): copy the banks "
+            "there, run the sweep on Ray (nodes then fetch them), or use --backend live"
+        )
+    import ray
+
+    data = ray.get(copy)
+
+    def write(target: Path) -> None:
+        target.write_bytes(data)
+
+    atomic_write(path, write)
+    return path
+
+
+def run_shard(
+    shard: Shard, settings: ShardSettings, bank_copies: dict[str, Any] | None = None
+) -> list[dict[str, Any]]:
+    """Run one shard's episodes (in a Ray worker or here): rows of ``SWEEP_COLUMNS``.
+    ``bank_copies``: per level, a Ray object holding the driver's bank file, for a node that
+    lacks it."""
     configure_threads(1)  # one CPU per task: Ray schedules by CPUs
     sys.path[:0] = [p for p in settings.sys_path if p not in sys.path]
     # and JAX (aif-pymdp) likewise, if this worker has not imported it yet
@@ -143,11 +178,8 @@ def run_shard(shard: Shard, settings: ShardSettings) -> list[dict[str, Any]]:
     )
     config = get_level(shard.level).config
     bank = settings.banks.get(shard.level)
-    if bank is not None and not Path(bank).exists():
-        raise FileNotFoundError(
-            f"view bank {bank} is not on this node ({os.uname().nodename}): copy the banks "
-            "to the same path on every node, or use --backend live"
-        )
+    if bank is not None:
+        bank = str(node_bank(shard.level, bank, (bank_copies or {}).get(shard.level)))
     env = open_env(
         shard.level,
         settings.backend,
@@ -347,7 +379,9 @@ def ensure_banks(
     banks, sources = {}, {}
     for level in levels:
         default = bank_path(level, args.scene_seeds)
-        path = (default if args.banks is None else args.banks / level / default.name).resolve()
+        # absolute (Ray workers start in other folders), its own name kept: a node's
+        # YOLO_BANKS folder holds it under that name
+        path = (default if args.banks is None else args.banks / level / default.name).absolute()
         config = get_level(level).config
         if path.exists():
             bank = ViewBank.load(path, expect=config)
@@ -381,7 +415,11 @@ def execute(shards: list[Shard], settings: ShardSettings, args: SweepArgs, out: 
     started = start_ray(args.address, args.num_cpus)
     try:
         remote = ray.remote(num_cpus=1)(run_shard)
-        pending = {remote.remote(shard, settings): shard for shard in shards}
+        # nested in a dict, the references reach the tasks unresolved: a node fetches a
+        # bank's bytes only if it lacks the file
+        banks = settings.banks.items() if shards else ()
+        copies = {level: ray.put(Path(path).read_bytes()) for level, path in banks}
+        pending = {remote.remote(shard, settings, copies): shard for shard in shards}
         failed: list[str] = []
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1)

@@ -3,6 +3,14 @@ provenance; the across-seed statistics on analytic cases."""
 
 from __future__ import annotations
 
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -17,7 +25,8 @@ from analysis.stats import (
     steps_matrix,
     two_way_bootstrap,
 )
-from analysis.sweep import SweepArgs, plan, sweep
+from analysis.sweep import BANKS_ENV, SweepArgs, plan, sweep
+from envs.view_bank import ViewBank
 
 SCENES = "10000-10003"
 AGENTS = ["grid", "heuristic", "aif", "bayes"]
@@ -92,6 +101,90 @@ def test_ray_sweep_equals_compare(ray_sweep, small_bank, tmp_path) -> None:
         expected = theirs.loc[agent]["steps"].mean()
         assert seeds.loc[agent, "mean_of_means"] == pytest.approx(expected)
     assert "| paper | aif | 2 |" in table and "| paper | grid | 1 |" in table
+
+
+def _ray_node(args: list[str], env: dict[str, str], log: Path) -> subprocess.Popen:
+    """One Ray node in the foreground (``--block``) in its own session, so that stopping
+    it stops what it started and no other Ray on the machine."""
+    ray = Path(sys.executable).with_name("ray")
+    flags = ["--num-cpus", "1", "--object-store-memory", "100000000", "--block"]
+    if "--head" in args:
+        flags += ["--include-dashboard", "false", "--disable-usage-stats"]
+    return subprocess.Popen(
+        [str(ray), "start", *args, *flags],
+        env=env,
+        stdout=log.open("w"),
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
+
+
+def _wait_for_nodes(address: str, count: int, timeout_s: float = 90.0) -> None:
+    import ray
+
+    deadline = time.monotonic() + timeout_s
+    ray.init(address=address, include_dashboard=False, log_to_driver=False)
+    try:
+        while sum(node["Alive"] for node in ray.nodes()) < count:
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"the Ray cluster at {address} has not {count} nodes")
+            time.sleep(0.5)
+    finally:
+        ray.shutdown()
+
+
+def test_two_node_cluster_gives_the_local_episodes_and_feeds_a_node_without_banks(
+    ray_sweep, tmp_path
+) -> None:
+    """A real cluster on this machine: a head node and a second node joining it, one CPU
+    each; the second keeps its banks in an empty folder (YOLO_BANKS), so it lacks the bank
+    and must take the driver's copy. The sweep, joined with --address, gives the local
+    Ray run's episodes."""
+    local, _ = ray_sweep
+    with socket.socket() as probe:  # a free port for the head node
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    address = f"127.0.0.1:{port}"
+    env = {**os.environ, "RAY_worker_niceness": "0"}
+    env.pop(BANKS_ENV, None)
+    node_banks = tmp_path / "node2_banks"
+    nodes = [_ray_node(["--head", "--port", str(port)], env, tmp_path / "head.log")]
+    try:
+        _wait_for_nodes(address, 1)
+        nodes.append(
+            _ray_node(
+                ["--address", address], {**env, BANKS_ENV: str(node_banks)}, tmp_path / "node2.log"
+            )
+        )
+        _wait_for_nodes(address, 2)
+        agents = ["grid", "heuristic", "aif"]
+        args = SweepArgs(
+            **{
+                **vars(local),
+                "out": tmp_path / "cluster",
+                "agents": agents,
+                "training_seeds": "0",
+                "shard_size": 1,
+                "num_cpus": None,
+                "address": address,
+            }
+        )
+        sweep(args, [])
+    finally:
+        for node in reversed(nodes):  # the joining node first, while the head still answers
+            os.killpg(node.pid, signal.SIGTERM)
+            node.wait(timeout=60)
+        for node in nodes:
+            node.wait(timeout=60)
+    fetched = node_banks / "paper" / f"{SCENES}.npz"
+    assert fetched.exists(), "no shard ran on the node without banks"
+    driver_bank = ViewBank.load(local.banks / "paper" / f"{SCENES}.npz")
+    assert ViewBank.load(fetched).checksum() == driver_bank.checksum()
+    key, cols = ["agent", "scene_seed"], ["steps", "success", "poses", "goal_index", "target"]
+    mine = pd.read_csv(args.out / "episodes.csv").set_index(key).sort_index()[cols]
+    every = pd.read_csv(local.out / "episodes.csv")
+    every = every[every["agent"].isin(agents) & (every["training_seed"].fillna(0) == 0)]
+    pd.testing.assert_frame_equal(mine, every.set_index(key).sort_index()[cols])
 
 
 def test_resume_reruns_only_what_is_missing(ray_sweep, tmp_path) -> None:
