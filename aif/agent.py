@@ -32,7 +32,6 @@ from aif.belief import Belief, fuse, prior, sample
 from aif.efe import (
     centre_window,
     epistemic_value,
-    expected_epistemic_value,
     expected_free_energy,
     log_likelihood_centred,
     log_likelihood_uniform,
@@ -52,11 +51,6 @@ class AgentConfig:
     """Belief samples per candidate (paper: 125)."""
     min_var: float = 0.25
     """Variance clamp of the posteriors in the epistemic term (paper: 0.25)."""
-    epistemic_estimate: Literal["sampled", "expected"] = "sampled"
-    """How each imagined view's KL is estimated: ``sampled`` takes the posterior mean shift
-    the imagined view gives (the paper's Monte Carlo estimate); ``expected`` replaces that
-    shift by its expectation under the filter's model (``aif.efe.expected_epistemic_value``),
-    keeping only the variance the view would leave."""
     epistemic_weight: float = 1.0
     """Weight of the epistemic value in G."""
     instrumental_weight: float = 1.0
@@ -175,10 +169,7 @@ class ActiveInferenceAgent:
         v = self.viewpoints[poses].unsqueeze(1).expand(p, k, -1).reshape(p * k, -1)
         imagined = self.model.decoder(z, v)  # (P*K, 3, H, W)
         obs_mu, obs_var = self.model.encoder(imagined, v)
-        if self.config.epistemic_estimate == "expected":
-            epistemic = expected_epistemic_value(belief, obs_var, self.config.min_var)
-        else:
-            epistemic = epistemic_value(belief, obs_mu, obs_var, self.config.min_var)
+        epistemic = epistemic_value(belief, obs_mu, obs_var, self.config.min_var)
         return imagined.view(p, k, *imagined.shape[1:]), epistemic.view(p, k)
 
     @torch.inference_mode()

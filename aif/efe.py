@@ -36,32 +36,6 @@ def epistemic_value(
     return kl_divergence(after, Belief(mu_b, var_b))
 
 
-def expected_epistemic_value(
-    belief: Belief, obs_var: torch.Tensor, min_var: float
-) -> torch.Tensor:
-    """``E_o[D_KL[Q(s | o, pi) || Q(s | pi)]]`` in closed form, given the imagined view's
-    observation variance only (nats, >= 0).
-
-    The sampled estimate (``epistemic_value``) draws the posterior mean shift ``mu' - mu``
-    from one imagined view, and that draw is most of its noise. Under the filter's own
-    linear-Gaussian model the shift has mean 0 and variance ``sigma^2 - sigma'^2`` per
-    dimension (Kalman gain times the predictive variance of ``o``), so its term of the KL is
-    replaced by that expectation (a Rao-Blackwellised estimate):
-
-        0.5 * sum( r - 1 - log r + (sigma^2 - sigma'^2) / max(sigma^2, v) ),
-        r = max(sigma'^2, v) / max(sigma^2, v),  v = ``min_var``
-
-    Unclamped this is the mutual information ``0.5 * sum(log(sigma^2 / sigma'^2))``.
-    ``belief``: (D,) or broadcastable; ``obs_var``: (..., D) encoder variances.
-    """
-    after = fuse(belief, torch.zeros_like(obs_var), obs_var)  # only its variance is used
-    var_before = belief.var.expand_as(after.var)
-    shift_var = var_before - after.var  # E[(mu' - mu)^2] under the filter's model
-    clamped_before = var_before.clamp(min=min_var)
-    ratio = after.var.clamp(min=min_var) / clamped_before
-    return 0.5 * (ratio - 1.0 - torch.log(ratio) + shift_var / clamped_before).sum(dim=-1)
-
-
 def log_likelihood_uniform(
     imagined: torch.Tensor, preferred: torch.Tensor, pixel_var: float = 1.0
 ) -> torch.Tensor:

@@ -15,7 +15,6 @@ from aif.checkpoint import DEFAULT_MODEL, GQN_MODEL, load_model
 from aif.efe import (
     centre_window,
     epistemic_value,
-    expected_epistemic_value,
     expected_free_energy,
     log_likelihood_centred,
     log_likelihood_uniform,
@@ -54,26 +53,6 @@ def test_epistemic_value_is_information_gain() -> None:
     assert float(
         epistemic_value(settled, torch.zeros(4), torch.full((4,), 0.01), min_var=0.25)
     ) == pytest.approx(0.0)
-
-
-def test_expected_epistemic_value_is_the_sampled_value_in_expectation() -> None:
-    """Drawn from the filter's own predictive distribution (``o ~ N(mu, sigma^2 +
-    sigma_o^2)``), the sampled KL averages to the closed form, clamp included; unclamped,
-    the closed form is the mutual information ``0.5 sum log(sigma^2 / sigma'^2)``."""
-    gen = torch.Generator().manual_seed(0)
-    belief = Belief(torch.tensor([0.3, -1.0, 0.0, 2.0]), torch.tensor([1.0, 0.6, 0.3, 0.26]))
-    obs_var = torch.tensor([0.2, 2.0, 0.5, 0.05])
-    for min_var in (1e-6, 0.25):
-        draws = belief.mu + (belief.var + obs_var).sqrt() * torch.randn(400_000, 4, generator=gen)
-        sampled = epistemic_value(belief, draws, obs_var.expand_as(draws), min_var).mean()
-        closed = expected_epistemic_value(belief, obs_var, min_var)
-        assert float(closed) == pytest.approx(float(sampled), rel=0.01)
-    after_var = 1 / (1 / belief.var + 1 / obs_var)
-    mutual_information = 0.5 * torch.log(belief.var / after_var).sum()
-    torch.testing.assert_close(expected_epistemic_value(belief, obs_var, 1e-9), mutual_information)
-    # it reads the observation's variance only: no draw, so no noise from the mean shift
-    batch = expected_epistemic_value(belief, obs_var.expand(5, 4), 0.25)
-    assert torch.equal(batch, batch[:1].expand(5))
 
 
 def test_uniform_likelihood_is_scaled_sse() -> None:
