@@ -95,3 +95,6 @@ def test_policy_sources_follow_the_imports() -> None:
     ):
         assert needed in files, needed
     assert "aif/train.py" not in files and "analysis/compare.py" not in files
+    # PPO's training loop, its callbacks and command line: a checkpoint decides the episode
+    for training in ("train", "callbacks", "cli", "evaluation"):
+        assert f"baselines/ppo/{training}.py" not in files, training

@@ -13,18 +13,10 @@ import numpy as np
 import pytest
 import torch
 
-from baselines.ppo import (
-    DEFAULT_CHECKPOINT,
-    MemoryCanvas,
-    PPOCheckpointError,
-    PPOPolicy,
-    RandomSceneTarget,
-    SearchMemory,
-    TrainConfig,
-    downsample,
-    load_ppo,
-    train,
-)
+from baselines.ppo.config import TrainConfig
+from baselines.ppo.memory import MemoryCanvas, SearchMemory, downsample
+from baselines.ppo.policy import DEFAULT_CHECKPOINT, PPOCheckpointError, PPOPolicy, load_ppo
+from baselines.ppo.train import RandomSceneTarget, train
 from envs.config import SearchConfig
 from envs.policy import run_episode
 from envs.splits import split_of

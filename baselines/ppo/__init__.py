@@ -22,67 +22,8 @@ logs under ``tb/``, and ``model.zip`` with ``model.json`` beside it (what
 Modules: ``memory`` (the observation), ``network`` (the SB3 policy class),
 ``policy`` (``PPOPolicy``, ``load_ppo``), ``evaluation`` (``evaluate_on_bank``),
 ``callbacks`` and ``train`` (``TrainConfig``, ``train``), ``cli`` (the command
-line). The names below are re-exported here: other modules import them from
-``baselines.ppo``, and checkpoints trained in-process before the split pickled
-``baselines.ppo.GridActorCriticPolicy`` and ``baselines.ppo.GridMemoryExtractor``.
+line). Import from those modules: this package imports none of them, so running a
+checkpoint (``policy``) does not load the training loop, and the provenance of an
+episode (``analysis.compare.policy_sources``, read from the imports) leaves it out.
+``load_ppo`` rebuilds every object SB3 would unpickle, so no checkpoint needs a name here.
 """
-
-from baselines.ppo.cli import main
-from baselines.ppo.evaluation import (
-    EvalConfig,
-    EvalSummary,
-    check_eval_seeds,
-    evaluate_checkpoint,
-    evaluate_on_bank,
-)
-from baselines.ppo.memory import MemoryCanvas, SearchMemory, downsample
-from baselines.ppo.network import (
-    CellLogits,
-    GridActorCriticPolicy,
-    GridMemoryExtractor,
-    policy_kwargs,
-)
-from baselines.ppo.policy import (
-    CHECKPOINT_FORMAT,
-    DEFAULT_CHECKPOINT,
-    PPOCheckpointError,
-    PPOPolicy,
-    load_ppo,
-)
-from baselines.ppo.train import (
-    RandomSceneTarget,
-    ScaleReward,
-    TrainConfig,
-    TrainResult,
-    build_ppo,
-    plot_learning_curve,
-    train,
-)
-
-__all__ = [
-    "CHECKPOINT_FORMAT",
-    "DEFAULT_CHECKPOINT",
-    "CellLogits",
-    "EvalConfig",
-    "EvalSummary",
-    "GridActorCriticPolicy",
-    "GridMemoryExtractor",
-    "MemoryCanvas",
-    "PPOCheckpointError",
-    "PPOPolicy",
-    "RandomSceneTarget",
-    "ScaleReward",
-    "SearchMemory",
-    "TrainConfig",
-    "TrainResult",
-    "build_ppo",
-    "check_eval_seeds",
-    "downsample",
-    "evaluate_checkpoint",
-    "evaluate_on_bank",
-    "load_ppo",
-    "main",
-    "plot_learning_curve",
-    "policy_kwargs",
-    "train",
-]
