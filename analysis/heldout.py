@@ -35,7 +35,7 @@ from typing import Any
 import pandas as pd
 from tqdm import tqdm
 
-from analysis.agents import get_agent, table_order
+from analysis.agents import agents_for, get_agent, table_order
 from analysis.records import ResultRecord, make_record, merge, write_record
 from analysis.regret import Limit, expected_regrets
 from analysis.stats import EQUIVALENCE_MARGIN_STEPS, markdown_table, paired_against, summarise
@@ -192,12 +192,29 @@ def caption(level: str, episodes: pd.DataFrame, commit: str | None = None) -> st
         "the summed decision gaps Q*(b, a) - V*(b) under bayes's programme (b: the "
         "perfect-perception belief after the episode's views; on large a one-step lookahead "
         "with greedy continuation), with a bootstrap 95% CI (analysis.regret); blank for the "
-        "oracle, whose choices depend on the goal it is told. Not run on the "
-        "test split: aif-paper and aif-explore (the paper's own likelihoods; 15 and 29 "
-        "validation steps, decisions of a GQN model at every pose: hours here). Made by "
+        f"oracle, whose choices depend on the goal it is told.{not_run(level, mine)} Made by "
         f"analysis.heldout on {time.strftime('%Y-%m-%d')}; episodes run at commit {commit}, "
         f"{platform.machine()}."
     )
+
+
+NOT_RUN_WHY = {
+    "aif-explore": "the paper's epistemic-only agent: 29 validation steps of GQN decoding at "
+    "every pose, about 50 minutes of one core here",
+    "aif-paper": "the paper's likelihood: GQN decoding at every pose, about 30 minutes of one "
+    "core here",
+}
+"""Why an agent of a level has no test-split row, where that is known."""
+
+
+def not_run(level: str, episodes: pd.DataFrame) -> str:
+    """The caption's sentence naming the level's agents without episodes here ("": none)."""
+    ran = set(episodes["agent"])
+    missing = [a for a in agents_for(level) if a not in ran]
+    if not missing:
+        return ""
+    named = ", ".join(f"{a} ({NOT_RUN_WHY[a]})" if a in NOT_RUN_WHY else a for a in missing)
+    return f" Not run on the test split: {named}."
 
 
 def _gaps(level: str, rows: pd.DataFrame) -> pd.Series:
