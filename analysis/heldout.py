@@ -200,9 +200,7 @@ def caption(level: str, episodes: pd.DataFrame, commit: str | None = None) -> st
 
 NOT_RUN_WHY = {
     "aif-explore": "the paper's epistemic-only agent: 29 validation steps of GQN decoding at "
-    "every pose, about 50 minutes of one core here",
-    "aif-paper": "the paper's likelihood: GQN decoding at every pose, about 30 minutes of one "
-    "core here",
+    "every pose, more than an hour of one core here (aif-paper's 15 took about 48 minutes)",
 }
 """Why an agent of a level has no test-split row, where that is known."""
 

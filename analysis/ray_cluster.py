@@ -30,8 +30,9 @@ def start_ray(address: str | None, num_cpus: int | None) -> bool:
     os.environ.setdefault("RAY_worker_niceness", "0")
     ray.init(
         # "local": a new instance here, even where `ray start` left a cluster's address
-        # (ray.init's default would join that one, or fail on the num_cpus cap)
-        address=address or "local",
+        # (ray.init's default would join that one, or fail on the num_cpus cap); a
+        # RAY_ADDRESS the user set (e.g. `ray job submit`) still names the cluster to join
+        address=address or os.environ.get("RAY_ADDRESS") or "local",
         num_cpus=num_cpus,
         include_dashboard=False,
         configure_logging=False,

@@ -140,17 +140,17 @@ Unset, a node reads each bank at the driver's path."""
 
 
 def node_bank(level: str, driver_path: str, copy: Any | None) -> Path:
-    """Where this node reads ``level``'s bank: its ``YOLO_BANKS`` folder, else the driver's
-    path. A node that lacks it there takes the driver's bytes (``copy``, a Ray object) and
-    keeps them at that path (atomic); the scene-source check then confirms they are the
-    driver's views."""
+    """Where a Ray task reads ``level``'s bank on its node: in the node's ``YOLO_BANKS``
+    folder when set (only there: a node keeps its own copies), else at the driver's path.
+    A node that lacks it takes the driver's bytes (``copy``, a Ray object) and keeps them
+    there (atomic); the scene-source check then confirms they are the driver's views."""
     root = os.environ.get(BANKS_ENV)
-    path = Path(root) / level / Path(driver_path).name if root else Path(driver_path)
-    if path.exists():
-        return path
+    mine = Path(root) / level / Path(driver_path).name if root else Path(driver_path)
+    if mine.exists():
+        return mine
     if copy is None:
         raise FileNotFoundError(
-            f"view bank {path} is not on this node ({os.uname().nodename}): copy the banks "
+            f"view bank {mine} is not on this node ({os.uname().nodename}): copy the banks "
             "there, run the sweep on Ray (nodes then fetch them), or use --backend live"
         )
     import ray
@@ -160,8 +160,14 @@ def node_bank(level: str, driver_path: str, copy: Any | None) -> Path:
     def write(target: Path) -> None:
         target.write_bytes(data)
 
-    atomic_write(path, write)
-    return path
+    try:
+        atomic_write(mine, write)
+    except OSError as exc:
+        raise OSError(
+            f"node {os.uname().nodename} cannot keep the driver's bank at {mine} ({exc}): "
+            f"set {BANKS_ENV} to a writable folder where this node's `ray start` runs"
+        ) from exc
+    return mine
 
 
 def run_shard(
@@ -178,8 +184,8 @@ def run_shard(
     )
     config = get_level(shard.level).config
     bank = settings.banks.get(shard.level)
-    if bank is not None:
-        bank = str(node_bank(shard.level, bank, (bank_copies or {}).get(shard.level)))
+    if bank is not None and bank_copies is not None:  # a Ray task (the local engine: here)
+        bank = str(node_bank(shard.level, bank, bank_copies.get(shard.level)))
     env = open_env(
         shard.level,
         settings.backend,

@@ -119,6 +119,18 @@ def _ray_node(args: list[str], env: dict[str, str], log: Path) -> subprocess.Pop
     )
 
 
+def _stop(node: subprocess.Popen) -> None:
+    """Stop one node (SIGTERM to its session, SIGKILL if it does not go in 60 s)."""
+    try:
+        os.killpg(node.pid, signal.SIGTERM)
+        node.wait(timeout=60)
+    except ProcessLookupError:
+        pass  # already gone
+    except subprocess.TimeoutExpired:
+        os.killpg(node.pid, signal.SIGKILL)
+        node.wait(timeout=30)
+
+
 def _wait_for_nodes(address: str, count: int, timeout_s: float = 90.0) -> None:
     import ray
 
@@ -172,10 +184,11 @@ def test_two_node_cluster_gives_the_local_episodes_and_feeds_a_node_without_bank
         sweep(args, [])
     finally:
         for node in reversed(nodes):  # the joining node first, while the head still answers
-            os.killpg(node.pid, signal.SIGTERM)
-            node.wait(timeout=60)
-        for node in nodes:
-            node.wait(timeout=60)
+            _stop(node)
+        # `ray start` left the head's address for plain ray.init() calls to join: not ours
+        current = Path("/tmp/ray/ray_current_cluster")
+        if current.exists() and str(port) in current.read_text():
+            current.unlink()
     fetched = node_banks / "paper" / f"{SCENES}.npz"
     assert fetched.exists(), "no shard ran on the node without banks"
     driver_bank = ViewBank.load(local.banks / "paper" / f"{SCENES}.npz")

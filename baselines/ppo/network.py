@@ -4,9 +4,8 @@
 ``GridMemoryExtractor`` features and ``CellLogits`` as its action head;
 ``policy_kwargs`` gives its settings for a training configuration.
 
-Checkpoints pickle these classes (SB3 uses cloudpickle): one trained in-process
-refers to them by module path, so ``baselines.ppo`` re-exports them under the
-names that older checkpoints use.
+SB3 pickles the policy class into a checkpoint (cloudpickle); ``load_ppo`` does not
+unpickle it but rebuilds these classes from code and ``model.json``.
 """
 
 from __future__ import annotations
