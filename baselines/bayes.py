@@ -274,11 +274,23 @@ def decision_gaps(
     belief before each is the perfect-perception belief after the views before it. Their
     sum is the episode's expected regret: its expected steps above the optimum, given its
     choices, without the luck of where the target turned out to be."""
-    belief, gaps = prior_belief(config), []
+    beliefs = replay_beliefs(planner, facts, poses, config)[:-1]
+    return [
+        decision_gap(planner, b, int(pose), facts.goal)
+        for b, pose in zip(beliefs, poses, strict=True)
+    ]
+
+
+def replay_beliefs(
+    planner: BayesPlanner, facts: SceneFacts, poses: Sequence[int], config: SearchConfig
+) -> list[Belief]:
+    """The perfect-perception beliefs of an episode that looked from ``poses`` in order:
+    the prior, then the belief after each view (``len(poses) + 1`` of them). Belief ``i``
+    is what decision ``i`` knew; every per-decision score replays an episode through it."""
+    beliefs = [prior_belief(config)]
     for pose in poses:
-        gaps.append(decision_gap(planner, belief, int(pose), facts.goal))
-        belief = observe(planner, belief, int(pose), facts)
-    return gaps
+        beliefs.append(observe(planner, beliefs[-1], int(pose), facts))
+    return beliefs
 
 
 class BayesSearch:

@@ -41,7 +41,7 @@ from aif.checkpoint import load_model
 from aif.efe import epistemic_value
 from analysis.agents import AGENTS
 from analysis.regret import Limit, episode_expected_regret
-from baselines.bayes import observe, prior_belief, scene_facts
+from baselines.bayes import replay_beliefs, scene_facts
 from envs.levels import bank_path, get_level
 from envs.policy import episode_seed, run_episode
 from envs.scene import sample_scene
@@ -109,16 +109,14 @@ def coverage_misses(limit: Limit, scene_seed: int, poses: list[int]) -> tuple[in
     target = target_for(scene_seed)
     facts = scene_facts(sample_scene(scene_seed, limit.config), limit.config, target)
     planner = limit.planner(target)
-    belief, visited, misses, decisions = prior_belief(limit.config), set(), 0, 0
-    for pose in poses:
+    misses, decisions = 0, 0
+    for i, belief in enumerate(replay_beliefs(planner, facts, poses, limit.config)[:-1]):
         if belief.located:
             break
         fresh = [(planner.masks[p] & belief.unseen).bit_count() for p in range(len(planner.masks))]
-        best = max(f for p, f in enumerate(fresh) if p not in visited)
-        misses += fresh[pose] < best
+        best = max(f for p, f in enumerate(fresh) if p not in poses[:i])
+        misses += fresh[poses[i]] < best
         decisions += 1
-        visited.add(pose)
-        belief = observe(planner, belief, pose, facts)
     return misses, decisions
 
 

@@ -22,41 +22,30 @@ from pathlib import Path
 import numpy as np
 
 from analysis.regret import Limit
-from baselines.bayes import observe, prior_belief, scene_facts
+from baselines.bayes import replay_beliefs, scene_facts
 from envs.levels import LEVELS
 from envs.scene import sample_scene
 
 RECORDS = Path(__file__).resolve().parents[1] / "docs" / "results" / "records"
 
 
-def phases(level: str, agent: str) -> tuple[float, float, float, float]:
-    """(search steps, revisit share while searching, reach steps, reached share)."""
-    path = RECORDS / f"{level}__{agent}.json"
-    if not path.exists():
-        raise SystemExit(f"no result record {path}: run analysis.heldout first")
-    episodes = json.loads(path.read_text())["episodes"]
+def split_phases(
+    level: str, episodes: list[tuple[int, int, bool, list[int] | str]]
+) -> tuple[float, float, float, float]:
+    """(search steps, revisit share while searching, reach steps, reached share) of
+    episodes given as (scene seed, target, success, visited poses)."""
     limit = Limit.of_level(level)
     config = limit.config
     search, reach, reached, revisits, searching = [], [], [], 0, 0
-    for seed, target, success, poses in zip(
-        episodes["scene_seed"],
-        episodes["target"],
-        episodes["success"],
-        episodes["poses"],
-        strict=True,
-    ):
+    for seed, target, success, poses in episodes:
         facts = scene_facts(sample_scene(int(seed), config), config, int(target))
-        planner = limit.planner(int(target))
-        belief, seen, first = prior_belief(config), set(), None
-        visited = [int(p) for p in str(poses).split()]
-        for i, pose in enumerate(visited):
-            if not belief.located:
-                searching += 1
-                revisits += pose in seen
-            seen.add(pose)
-            belief = observe(planner, belief, pose, facts)
-            if belief.located and first is None:
-                first = i
+        visited = [int(p) for p in (poses.split() if isinstance(poses, str) else poses)]
+        beliefs = replay_beliefs(limit.planner(int(target)), facts, visited, config)
+        # belief i + 1 is the one after view i: the first located one ends the search
+        first = next((i - 1 for i, b in enumerate(beliefs) if b.located), None)
+        for i, pose in enumerate(visited[: len(visited) if first is None else first + 1]):
+            searching += 1
+            revisits += pose in visited[:i]
         if first is None:
             search.append(len(visited))
             continue
@@ -68,6 +57,26 @@ def phases(level: str, agent: str) -> tuple[float, float, float, float]:
         revisits / max(searching, 1),
         float(np.mean(reach)) if reach else float("nan"),
         float(np.mean(reached)) if reached else float("nan"),
+    )
+
+
+def phases(level: str, agent: str) -> tuple[float, float, float, float]:
+    """``split_phases`` of an agent's shipped test-split record on ``level``."""
+    path = RECORDS / f"{level}__{agent}.json"
+    if not path.exists():
+        raise SystemExit(f"no result record {path}: run analysis.heldout first")
+    episodes = json.loads(path.read_text())["episodes"]
+    return split_phases(
+        level,
+        list(
+            zip(
+                episodes["scene_seed"],
+                episodes["target"],
+                episodes["success"],
+                [str(p) for p in episodes["poses"]],
+                strict=True,
+            )
+        ),
     )
 
 
