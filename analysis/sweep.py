@@ -421,10 +421,12 @@ def execute(shards: list[Shard], settings: ShardSettings, args: SweepArgs, out: 
     started = start_ray(args.address, args.num_cpus)
     try:
         remote = ray.remote(num_cpus=1)(run_shard)
-        # nested in a dict, the references reach the tasks unresolved: a node fetches a
-        # bank's bytes only if it lacks the file
-        banks = settings.banks.items() if shards else ()
-        copies = {level: ray.put(Path(path).read_bytes()) for level, path in banks}
+        copies: dict[str, Any] | None = None  # a local instance's workers read the driver's
+        if not started or args.address or os.environ.get("RAY_ADDRESS"):
+            # nested in a dict, the references reach the tasks unresolved: a node fetches
+            # a bank's bytes only if it lacks the file
+            banks = settings.banks.items() if shards else ()
+            copies = {level: ray.put(Path(path).read_bytes()) for level, path in banks}
         pending = {remote.remote(shard, settings, copies): shard for shard in shards}
         failed: list[str] = []
         while pending:

@@ -45,7 +45,10 @@ def banks(tmp_path_factory: pytest.TempPathFactory, small_bank):
 
 @pytest.fixture(scope="module")
 def ray_sweep(tmp_path_factory: pytest.TempPathFactory, banks):
+    """The sweep on a local Ray instance, with an empty ``YOLO_BANKS`` folder in its
+    environment: its workers read the driver's banks, so none may be copied there."""
     out = tmp_path_factory.mktemp("sweep")
+    node_banks = tmp_path_factory.mktemp("node_banks")
     args = SweepArgs(
         agents=[*AGENTS, "ppo"],
         training_seeds=SEEDS,
@@ -56,12 +59,22 @@ def ray_sweep(tmp_path_factory: pytest.TempPathFactory, banks):
         num_cpus=2,
         progress_bar=False,
     )
-    table = sweep(args, [])
-    return args, table
+    before = os.environ.get(BANKS_ENV)
+    os.environ[BANKS_ENV] = str(node_banks)
+    try:
+        table = sweep(args, [])
+    finally:
+        if before is None:
+            del os.environ[BANKS_ENV]
+        else:
+            os.environ[BANKS_ENV] = before
+    return args, table, node_banks
 
 
 def test_ray_sweep_equals_compare(ray_sweep, small_bank, tmp_path) -> None:
-    args, table = ray_sweep
+    args, table, node_banks = ray_sweep
+    # a local instance runs on the driver's machine: no bank went through the object store
+    assert list(node_banks.iterdir()) == []
     shards = sorted(p.name for p in (args.out / "shards").glob("*.csv"))
     # two shards of two scenes per run: grid, heuristic, bayes once; aif and ppo per seed
     assert len(shards) == 2 * (3 + 2 + 2)
@@ -152,7 +165,7 @@ def test_two_node_cluster_gives_the_local_episodes_and_feeds_a_node_without_bank
     each; the second keeps its banks in an empty folder (YOLO_BANKS), so it lacks the bank
     and must take the driver's copy. The sweep, joined with --address, gives the local
     Ray run's episodes."""
-    local, _ = ray_sweep
+    local, _, _ = ray_sweep
     with socket.socket() as probe:  # a free port for the head node
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
@@ -201,7 +214,7 @@ def test_two_node_cluster_gives_the_local_episodes_and_feeds_a_node_without_bank
 
 
 def test_resume_reruns_only_what_is_missing(ray_sweep, tmp_path) -> None:
-    args, _ = ray_sweep
+    args, _, _ = ray_sweep
     before = pd.read_csv(args.out / "episodes.csv")
     out = tmp_path / "copy"
     import shutil
@@ -221,7 +234,7 @@ def test_resume_reruns_only_what_is_missing(ray_sweep, tmp_path) -> None:
 
 
 def test_resume_with_other_conditions_is_refused(ray_sweep, tmp_path) -> None:
-    args, _ = ray_sweep
+    args, _, _ = ray_sweep
     import shutil
 
     out = tmp_path / "copy"
