@@ -1,0 +1,362 @@
+"""Is `ppo-lstm`'s failure on a level its action head? The same head, with and without the LSTM.
+
+    python benchmarks/lstm_head_check.py --level large --arm memoryless [--steps 1000000]
+    python benchmarks/lstm_head_check.py --level large --arm recurrent --steps 2000000
+
+Both arms train on `ppo-lstm`'s own observation (``TaskView``: the latest view at 8 x 8 px,
+its pose and the target colour; no canvas) with `ppo`'s hyperparameters
+(``TrainConfig``'s defaults) and `ppo-lstm`'s pose-relative action head:
+
+* ``recurrent``: the shipped `ppo-lstm` (sb3-contrib ``RecurrentPPO``,
+  ``TaskViewLstmPolicy``), for as many steps as asked;
+* ``memoryless``: SB3 ``PPO`` with the same extractor, the same 64-unit policy layer and
+  the same pose-relative head (``TaskViewRelativePolicy`` below), and no LSTM: it can
+  reach a cube it sees, and cannot remember where it looked.
+
+* ``rule``: no learning; a hand-written rule on the same observation reads the target's
+  colour in the 8 x 8 view and takes the pose-relative offset of its centroid (the one
+  logit the head would need), else a random unvisited pose: what the view carries.
+
+If the memoryless arm learns to reach a cube in view where the recurrent one does not, the
+head is not what fails: the recurrent training is. Each arm prints its training curve
+(sampled episode length and entropy every 100k steps) and, on the level's dev scenes with
+sampled actions, mean steps, success, and the search / reach split of
+``benchmarks/search_phases.py``. Nothing here is in the core: the shipped ``ppo-lstm`` is
+the recurrent arm at 1 M steps.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import sys
+import time
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.policies import ActorCriticPolicy, MultiInputActorCriticPolicy
+from torch import nn
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from search_phases import split_phases  # noqa: E402
+
+from baselines.ppo.config import TrainConfig  # noqa: E402
+from baselines.ppo.train import build_ppo, training_envs  # noqa: E402
+from baselines.ppo.variants import (  # noqa: E402
+    TaskView,
+    TaskViewExtractor,
+    offset_classes,
+    square_layout,
+)
+from envs.levels import LEVELS, bank_path  # noqa: E402
+from envs.policy import episode_seed, run_episode  # noqa: E402
+from envs.scene import validate_action  # noqa: E402
+from envs.splits import parse_seeds  # noqa: E402
+from envs.view_bank import ViewBank, ViewBankSearchEnv  # noqa: E402
+
+
+class TaskViewRelativePolicy(MultiInputActorCriticPolicy):
+    """`ppo-lstm`'s network less its LSTM: ``TaskViewExtractor``, a 64-unit policy layer
+    and the pose-relative head of ``TaskViewLstmPolicy`` (scored from the policy latent and
+    the latest view's features), computed the same way."""
+
+    offset_class: torch.Tensor
+
+    def _build(self, lr_schedule: Any) -> None:
+        super()._build(lr_schedule)
+        side, high_side = square_layout(int(self.action_space.n))  # type: ignore[attr-defined]
+        classes = torch.as_tensor(offset_classes(side, high_side))
+        self.register_buffer("offset_class", classes, persistent=False)
+        width = self.mlp_extractor.latent_dim_pi + self.features_dim
+        self.offset_net = nn.Linear(width, int(classes.max()) + 1)
+        if self.ortho_init:
+            self.offset_net.apply(partial(self.init_weights, gain=0.01))
+        self.optimizer = self.optimizer_class(  # type: ignore[call-arg]
+            self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
+        )
+        self._obs: Any = None
+
+    def forward(self, obs: Any, *args: Any, **kwargs: Any) -> Any:
+        self._obs = obs
+        return super().forward(obs, *args, **kwargs)
+
+    def get_distribution(self, obs: Any) -> Any:
+        self._obs = obs
+        return super().get_distribution(obs)
+
+    def evaluate_actions(self, obs: Any, actions: torch.Tensor) -> Any:
+        self._obs = obs
+        return super().evaluate_actions(obs, actions)
+
+    def _get_action_dist_from_latent(self, latent_pi: torch.Tensor) -> Any:
+        obs, self._obs = self._obs, None
+        if obs is None or obs["pose"].shape[0] != latent_pi.shape[0]:
+            raise RuntimeError("the pose-relative head needs the observations of its latent")
+        view = super(ActorCriticPolicy, self).extract_features(obs, self.pi_features_extractor)
+        offsets = self.offset_class[obs["pose"].argmax(dim=1)]
+        relative = self.offset_net(torch.cat([latent_pi, view], dim=1)).gather(1, offsets)
+        logits = self.action_net(latent_pi) + relative
+        return self.action_dist.proba_distribution(action_logits=logits)
+
+
+class SampledTaskViewPolicy:
+    """A trained memoryless model as an ``envs.policy.Policy``, sampling its actions from
+    a torch stream seeded by the episode seed (as ``PPOPolicy.sample`` does)."""
+
+    def __init__(self, model: Any, view: TaskView) -> None:
+        self.model, self.view, self.name = model, view, "memoryless"
+        self._generator = torch.Generator()
+        self.classes = offset_classes(*square_layout(view.num_poses))
+        self.trace: list[tuple[int, np.ndarray]] = []
+        """(pose of the latest view, the policy's probabilities) of this episode's decisions."""
+
+    def reset(self, target: int, preferred: np.ndarray, seed: int = 0) -> None:
+        self.view.reset(int(target))
+        self._generator.manual_seed(int(seed))
+        self.trace = []
+
+    def act(self, obs: dict[str, np.ndarray]) -> int:
+        self.view.update(obs)
+        tensors, _ = self.model.policy.obs_to_tensor(self.view.observation())
+        with torch.no_grad():
+            probs = self.model.policy.get_distribution(tensors).distribution.probs[0]
+        self.trace.append((int(obs["pose_index"]), probs.numpy().copy()))
+        action = torch.multinomial(probs, 1, generator=self._generator)
+        return validate_action(action.numpy(), self.view.num_poses)
+
+
+def in_view_mass(
+    classes: np.ndarray, trace: list[tuple[int, np.ndarray]], goal: int
+) -> tuple[list[float], list[float], list[float]]:
+    """From the decisions after a low view: the policy's probability on the poses that view
+    shows, when it does not show the target (they cannot be the goal) and when it does; and
+    then its probability on the goal."""
+    elsewhere = int(classes.max())
+    without, with_target, on_goal = [], [], []
+    for pose, probs in trace:
+        if pose >= classes.shape[1] or classes[pose, pose] == elsewhere:
+            continue  # no view yet, or a high view
+        shown = classes[pose] != elsewhere
+        if shown[goal]:
+            with_target.append(float(probs[shown].sum()))
+            on_goal.append(float(probs[goal]))
+        else:
+            without.append(float(probs[shown].sum()))
+    return without, with_target, on_goal
+
+
+class ViewRule:
+    """The ``rule`` arm: on ``TaskView``'s 8 x 8 view, pixels whose target channel exceeds
+    the other two by ``margin`` are the target; go to the pose at the offset (``offset_classes``)
+    of their centroid's third of the view, if unvisited; else a random unvisited pose."""
+
+    name = "rule"
+
+    def __init__(self, view: TaskView, margin: int = 80) -> None:
+        self.view, self.margin = view, margin
+        self.classes = offset_classes(*square_layout(view.num_poses))
+        self._rng = np.random.default_rng(0)
+        self._target = 0
+
+    def reset(self, target: int, preferred: np.ndarray, seed: int = 0) -> None:
+        self.view.reset(int(target))
+        self._target, self._rng = int(target), np.random.default_rng(seed)
+
+    def act(self, obs: dict[str, np.ndarray]) -> int:
+        self.view.update(obs)
+        pose, visited = int(obs["pose_index"]), self.view.visited
+        image = self.view.observation()["image"].astype(np.int64)  # (3, 8, 8)
+        others = np.delete(image, self._target, axis=0).max(axis=0)
+        rows, cols = np.nonzero(image[self._target] - others > self.margin)
+        if pose < self.view.num_poses and len(rows):
+            side = image.shape[-1]
+            offset = 3 * int(rows.mean() * 3 // side) + int(cols.mean() * 3 // side)
+            there = np.flatnonzero((self.classes[pose] == offset) & ~visited)
+            if len(there):
+                return int(there[0])
+        return int(self._rng.choice(np.flatnonzero(~visited)))
+
+
+class Curve(BaseCallback):
+    """Sampled training episode length and policy entropy, one row per rollout."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.rows: list[dict[str, float]] = []
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_end(self) -> None:
+        episodes = list(self.model.ep_info_buffer or [])
+        self.rows.append(
+            dict(
+                timesteps=self.num_timesteps,
+                ep_len=float(np.mean([e["l"] for e in episodes])) if episodes else float("nan"),
+                entropy=-self.logger.name_to_value.get("train/entropy_loss", float("nan")),
+                explained_variance=self.logger.name_to_value.get(
+                    "train/explained_variance", float("nan")
+                ),
+            )
+        )
+
+
+def train(
+    level: str, arm: str, steps: int, seed: int, changes: dict[str, float]
+) -> tuple[Any, Curve, float]:
+    """The arm's model trained for ``steps`` env steps on the level's train bank, with
+    ``changes`` to ``TrainConfig``'s (``ppo``'s) float settings."""
+    config = TrainConfig(
+        algorithm="ppo-lstm",
+        seed=seed,
+        total_timesteps=steps,
+        **changes,  # type: ignore[arg-type]
+        train_bank=bank_path(level, "train"),
+        dev_bank=bank_path(level, "dev"),
+    )
+    bank = ViewBank.load(config.train_bank)
+    indices = [bank.index_of(s) for s in parse_seeds(config.train_scenes)]
+    venv = training_envs(config, bank, indices)  # TaskView observations, as ppo-lstm's
+    if arm == "recurrent":
+        model = build_ppo(config, venv, seed=seed)
+    else:
+        model = PPO(
+            TaskViewRelativePolicy,
+            venv,
+            learning_rate=config.learning_rate,
+            n_steps=config.n_steps,
+            batch_size=config.batch_size,
+            n_epochs=config.n_epochs,
+            gamma=config.gamma,
+            gae_lambda=config.gae_lambda,
+            clip_range=config.clip_range,
+            ent_coef=config.ent_coef,
+            vf_coef=config.vf_coef,
+            max_grad_norm=config.max_grad_norm,
+            policy_kwargs=dict(
+                features_extractor_class=TaskViewExtractor,
+                features_extractor_kwargs=dict(channels=config.channels),
+                net_arch=dict(pi=[64], vf=[config.value_hidden]),
+            ),
+            seed=seed,
+            device="cpu",
+            verbose=0,
+        )
+    curve = Curve()
+    start = time.perf_counter()
+    model.learn(steps, callback=curve)
+    return model, curve, time.perf_counter() - start
+
+
+def evaluate(level: str, arm: str, model: Any) -> dict[str, float]:
+    """Sampled actions on the level's dev scenes (their fixed targets, policy seed 0)."""
+    from baselines.ppo.policy import PPOPolicy
+
+    bank = ViewBank.load(bank_path(level, "dev"))
+    config = bank.config
+    policy: Any
+    if arm == "rule":
+        policy = ViewRule(TaskView(config))
+    elif arm == "recurrent":
+        policy = PPOPolicy(model, config, algorithm="ppo-lstm", sample=True)
+    else:
+        policy = SampledTaskViewPolicy(model, TaskView(config))
+    env = ViewBankSearchEnv(bank)
+    seeds = parse_seeds("dev")
+    results, masses = [], ([], [], [])  # type: ignore[var-annotated]
+    for s in seeds:
+        results.append(run_episode(env, policy, s, policy_seed=episode_seed(s)))
+        if isinstance(policy, SampledTaskViewPolicy):
+            found = in_view_mass(policy.classes, policy.trace, results[-1].goal_index)
+            for kept, new in zip(masses, found, strict=True):
+                kept.extend(new)
+    search, revisits, reach, reached = split_phases(
+        level, [(s, r.target, r.success, r.poses) for s, r in zip(seeds, results, strict=True)]
+    )
+    return dict(
+        steps=float(np.mean([r.steps for r in results])),
+        success=float(np.mean([r.success for r in results])),
+        search=search,
+        revisits=revisits,
+        reach=reach,
+        reached=reached,
+        mass_without=float(np.mean(masses[0])) if masses[0] else float("nan"),
+        mass_with=float(np.mean(masses[1])) if masses[1] else float("nan"),
+        goal_prob=float(np.mean(masses[2])) if masses[2] else float("nan"),
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--level", default="large", choices=list(LEVELS))
+    parser.add_argument("--arm", default="memoryless", choices=["memoryless", "recurrent", "rule"])
+    parser.add_argument("--steps", type=int, default=1_000_000)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument(
+        "--set",
+        nargs="*",
+        default=[],
+        metavar="NAME=VALUE",
+        help="change TrainConfig's float settings, e.g. ent_coef=0.001 max_grad_norm=5",
+    )
+    parser.add_argument("--csv", type=Path, help="write the training curve here")
+    args = parser.parse_args()
+    if args.steps < 1 or args.threads < 1:
+        raise SystemExit("--steps and --threads must be at least 1")
+    floats = {f.name for f in dataclasses.fields(TrainConfig) if f.type in (float, "float")}
+    changes: dict[str, float] = {}
+    for item in args.set:
+        name, _, value = item.partition("=")
+        if name not in floats:
+            raise SystemExit(
+                f"--set {item}: choose a float setting of TrainConfig: {sorted(floats)}"
+            )
+        changes[name] = float(value)
+    torch.set_num_threads(args.threads)
+    if args.arm == "rule":
+        print(f"rule on {args.level}: {describe(evaluate(args.level, 'rule', None))}")
+        return
+    model, curve, wall_s = train(args.level, args.arm, args.steps, args.seed, changes)
+    if args.csv:
+        with open(args.csv, "w", newline="") as fh:
+            writer = csv.DictWriter(fh, fieldnames=list(curve.rows[0]))
+            writer.writeheader()
+            writer.writerows(curve.rows)
+    print(
+        f"{args.arm} on {args.level}, seed {args.seed}, changes {changes or 'none'}: "
+        f"{args.steps} steps in {wall_s:.0f} s"
+    )
+    print("| steps | training episode length | entropy | explained variance |")
+    print("|---:|---:|---:|---:|")
+    marks = list(range(100_000, args.steps + 1, 100_000)) or [args.steps]
+    for mark in marks:
+        near = [r for r in curve.rows if mark - 20_000 < r["timesteps"] <= mark]
+        if near:
+            mean = {k: float(np.nanmean([r[k] for r in near])) for k in near[0]}
+            print(
+                f"| {mark:,} | {mean['ep_len']:.1f} | {mean['entropy']:.2f} | "
+                f"{mean['explained_variance']:.2f} |"
+            )
+    print(f"sampled: {describe(evaluate(args.level, args.arm, model))}")
+
+
+def describe(result: dict[str, float]) -> str:
+    return (
+        f"dev {result['steps']:.2f} steps, {result['success']:.0%} success; "
+        f"search {result['search']:.2f} (revisits {result['revisits']:.0%}), "
+        f"reach {result['reach']:.2f} ({result['reached']:.0%} reached once seen); "
+        f"probability on the poses a low view shows: {result['mass_without']:.3f} without "
+        f"the target in it, {result['mass_with']:.3f} with it, {result['goal_prob']:.3f} "
+        "on its goal"
+    )
+
+
+if __name__ == "__main__":
+    main()
