@@ -42,6 +42,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import ActorCriticPolicy, MultiInputActorCriticPolicy
 from torch import nn
+from torch.nn import functional as F
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from search_phases import split_phases  # noqa: E402
@@ -100,9 +101,59 @@ class TaskViewRelativePolicy(MultiInputActorCriticPolicy):
             raise RuntimeError("the pose-relative head needs the observations of its latent")
         view = super(ActorCriticPolicy, self).extract_features(obs, self.pi_features_extractor)
         offsets = self.offset_class[obs["pose"].argmax(dim=1)]
-        relative = self.offset_net(torch.cat([latent_pi, view], dim=1)).gather(1, offsets)
+        relative = self._offset_logits(latent_pi, view).gather(1, offsets)
         logits = self.action_net(latent_pi) + relative
         return self.action_dist.proba_distribution(action_logits=logits)
+
+    def _offset_logits(self, latent_pi: torch.Tensor, view: torch.Tensor) -> torch.Tensor:
+        """(B, offsets + 1): the logit of each offset class."""
+        return self.offset_net(torch.cat([latent_pi, view], dim=1))
+
+
+class TaskViewPooledPolicy(TaskViewRelativePolicy):
+    """``TaskViewRelativePolicy`` plus one detector shared by the 9 offsets of a low view:
+    the view average-pooled to 3 x 3 regions (one per cell it shows), each region's colour
+    and the target one-hot through the same small MLP, added to its offset's logit (as
+    ``ppo``'s one convolution scores every canvas cell). Low-pose grids only."""
+
+    def _build(self, lr_schedule: Any) -> None:
+        super()._build(lr_schedule)
+        if int(self.offset_class.max()) + 1 != 10:
+            raise SystemExit("--head pooled: low-pose grids only (no high views)")
+        self.region_net = nn.Sequential(nn.Linear(6, 16), nn.ReLU(), nn.Linear(16, 1))
+        if self.ortho_init:
+            self.region_net[-1].apply(partial(self.init_weights, gain=0.01))
+        self.optimizer = self.optimizer_class(  # type: ignore[call-arg]
+            self.parameters(), lr=self.optimizer.param_groups[0]["lr"], **self.optimizer_kwargs
+        )
+
+    def _get_action_dist_from_latent(self, latent_pi: torch.Tensor) -> Any:
+        obs = self._obs
+        if obs is None or obs["pose"].shape[0] != latent_pi.shape[0]:
+            raise RuntimeError("the pose-relative head needs the observations of its latent")
+        regions = F.adaptive_avg_pool2d(obs["image"].float() / 255.0, 3)  # (B, 3, 3, 3)
+        regions = regions.flatten(2).transpose(1, 2)  # (B, 9, 3): offset 3 (dr + 1) + dc + 1
+        target = obs["target"].float().unsqueeze(1).expand(-1, 9, -1)
+        score = self.region_net(torch.cat([regions, target], dim=2)).squeeze(2)  # (B, 9)
+        self._region = torch.cat([score, torch.zeros_like(score[:, :1])], dim=1)  # + elsewhere
+        return super()._get_action_dist_from_latent(latent_pi)
+
+    def _offset_logits(self, latent_pi: torch.Tensor, view: torch.Tensor) -> torch.Tensor:
+        return super()._offset_logits(latent_pi, view) + self._region
+
+
+class TaskViewRegionsPolicy(TaskViewPooledPolicy):
+    """``TaskViewPooledPolicy`` without the learnt per-offset term: an offset's logit comes
+    from what its region of the view shows only, as a canvas cell's from its content."""
+
+    def _offset_logits(self, latent_pi: torch.Tensor, view: torch.Tensor) -> torch.Tensor:
+        return self._region
+
+
+HEADS = dict(
+    relative=TaskViewRelativePolicy, pooled=TaskViewPooledPolicy, regions=TaskViewRegionsPolicy
+)
+"""The memoryless arm's heads, by ``--head``."""
 
 
 class SampledTaskViewPolicy:
@@ -208,7 +259,7 @@ class Curve(BaseCallback):
 
 
 def train(
-    level: str, arm: str, steps: int, seed: int, changes: dict[str, float]
+    level: str, arm: str, steps: int, seed: int, changes: dict[str, float], head: str = "relative"
 ) -> tuple[Any, Curve, float]:
     """The arm's model trained for ``steps`` env steps on the level's train bank, with
     ``changes`` to ``TrainConfig``'s (``ppo``'s) float settings."""
@@ -227,7 +278,7 @@ def train(
         model = build_ppo(config, venv, seed=seed)
     else:
         model = PPO(
-            TaskViewRelativePolicy,
+            HEADS[head],
             venv,
             learning_rate=config.learning_rate,
             n_steps=config.n_steps,
@@ -300,6 +351,13 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument(
+        "--head",
+        default="relative",
+        choices=["relative", "pooled", "regions"],
+        help="memoryless arm: ppo-lstm's head; it plus a detector shared by the offsets; "
+        "that detector alone",
+    )
+    parser.add_argument(
         "--set",
         nargs="*",
         default=[],
@@ -323,14 +381,15 @@ def main() -> None:
     if args.arm == "rule":
         print(f"rule on {args.level}: {describe(evaluate(args.level, 'rule', None))}")
         return
-    model, curve, wall_s = train(args.level, args.arm, args.steps, args.seed, changes)
+    model, curve, wall_s = train(args.level, args.arm, args.steps, args.seed, changes, args.head)
     if args.csv:
         with open(args.csv, "w", newline="") as fh:
             writer = csv.DictWriter(fh, fieldnames=list(curve.rows[0]))
             writer.writeheader()
             writer.writerows(curve.rows)
     print(
-        f"{args.arm} on {args.level}, seed {args.seed}, changes {changes or 'none'}: "
+        f"{args.arm} ({args.head} head) on {args.level}, seed {args.seed}, "
+        f"changes {changes or 'none'}: "
         f"{args.steps} steps in {wall_s:.0f} s"
     )
     print("| steps | training episode length | entropy | explained variance |")
