@@ -198,10 +198,7 @@ def caption(level: str, episodes: pd.DataFrame, commit: str | None = None) -> st
     )
 
 
-NOT_RUN_WHY = {
-    "aif-explore": "the paper's epistemic-only agent: 29 validation steps of GQN decoding at "
-    "every pose, more than an hour of one core here (aif-paper's 15 took about 48 minutes)",
-}
+NOT_RUN_WHY: dict[str, str] = {}
 """Why an agent of a level has no test-split row, where that is known."""
 
 

@@ -76,3 +76,19 @@ def test_the_spread_across_policy_seeds_is_the_sd_of_the_seeds_means() -> None:
     assert row.sd_expected_regret_across_seeds == pytest.approx(np.std(means, ddof=1) / 10)
     with pytest.raises(ValueError, match="different scenes"):
         policy_seed_spread(pd.DataFrame(rows[:-1]))
+
+
+def test_the_caption_names_the_levels_agents_without_test_rows() -> None:
+    """``not_run`` reads the registry: an agent of the level with no episodes is named, an
+    agent of another level is not, and a level whose agents all ran gets no sentence."""
+    from analysis.agents import agents_for
+    from analysis.heldout import not_run
+
+    paper = agents_for("paper")
+    every = pd.DataFrame({"agent": paper})
+    assert not_run("paper", every) == ""
+    sentence = not_run("paper", every[every["agent"] != "aif-explore"])
+    assert sentence == " Not run on the test split: aif-explore."
+    # aif-explore runs on the paper level only: never named on another level
+    large = pd.DataFrame({"agent": [a for a in agents_for("large") if a != "grid"]})
+    assert not_run("large", large) == " Not run on the test split: grid."
