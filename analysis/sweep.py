@@ -136,7 +136,8 @@ class ShardSettings:
 BANKS_ENV = "YOLO_BANKS"
 """Environment variable of a cluster node (set where its ``ray start`` runs): the folder
 where that node keeps view banks, ``<folder>/<level>/<file>`` as ``--banks`` lays them out.
-Unset, a node reads each bank at the driver's path."""
+Unset, a node reads each bank at the driver's path. Read only by the nodes of a cluster the
+sweep joins: a local instance the sweep starts reads the driver's files."""
 
 
 def node_bank(level: str, driver_path: str, copy: Any | None) -> Path:
@@ -184,7 +185,8 @@ def run_shard(
     )
     config = get_level(shard.level).config
     bank = settings.banks.get(shard.level)
-    if bank is not None and bank_copies is not None:  # a Ray task (the local engine: here)
+    # a Ray task on a cluster; the local engine and a local Ray instance read the driver's path
+    if bank is not None and bank_copies is not None:
         bank = str(node_bank(shard.level, bank, bank_copies.get(shard.level)))
     env = open_env(
         shard.level,
@@ -421,7 +423,8 @@ def execute(shards: list[Shard], settings: ShardSettings, args: SweepArgs, out: 
     started = start_ray(args.address, args.num_cpus)
     try:
         remote = ray.remote(num_cpus=1)(run_shard)
-        copies: dict[str, Any] | None = None  # a local instance's workers read the driver's
+        # the workers of the local instance started here read the driver's files
+        copies: dict[str, Any] | None = None
         if not started or args.address or os.environ.get("RAY_ADDRESS"):
             # nested in a dict, the references reach the tasks unresolved: a node fetches
             # a bank's bytes only if it lacks the file

@@ -17,6 +17,13 @@ its pose and the target colour; no canvas) with `ppo`'s hyperparameters
   colour in the 8 x 8 view and takes the pose-relative offset of its centroid (the one
   logit the head would need), else a random unvisited pose: what the view carries.
 
+``--head`` picks the memoryless arm's head: ``relative`` (`ppo-lstm`'s), ``pooled`` (that
+plus one detector shared by the 9 offsets of a low view) or ``regions`` (SB3's absolute
+head plus that detector); ``--steps 0`` evaluates the untrained policy; ``--set`` changes
+``TrainConfig``'s float settings. Besides the search / reach split, it reports the policy's
+probability on the poses the latest low view shows, with and without the target in that
+view, and on the goal (``in_view_mass``).
+
 If the memoryless arm learns to reach a cube in view where the recurrent one does not, the
 head is not what fails: the recurrent training is. Each arm prints its training curve
 (sampled episode length and entropy every 100k steps) and, on the level's dev scenes with
@@ -30,7 +37,6 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
-import sys
 import time
 from functools import partial
 from pathlib import Path
@@ -38,28 +44,26 @@ from typing import Any
 
 import numpy as np
 import torch
+from search_phases import split_phases
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import ActorCriticPolicy, MultiInputActorCriticPolicy
 from torch import nn
 from torch.nn import functional as F
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from search_phases import split_phases  # noqa: E402
-
-from baselines.ppo.config import TrainConfig  # noqa: E402
-from baselines.ppo.train import build_ppo, training_envs  # noqa: E402
-from baselines.ppo.variants import (  # noqa: E402
+from baselines.ppo.config import TrainConfig
+from baselines.ppo.train import build_ppo, training_envs
+from baselines.ppo.variants import (
     TaskView,
     TaskViewExtractor,
     offset_classes,
     square_layout,
 )
-from envs.levels import LEVELS, bank_path  # noqa: E402
-from envs.policy import episode_seed, run_episode  # noqa: E402
-from envs.scene import validate_action  # noqa: E402
-from envs.splits import parse_seeds  # noqa: E402
-from envs.view_bank import ViewBank, ViewBankSearchEnv  # noqa: E402
+from envs.levels import LEVELS, bank_path
+from envs.policy import episode_seed, run_episode
+from envs.scene import validate_action
+from envs.splits import parse_seeds
+from envs.view_bank import ViewBank, ViewBankSearchEnv
 
 
 class TaskViewRelativePolicy(MultiInputActorCriticPolicy):
@@ -119,12 +123,12 @@ class TaskViewPooledPolicy(TaskViewRelativePolicy):
     def _build(self, lr_schedule: Any) -> None:
         super()._build(lr_schedule)
         if int(self.offset_class.max()) + 1 != 10:
-            raise SystemExit("--head pooled: low-pose grids only (no high views)")
+            raise ValueError("the pooled heads work on low-pose grids only (no high views)")
         self.region_net = nn.Sequential(nn.Linear(6, 16), nn.ReLU(), nn.Linear(16, 1))
         if self.ortho_init:
             self.region_net[-1].apply(partial(self.init_weights, gain=0.01))
         self.optimizer = self.optimizer_class(  # type: ignore[call-arg]
-            self.parameters(), lr=self.optimizer.param_groups[0]["lr"], **self.optimizer_kwargs
+            self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
         )
 
     def _get_action_dist_from_latent(self, latent_pi: torch.Tensor) -> Any:
@@ -143,8 +147,9 @@ class TaskViewPooledPolicy(TaskViewRelativePolicy):
 
 
 class TaskViewRegionsPolicy(TaskViewPooledPolicy):
-    """``TaskViewPooledPolicy`` without the learnt per-offset term: an offset's logit comes
-    from what its region of the view shows only, as a canvas cell's from its content."""
+    """``TaskViewPooledPolicy`` without the learnt per-offset term: besides the absolute
+    logits (SB3's head on the latent), an offset's logit comes from what its region of the
+    view shows only, as a canvas cell's from its content (``offset_net`` is left unused)."""
 
     def _offset_logits(self, latent_pi: torch.Tensor, view: torch.Tensor) -> torch.Tensor:
         return self._region
@@ -160,8 +165,8 @@ class SampledTaskViewPolicy:
     """A trained memoryless model as an ``envs.policy.Policy``, sampling its actions from
     a torch stream seeded by the episode seed (as ``PPOPolicy.sample`` does)."""
 
-    def __init__(self, model: Any, view: TaskView) -> None:
-        self.model, self.view, self.name = model, view, "memoryless"
+    def __init__(self, model: Any, view: TaskView, name: str = "memoryless") -> None:
+        self.model, self.view, self.name = model, view, name
         self._generator = torch.Generator()
         self.classes = offset_classes(*square_layout(view.num_poses))
         self.trace: list[tuple[int, np.ndarray]] = []
@@ -301,11 +306,12 @@ def train(
         )
     curve = Curve()
     start = time.perf_counter()
-    model.learn(steps, callback=curve)
+    if steps:  # 0: the freshly built (untrained) policy
+        model.learn(steps, callback=curve)
     return model, curve, time.perf_counter() - start
 
 
-def evaluate(level: str, arm: str, model: Any) -> dict[str, float]:
+def evaluate(level: str, arm: str, model: Any, head: str = "relative") -> dict[str, float]:
     """Sampled actions on the level's dev scenes (their fixed targets, policy seed 0)."""
     from baselines.ppo.policy import PPOPolicy
 
@@ -317,10 +323,11 @@ def evaluate(level: str, arm: str, model: Any) -> dict[str, float]:
     elif arm == "recurrent":
         policy = PPOPolicy(model, config, algorithm="ppo-lstm", sample=True)
     else:
-        policy = SampledTaskViewPolicy(model, TaskView(config))
+        policy = SampledTaskViewPolicy(model, TaskView(config), f"memoryless-{head}")
     env = ViewBankSearchEnv(bank)
     seeds = parse_seeds("dev")
-    results, masses = [], ([], [], [])  # type: ignore[var-annotated]
+    results: list[Any] = []
+    masses: tuple[list[float], list[float], list[float]] = ([], [], [])
     for s in seeds:
         results.append(run_episode(env, policy, s, policy_seed=episode_seed(s)))
         if isinstance(policy, SampledTaskViewPolicy):
@@ -340,6 +347,7 @@ def evaluate(level: str, arm: str, model: Any) -> dict[str, float]:
         mass_without=float(np.mean(masses[0])) if masses[0] else float("nan"),
         mass_with=float(np.mean(masses[1])) if masses[1] else float("nan"),
         goal_prob=float(np.mean(masses[2])) if masses[2] else float("nan"),
+        shows_target=len(masses[1]) / max(len(masses[0]) + len(masses[1]), 1),
     )
 
 
@@ -366,8 +374,10 @@ def main() -> None:
     )
     parser.add_argument("--csv", type=Path, help="write the training curve here")
     args = parser.parse_args()
-    if args.steps < 1 or args.threads < 1:
-        raise SystemExit("--steps and --threads must be at least 1")
+    if args.steps < 0 or args.threads < 1:
+        raise SystemExit("--steps must be at least 0 (0: untrained) and --threads at least 1")
+    if args.head != "relative" and args.arm != "memoryless":
+        raise SystemExit(f"--head {args.head} is a head of --arm memoryless only")
     floats = {f.name for f in dataclasses.fields(TrainConfig) if f.type in (float, "float")}
     changes: dict[str, float] = {}
     for item in args.set:
@@ -382,19 +392,20 @@ def main() -> None:
         print(f"rule on {args.level}: {describe(evaluate(args.level, 'rule', None))}")
         return
     model, curve, wall_s = train(args.level, args.arm, args.steps, args.seed, changes, args.head)
-    if args.csv:
+    if args.csv and curve.rows:
         with open(args.csv, "w", newline="") as fh:
             writer = csv.DictWriter(fh, fieldnames=list(curve.rows[0]))
             writer.writeheader()
             writer.writerows(curve.rows)
+    arm = f"{args.arm} ({args.head} head)" if args.arm == "memoryless" else args.arm
     print(
-        f"{args.arm} ({args.head} head) on {args.level}, seed {args.seed}, "
+        f"{arm} on {args.level}, seed {args.seed}, "
         f"changes {changes or 'none'}: "
         f"{args.steps} steps in {wall_s:.0f} s"
     )
     print("| steps | training episode length | entropy | explained variance |")
     print("|---:|---:|---:|---:|")
-    marks = list(range(100_000, args.steps + 1, 100_000)) or [args.steps]
+    marks = list(range(100_000, args.steps + 1, 100_000)) or [args.steps] * bool(args.steps)
     for mark in marks:
         near = [r for r in curve.rows if mark - 20_000 < r["timesteps"] <= mark]
         if near:
@@ -403,17 +414,22 @@ def main() -> None:
                 f"| {mark:,} | {mean['ep_len']:.1f} | {mean['entropy']:.2f} | "
                 f"{mean['explained_variance']:.2f} |"
             )
-    print(f"sampled: {describe(evaluate(args.level, args.arm, model))}")
+    print(f"sampled: {describe(evaluate(args.level, args.arm, model, args.head))}")
 
 
 def describe(result: dict[str, float]) -> str:
-    return (
+    text = (
         f"dev {result['steps']:.2f} steps, {result['success']:.0%} success; "
         f"search {result['search']:.2f} (revisits {result['revisits']:.0%}), "
-        f"reach {result['reach']:.2f} ({result['reached']:.0%} reached once seen); "
-        f"probability on the poses a low view shows: {result['mass_without']:.3f} without "
+        f"reach {result['reach']:.2f} ({result['reached']:.0%} reached once seen)"
+    )
+    if np.isnan(result["mass_without"]):  # the rule draws no probabilities
+        return text
+    return text + (
+        f"; probability on the poses a low view shows: {result['mass_without']:.3f} without "
         f"the target in it, {result['mass_with']:.3f} with it, {result['goal_prob']:.3f} "
-        "on its goal"
+        f"on its goal (means over the decisions after a low view; {result['shows_target']:.0%} "
+        "of those views show the target)"
     )
 
 

@@ -78,9 +78,11 @@ def test_the_spread_across_policy_seeds_is_the_sd_of_the_seeds_means() -> None:
         policy_seed_spread(pd.DataFrame(rows[:-1]))
 
 
-def test_the_caption_names_the_levels_agents_without_test_rows() -> None:
-    """``not_run`` reads the registry: an agent of the level with no episodes is named, an
-    agent of another level is not, and a level whose agents all ran gets no sentence."""
+def test_the_caption_names_the_levels_agents_without_test_rows(monkeypatch) -> None:
+    """``not_run`` reads the registry: an agent of the level with no episodes is named (with
+    its reason where one is known), an agent of another level is not, and a level whose
+    agents all ran gets no sentence."""
+    from analysis import heldout
     from analysis.agents import agents_for
     from analysis.heldout import not_run
 
@@ -92,3 +94,5 @@ def test_the_caption_names_the_levels_agents_without_test_rows() -> None:
     # aif-explore runs on the paper level only: never named on another level
     large = pd.DataFrame({"agent": [a for a in agents_for("large") if a != "grid"]})
     assert not_run("large", large) == " Not run on the test split: grid."
+    monkeypatch.setitem(heldout.NOT_RUN_WHY, "grid", "too slow")
+    assert not_run("large", large) == " Not run on the test split: grid (too slow)."

@@ -59,15 +59,21 @@ def ray_sweep(tmp_path_factory: pytest.TempPathFactory, banks):
         num_cpus=2,
         progress_bar=False,
     )
-    before = os.environ.get(BANKS_ENV)
-    os.environ[BANKS_ENV] = str(node_banks)
-    try:
+    import ray
+
+    put_bytes: list[int] = []  # sizes of the bytes objects the driver put in the object store
+    real_put = ray.put
+
+    def spy(value, *a, **k):
+        if isinstance(value, bytes):
+            put_bytes.append(len(value))
+        return real_put(value, *a, **k)
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv(BANKS_ENV, str(node_banks))
+        patch.setattr(ray, "put", spy)
         table = sweep(args, [])
-    finally:
-        if before is None:
-            del os.environ[BANKS_ENV]
-        else:
-            os.environ[BANKS_ENV] = before
+    assert put_bytes == [], "a local instance's sweep put bank bytes in the object store"
     return args, table, node_banks
 
 
