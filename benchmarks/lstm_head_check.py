@@ -18,8 +18,11 @@ its pose and the target colour; no canvas) with `ppo`'s hyperparameters
   logit the head would need), else a random unvisited pose: what the view carries.
 
 ``--head`` picks the memoryless arm's head: ``relative`` (`ppo-lstm`'s), ``pooled`` (that
-plus one detector shared by the 9 offsets of a low view) or ``regions`` (SB3's absolute
-head plus that detector); ``--steps 0`` evaluates the untrained policy; ``--set`` changes
+plus one detector shared by the 9 offsets of a low view), ``regions`` (SB3's absolute
+head plus that detector), ``cells`` (`ppo`'s per-cell head read from the latest view
+only) or ``cells-visited`` (that plus `ppo`'s visited mask in the observation: the one
+memory `ppo` has and this observation lacks); ``--steps 0`` evaluates the untrained
+policy; ``--set`` changes
 ``TrainConfig``'s float settings. Besides the search / reach split, it reports the policy's
 probability on the poses the latest low view shows, with and without the target in that
 view, and on the goal (``in_view_mass``).
@@ -42,20 +45,24 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import torch
 from search_phases import split_phases
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.policies import ActorCriticPolicy, MultiInputActorCriticPolicy
+from stable_baselines3.common.vec_env import DummyVecEnv
 from torch import nn
 from torch.nn import functional as F
 
 from baselines.ppo.config import TrainConfig
-from baselines.ppo.train import build_ppo, training_envs
+from baselines.ppo.train import RandomSceneTarget, ScaleReward, build_ppo, training_envs
 from baselines.ppo.variants import (
     TaskView,
     TaskViewExtractor,
+    TaskViewObservation,
     offset_classes,
     square_layout,
 )
@@ -155,8 +162,87 @@ class TaskViewRegionsPolicy(TaskViewPooledPolicy):
         return self._region
 
 
+class TaskViewCellsPolicy(TaskViewRelativePolicy):
+    """``ppo``'s per-cell head read from the latest view only: the view goes through
+    ``GridMemoryExtractor``'s cell encoder (two strided convolutions, one feature vector
+    per view), is placed at its pose's cell of an otherwise empty grid (no memory: earlier
+    views are not there), and two 3 x 3 convolutions over the grid plus the target one-hot
+    give each cell's logit by a 1 x 1 convolution, as ``CellLogits`` does on the canvas.
+    Pose ``p``'s logit is that plus the absolute one (SB3's head on the latent); the
+    learnt per-offset term is left out. Low-pose grids only."""
+
+    def _build(self, lr_schedule: Any) -> None:
+        super()._build(lr_schedule)
+        if int(self.offset_class.max()) + 1 != 10:
+            raise ValueError("the cells head works on low-pose grids only (no high views)")
+        self.side = square_layout(int(self.action_space.n))[0]  # type: ignore[attr-defined]
+        channels = 32
+        self.cell_encoder = nn.Sequential(
+            nn.Conv2d(3, channels // 2, kernel_size=4, stride=4),
+            nn.ReLU(),
+            nn.Conv2d(channels // 2, channels, kernel_size=2, stride=2),
+            nn.ReLU(),
+            nn.Flatten(),
+        )
+        self.with_visited = "visited" in self.observation_space.spaces  # type: ignore[attr-defined]
+        self.grid_net = nn.Sequential(
+            nn.Conv2d(channels + 1 + self.with_visited + 3, channels, kernel_size=3, padding=1),
+            nn.ReLU(),
+            nn.Conv2d(channels, channels, kernel_size=3, padding=1),
+            nn.ReLU(),
+            nn.Conv2d(channels, 1, kernel_size=1),
+        )
+        if self.ortho_init:
+            self.grid_net[-1].apply(partial(self.init_weights, gain=0.01))
+        self.optimizer = self.optimizer_class(  # type: ignore[call-arg]
+            self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
+        )
+
+    def _get_action_dist_from_latent(self, latent_pi: torch.Tensor) -> Any:
+        obs, self._obs = self._obs, None
+        if obs is None or obs["pose"].shape[0] != latent_pi.shape[0]:
+            raise RuntimeError("the cells head needs the observations of its latent")
+        batch, cells = latent_pi.shape[0], self.side * self.side
+        features = self.cell_encoder(obs["image"].float() / 255.0)  # (B, C)
+        pose = obs["pose"].argmax(dim=1)
+        placed = (pose < cells).float()  # no view yet: an empty grid
+        where = F.one_hot(pose.clamp(max=cells - 1), cells).float() * placed[:, None]
+        grid = features[:, :, None] * where[:, None, :]  # (B, C, cells)
+        target = obs["target"].float()[:, :, None].expand(-1, -1, cells)
+        marks = [where[:, None, :]]
+        if self.with_visited:  # ppo's visited channel: a memory of where it looked
+            marks.append(obs["visited"].float()[:, None, :cells])
+        grid = torch.cat([grid, *marks, target], dim=1)
+        grid = grid.reshape(batch, -1, self.side, self.side)
+        logits = self.action_net(latent_pi) + self.grid_net(grid).flatten(1)
+        return self.action_dist.proba_distribution(action_logits=logits)
+
+
+class TaskViewVisited(TaskView):
+    """``TaskView`` plus ``ppo``'s visited mask (N,): which poses were looked from. Not
+    `ppo-lstm`'s observation: the ``cells-visited`` arm tests whether that memory is what
+    lets PPO learn a level."""
+
+    @property
+    def space(self) -> Any:
+        space = super().space
+        space.spaces["visited"] = gym.spaces.Box(0.0, 1.0, (self.num_poses,), np.float32)
+        return space
+
+    def observation(self) -> dict[str, np.ndarray]:
+        return {**super().observation(), "visited": self._visited.astype(np.float32)}
+
+
+class VisitedObservation(TaskViewObservation):
+    builder = TaskViewVisited
+
+
 HEADS = dict(
-    relative=TaskViewRelativePolicy, pooled=TaskViewPooledPolicy, regions=TaskViewRegionsPolicy
+    relative=TaskViewRelativePolicy,
+    pooled=TaskViewPooledPolicy,
+    regions=TaskViewRegionsPolicy,
+    cells=TaskViewCellsPolicy,
+    **{"cells-visited": TaskViewCellsPolicy},
 )
 """The memoryless arm's heads, by ``--head``."""
 
@@ -279,6 +365,13 @@ def train(
     bank = ViewBank.load(config.train_bank)
     indices = [bank.index_of(s) for s in parse_seeds(config.train_scenes)]
     venv = training_envs(config, bank, indices)  # TaskView observations, as ppo-lstm's
+    if head == "cells-visited":
+
+        def make_env() -> Any:
+            env = VisitedObservation(RandomSceneTarget(ViewBankSearchEnv(bank), indices))
+            return ScaleReward(Monitor(env), config.reward_scale)
+
+        venv = DummyVecEnv([make_env for _ in range(config.n_envs)])
     if arm == "recurrent":
         model = build_ppo(config, venv, seed=seed)
     else:
@@ -323,7 +416,8 @@ def evaluate(level: str, arm: str, model: Any, head: str = "relative") -> dict[s
     elif arm == "recurrent":
         policy = PPOPolicy(model, config, algorithm="ppo-lstm", sample=True)
     else:
-        policy = SampledTaskViewPolicy(model, TaskView(config), f"memoryless-{head}")
+        view = (TaskViewVisited if head == "cells-visited" else TaskView)(config)
+        policy = SampledTaskViewPolicy(model, view, f"memoryless-{head}")
     env = ViewBankSearchEnv(bank)
     seeds = parse_seeds("dev")
     results: list[Any] = []
@@ -361,9 +455,9 @@ def main() -> None:
     parser.add_argument(
         "--head",
         default="relative",
-        choices=["relative", "pooled", "regions"],
+        choices=list(HEADS),
         help="memoryless arm: ppo-lstm's head; it plus a detector shared by the offsets; "
-        "that detector alone",
+        "that detector alone; ppo's per-cell head on the latest view only",
     )
     parser.add_argument(
         "--set",
