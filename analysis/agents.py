@@ -165,6 +165,9 @@ class AgentSpec:
     dev_tuned: str = field(kw_only=True)
     """What of it was chosen by its results on dev scenes, as the repository records it
     ("": nothing)."""
+    failures: tuple[tuple[str, str], ...] = field(default=(), kw_only=True)
+    """(level, measured reason) where it is known to fail the level (below 90% success):
+    each level's held-out caption and the README's table give the reason with the number."""
     source: str = field(default="", kw_only=True)
     """An outside agent's origin, for provenance: ``sha256:<hex>`` of its module's source
     file, or ``<distribution>==<version>`` for an entry point ("": one of the suite's)."""
@@ -178,6 +181,10 @@ class AgentSpec:
     def tuned_on_dev(self) -> bool:
         """Whether anything of it was chosen by its results on dev scenes."""
         return bool(self.dev_tuned)
+
+    def failure_on(self, level: str) -> str:
+        """The measured reason it fails ``level`` ("": none recorded)."""
+        return dict(self.failures).get(level, "")
 
     def runs_on(self, level: str) -> bool:
         """Whether it can run on ``level`` (allowed, and its checkpoint is shipped there)."""
@@ -511,6 +518,16 @@ _SPECS = (
             ),
         ),
         dev_tuned="sampled, not greedy, actions (lookalike dev: 11.7 steps against 29.4)",
+        failures=(
+            (
+                "large",
+                "no memory of where it looked, not its action head: without one, ppo's own "
+                "per-cell head on the latest view collapses alike (40 dev scenes: 31.5 steps, "
+                "57% success), and with ppo's visited mask added it learns (14.1 steps, 100%); "
+                "its LSTM does not learn that memory in 1 M steps "
+                "(benchmarks/lstm_head_check.py, docs/experiments.md)",
+            ),
+        ),
     ),
     AgentSpec(
         "zoo",

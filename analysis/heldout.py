@@ -35,7 +35,7 @@ from typing import Any
 import pandas as pd
 from tqdm import tqdm
 
-from analysis.agents import agents_for, get_agent, table_order
+from analysis.agents import AGENTS, agents_for, get_agent, table_order
 from analysis.records import ResultRecord, make_record, merge, write_record
 from analysis.regret import Limit, expected_regrets
 from analysis.stats import EQUIVALENCE_MARGIN_STEPS, markdown_table, paired_against, summarise
@@ -45,7 +45,7 @@ from envs.runs import git_commit
 from envs.splits import parse_seeds
 from envs.threads import free_cores
 
-__all__ = ["level_tables", "load_sweeps", "policy_seed_spread", "with_records"]
+__all__ = ["known_failures", "level_tables", "load_sweeps", "policy_seed_spread", "with_records"]
 
 OUT = Path("docs/results")
 
@@ -192,7 +192,8 @@ def caption(level: str, episodes: pd.DataFrame, commit: str | None = None) -> st
         "the summed decision gaps Q*(b, a) - V*(b) under bayes's programme (b: the "
         "perfect-perception belief after the episode's views; on large a one-step lookahead "
         "with greedy continuation), with a bootstrap 95% CI (analysis.regret); blank for the "
-        f"oracle, whose choices depend on the goal it is told.{not_run(level, mine)} Made by "
+        f"oracle, whose choices depend on the goal it is told.{not_run(level, mine)}"
+        f"{known_failures(level, mine)} Made by "
         f"analysis.heldout on {time.strftime('%Y-%m-%d')}; episodes run at commit {commit}, "
         f"{platform.machine()}."
     )
@@ -200,6 +201,18 @@ def caption(level: str, episodes: pd.DataFrame, commit: str | None = None) -> st
 
 NOT_RUN_WHY: dict[str, str] = {}
 """Why an agent of a level has no test-split row, where that is known."""
+
+
+def known_failures(level: str, episodes: pd.DataFrame) -> str:
+    """The caption's sentence giving the measured reason of each agent here that the
+    registry records as failing the level (``AgentSpec.failures``; "": none)."""
+    failing = [
+        f"{a} ({episodes.loc[episodes['agent'] == a, 'success'].mean():.0%} success): "
+        f"{AGENTS[a].failure_on(level)}"
+        for a in table_order(set(episodes["agent"]))
+        if a in AGENTS and AGENTS[a].failure_on(level)  # outside agents record none
+    ]
+    return f" Why it fails here, measured: {'; '.join(failing)}." if failing else ""
 
 
 def not_run(level: str, episodes: pd.DataFrame) -> str:

@@ -85,7 +85,7 @@ def heldout_table() -> str:
     (``docs/results/heldout_summary.csv``, made by ``analysis.heldout``)."""
     import pandas as pd
 
-    from analysis.agents import table_order
+    from analysis.agents import AGENTS, table_order
     from envs.levels import LEVELS
 
     summary, _ = _heldout()
@@ -99,18 +99,25 @@ def heldout_table() -> str:
         "| agent | " + " | ".join(levels) + " |",
         "|---|" + "---:|" * len(levels),
     ]
+    failures = []
     for agent in table_order(summary["agent"]):
         cells = []
         for level in levels:
             r = cell.get((level, agent))
+            why = AGENTS[agent].failure_on(level) if agent in AGENTS and r is not None else ""
+            if why:
+                failures.append(f"`{agent}` on `{level}`: {why}")
             cells.append(
                 ""
                 if r is None
                 else f"{r.mean_steps:.2f} [{r.ci_low:.2f}, {r.ci_high:.2f}]"
                 + ("" if pd.isna(r.expected_regret) else f" ({r.expected_regret:.2f})")
                 + _seed_spread(spread.get((level, agent)))
+                + (" †" if why else "")
             )
         rows.append(f"| `{agent}` | " + " | ".join(cells) + " |")
+    if failures:  # the registry's measured reasons (AgentSpec.failures), after a blank line
+        rows += ["", "† Fails the level, measured why: " + "; ".join(failures) + "."]
     return "\n".join(rows)
 
 

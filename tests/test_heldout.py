@@ -96,3 +96,22 @@ def test_the_caption_names_the_levels_agents_without_test_rows(monkeypatch) -> N
     assert not_run("large", large) == " Not run on the test split: grid."
     monkeypatch.setitem(heldout.NOT_RUN_WHY, "grid", "too slow")
     assert not_run("large", large) == " Not run on the test split: grid (too slow)."
+
+
+def test_the_caption_gives_the_registrys_measured_reason_where_an_agent_fails() -> None:
+    """``known_failures`` reads ``AgentSpec.failures``: ppo-lstm's reason on large (with
+    its success on these episodes), nothing on a level it learns or for an agent from
+    outside the suite."""
+    from analysis.agents import AGENTS
+    from analysis.heldout import known_failures
+
+    episodes = pd.DataFrame(
+        {"agent": ["aif", "ppo-lstm", "ppo-lstm", "mypkg.mod:make"], "success": [1, 1, 0, 0]}
+    )
+    reason = AGENTS["ppo-lstm"].failure_on("large")
+    assert reason and "visited mask" in reason
+    assert known_failures("large", episodes) == (
+        f" Why it fails here, measured: ppo-lstm (50% success): {reason}."
+    )
+    assert known_failures("paper", episodes) == ""
+    assert known_failures("large", episodes[episodes["agent"] == "aif"]) == ""

@@ -61,6 +61,22 @@ def test_render_writes_between_the_markers_only() -> None:
             render(broken, tables)
 
 
+def test_the_heldout_table_marks_a_failing_cell_and_gives_the_measured_reason() -> None:
+    """Every (agent, level) the registry records as failing (``AgentSpec.failures``) gets a
+    dagger in its cell and its reason after the table; no other cell gets one."""
+    from analysis.tables import heldout_table
+
+    table = heldout_table()
+    failing = [(s.name, level) for s in AGENTS.values() for level, _ in s.failures]
+    assert failing, "the registry records no failure to show"
+    rows = {line.split(" | ")[0]: line for line in table.splitlines() if line.startswith("| `")}
+    assert sum(line.count("†") for line in rows.values()) == len(failing)
+    footnote = table.splitlines()[-1]
+    for name, level in failing:
+        assert "†" in rows[f"| `{name}`"], name
+        assert f"`{name}` on `{level}`: {AGENTS[name].failure_on(level)}" in footnote
+
+
 def test_the_agent_table_shows_every_agent_and_its_told_column() -> None:
     table = TABLES["agents"]().splitlines()
     assert len(table) == 2 + len(AGENTS)
