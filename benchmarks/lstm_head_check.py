@@ -237,14 +237,29 @@ class VisitedObservation(TaskViewObservation):
     builder = TaskViewVisited
 
 
+class TaskViewVisitedExtractor(TaskViewExtractor):
+    """``TaskViewExtractor``'s features plus the visited mask, for the ``relative-visited``
+    arm: `ppo-lstm`'s head and network with the memory handed to them (policy and value)."""
+
+    def __init__(self, observation_space: gym.spaces.Dict, channels: int = 32) -> None:
+        super().__init__(observation_space, channels)
+        self._features_dim += int(np.prod(observation_space["visited"].shape or ()))
+
+    def forward(self, observations: dict[str, torch.Tensor]) -> torch.Tensor:
+        return torch.cat([super().forward(observations), observations["visited"]], dim=1)
+
+
 HEADS = dict(
     relative=TaskViewRelativePolicy,
     pooled=TaskViewPooledPolicy,
     regions=TaskViewRegionsPolicy,
     cells=TaskViewCellsPolicy,
-    **{"cells-visited": TaskViewCellsPolicy},
+    **{"cells-visited": TaskViewCellsPolicy, "relative-visited": TaskViewRelativePolicy},
 )
 """The memoryless arm's heads, by ``--head``."""
+
+VISITED_HEADS = ("cells-visited", "relative-visited")
+"""The arms whose observation adds the visited mask (``TaskViewVisited``)."""
 
 
 class SampledTaskViewPolicy:
@@ -365,10 +380,11 @@ def train(
     bank = ViewBank.load(config.train_bank)
     indices = [bank.index_of(s) for s in parse_seeds(config.train_scenes)]
     venv = training_envs(config, bank, indices)  # TaskView observations, as ppo-lstm's
-    if head == "cells-visited":
+    if head in VISITED_HEADS:
 
         def make_env() -> Any:
-            env = VisitedObservation(RandomSceneTarget(ViewBankSearchEnv(bank), indices))
+            scenes = RandomSceneTarget(ViewBankSearchEnv(bank), indices)
+            env = VisitedObservation(scenes, config.cell_px)
             return ScaleReward(Monitor(env), config.reward_scale)
 
         venv = DummyVecEnv([make_env for _ in range(config.n_envs)])
@@ -389,7 +405,9 @@ def train(
             vf_coef=config.vf_coef,
             max_grad_norm=config.max_grad_norm,
             policy_kwargs=dict(
-                features_extractor_class=TaskViewExtractor,
+                features_extractor_class=(
+                    TaskViewVisitedExtractor if head == "relative-visited" else TaskViewExtractor
+                ),
                 features_extractor_kwargs=dict(channels=config.channels),
                 net_arch=dict(pi=[64], vf=[config.value_hidden]),
             ),
@@ -416,7 +434,7 @@ def evaluate(level: str, arm: str, model: Any, head: str = "relative") -> dict[s
     elif arm == "recurrent":
         policy = PPOPolicy(model, config, algorithm="ppo-lstm", sample=True)
     else:
-        view = (TaskViewVisited if head == "cells-visited" else TaskView)(config)
+        view = (TaskViewVisited if head in VISITED_HEADS else TaskView)(config)
         policy = SampledTaskViewPolicy(model, view, f"memoryless-{head}")
     env = ViewBankSearchEnv(bank)
     seeds = parse_seeds("dev")
@@ -456,8 +474,10 @@ def main() -> None:
         "--head",
         default="relative",
         choices=list(HEADS),
-        help="memoryless arm: ppo-lstm's head; it plus a detector shared by the offsets; "
-        "that detector alone; ppo's per-cell head on the latest view only",
+        help="memoryless arm: relative (ppo-lstm's head); pooled (it plus a detector shared "
+        "by the offsets); regions (SB3's absolute head plus that detector); cells (ppo's "
+        "per-cell head on the latest view, plus the absolute head); cells-visited and "
+        "relative-visited (those with ppo's visited mask in the observation)",
     )
     parser.add_argument(
         "--set",
