@@ -521,11 +521,12 @@ _SPECS = (
         failures=(
             (
                 "large",
-                "no memory of where it looked, not its action head: without one, ppo's own "
-                "per-cell head on the latest view collapses alike (40 dev scenes: 31.5 steps, "
-                "57% success), and with ppo's visited mask added it learns (14.1 steps, 100%); "
-                "its LSTM does not learn that memory in 1 M steps "
-                "(benchmarks/lstm_head_check.py, docs/experiments.md)",
+                "measured on one training seed and 40 dev scenes: ppo's per-cell head on the "
+                "latest view learns large given ppo's visited mask laid out per cell (14.1 "
+                "steps, 100% success) and collapses without it (31.5, 57%); ppo-lstm's "
+                "pose-relative head collapses with the mask as without it (30.3, 68%). Its "
+                "LSTM's memory is one vector, and its head cannot use a memory not laid out per "
+                "cell (benchmarks/lstm_head_check.py, docs/experiments.md)",
             ),
         ),
     ),

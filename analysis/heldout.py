@@ -212,7 +212,7 @@ def known_failures(level: str, episodes: pd.DataFrame) -> str:
         for a in table_order(set(episodes["agent"]))
         if a in AGENTS and AGENTS[a].failure_on(level)  # outside agents record none
     ]
-    return f" Why it fails here, measured: {'; '.join(failing)}." if failing else ""
+    return f" Why it fails here: {'; '.join(failing)}." if failing else ""
 
 
 def not_run(level: str, episodes: pd.DataFrame) -> str:

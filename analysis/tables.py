@@ -106,7 +106,7 @@ def heldout_table() -> str:
             r = cell.get((level, agent))
             why = AGENTS[agent].failure_on(level) if agent in AGENTS and r is not None else ""
             if why:
-                failures.append(f"`{agent}` on `{level}`: {why}")
+                failures.append(f"`{agent}` fails `{level}`: {why}")
             cells.append(
                 ""
                 if r is None
@@ -117,7 +117,7 @@ def heldout_table() -> str:
             )
         rows.append(f"| `{agent}` | " + " | ".join(cells) + " |")
     if failures:  # the registry's measured reasons (AgentSpec.failures), after a blank line
-        rows += ["", "† Fails the level, measured why: " + "; ".join(failures) + "."]
+        rows += ["", "† " + "; ".join(failures) + "."]
     return "\n".join(rows)
 
 

@@ -111,7 +111,13 @@ def test_the_caption_gives_the_registrys_measured_reason_where_an_agent_fails() 
     reason = AGENTS["ppo-lstm"].failure_on("large")
     assert reason and "visited mask" in reason
     assert known_failures("large", episodes) == (
-        f" Why it fails here, measured: ppo-lstm (50% success): {reason}."
+        f" Why it fails here: ppo-lstm (50% success): {reason}."
     )
     assert known_failures("paper", episodes) == ""
     assert known_failures("large", episodes[episodes["agent"] == "aif"]) == ""
+    # and the level's caption carries it
+    from analysis.heldout import caption
+
+    rows = episodes.assign(level="large", scene_seed=[30000, 30000, 30001, 30000])
+    assert f"ppo-lstm (50% success): {reason}." in caption("large", rows, commit="abc1234")
+    assert "Why it fails here" not in caption("large", rows.assign(level="large").iloc[:1])

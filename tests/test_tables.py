@@ -69,12 +69,21 @@ def test_the_heldout_table_marks_a_failing_cell_and_gives_the_measured_reason() 
     table = heldout_table()
     failing = [(s.name, level) for s in AGENTS.values() for level, _ in s.failures]
     assert failing, "the registry records no failure to show"
-    rows = {line.split(" | ")[0]: line for line in table.splitlines() if line.startswith("| `")}
-    assert sum(line.count("†") for line in rows.values()) == len(failing)
-    footnote = table.splitlines()[-1]
+    lines = table.splitlines()
+    levels = [c.strip() for c in lines[0].strip("|").split("|")][1:]
+    cells = {
+        (row[0].strip().strip("`"), level): cell
+        for line in lines[2:]
+        if line.startswith("| `")
+        for row in [line.strip("|").split("|")]
+        for level, cell in zip(levels, row[1:], strict=True)
+    }
+    marked = {key for key, cell in cells.items() if "†" in cell}
+    assert marked == set(failing)
     for name, level in failing:
-        assert "†" in rows[f"| `{name}`"], name
-        assert f"`{name}` on `{level}`: {AGENTS[name].failure_on(level)}" in footnote
+        assert (
+            f"`{name}` fails `{level}`" in lines[-1] and AGENTS[name].failure_on(level) in lines[-1]
+        )
 
 
 def test_the_agent_table_shows_every_agent_and_its_told_column() -> None:
