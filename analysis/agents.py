@@ -521,12 +521,12 @@ _SPECS = (
         failures=(
             (
                 "large",
-                "measured on one training seed and 40 dev scenes: ppo's per-cell head on the "
+                "measured on 40 dev scenes, training seed 0: ppo's per-cell head on the "
                 "latest view learns large given ppo's visited mask laid out per cell (14.1 "
-                "steps, 100% success) and collapses without it (31.5, 57%); ppo-lstm's "
-                "pose-relative head collapses with the mask as without it (30.3, 68%). Its "
-                "LSTM's memory is one vector, and its head cannot use a memory not laid out per "
-                "cell (benchmarks/lstm_head_check.py, docs/experiments.md)",
+                "steps, 100% success; seed 1: 18.0, 100%) and collapses without it (31.5, "
+                "57%); ppo-lstm's pose-relative head collapses with the mask as without it "
+                "(30.3, 68%). Its LSTM's memory is one vector, and its head cannot use a memory "
+                "not laid out per cell (benchmarks/lstm_head_check.py, docs/experiments.md)",
             ),
         ),
     ),
