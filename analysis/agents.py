@@ -731,6 +731,13 @@ def _outside_build(factory: AgentFactory) -> Callable[..., Policy]:
     return build
 
 
+def failure_reason(name: str, level: str) -> str:
+    """The registry's measured reason that agent ``name`` fails ``level`` ("": none recorded,
+    or an agent from outside the suite, which records none)."""
+    spec = AGENTS.get(name)
+    return spec.failure_on(level) if spec is not None else ""
+
+
 def table_order(names: Iterable[str]) -> list[str]:
     """``names`` in the tables' order: the suite's agents in ``AGENTS`` order, then agents
     from outside in the order they first appear."""

@@ -35,7 +35,7 @@ from typing import Any
 import pandas as pd
 from tqdm import tqdm
 
-from analysis.agents import AGENTS, agents_for, get_agent, table_order
+from analysis.agents import agents_for, failure_reason, get_agent, table_order
 from analysis.records import ResultRecord, make_record, merge, write_record
 from analysis.regret import Limit, expected_regrets
 from analysis.stats import EQUIVALENCE_MARGIN_STEPS, markdown_table, paired_against, summarise
@@ -207,10 +207,9 @@ def known_failures(level: str, episodes: pd.DataFrame) -> str:
     """The caption's sentence giving the measured reason of each agent here that the
     registry records as failing the level (``AgentSpec.failures``; "": none)."""
     failing = [
-        f"{a} ({episodes.loc[episodes['agent'] == a, 'success'].mean():.0%} success): "
-        f"{AGENTS[a].failure_on(level)}"
+        f"{a} ({episodes.loc[episodes['agent'] == a, 'success'].mean():.0%} success): {why}"
         for a in table_order(set(episodes["agent"]))
-        if a in AGENTS and AGENTS[a].failure_on(level)  # outside agents record none
+        if (why := failure_reason(a, level))
     ]
     return f" Why it fails here: {'; '.join(failing)}." if failing else ""
 

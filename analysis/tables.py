@@ -85,7 +85,7 @@ def heldout_table() -> str:
     (``docs/results/heldout_summary.csv``, made by ``analysis.heldout``)."""
     import pandas as pd
 
-    from analysis.agents import AGENTS, table_order
+    from analysis.agents import failure_reason, table_order
     from envs.levels import LEVELS
 
     summary, _ = _heldout()
@@ -104,7 +104,7 @@ def heldout_table() -> str:
         cells = []
         for level in levels:
             r = cell.get((level, agent))
-            why = AGENTS[agent].failure_on(level) if agent in AGENTS and r is not None else ""
+            why = failure_reason(agent, level) if r is not None else ""
             if why:
                 failures.append(f"`{agent}` fails `{level}`: {why}")
             cells.append(

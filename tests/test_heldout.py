@@ -120,4 +120,4 @@ def test_the_caption_gives_the_registrys_measured_reason_where_an_agent_fails() 
 
     rows = episodes.assign(level="large", scene_seed=[30000, 30000, 30001, 30000])
     assert f"ppo-lstm (50% success): {reason}." in caption("large", rows, commit="abc1234")
-    assert "Why it fails here" not in caption("large", rows.assign(level="large").iloc[:1])
+    assert "Why it fails here" not in caption("large", rows.iloc[:1])
