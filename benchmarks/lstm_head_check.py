@@ -21,7 +21,10 @@ its pose and the target colour; no canvas) with `ppo`'s hyperparameters
 plus one detector shared by the 9 offsets of a low view), ``regions`` (SB3's absolute
 head plus that detector), ``cells`` (`ppo`'s per-cell head read from the latest view
 only) or ``cells-visited`` (that plus `ppo`'s visited mask in the observation: the one
-memory `ppo` has and this observation lacks); ``--steps 0`` evaluates the untrained
+memory `ppo` has and this observation lacks). With ``--arm recurrent``, ``--head cells``
+puts the per-cell head on the LSTM (``TaskViewLstmCellsPolicy``: its grid also gets a
+per-cell projection of the LSTM's latent, the recurrent counterpart of the visited mask;
+the LSTM stays the only memory). ``--steps 0`` evaluates the untrained
 policy; ``--set`` changes
 ``TrainConfig``'s float settings. Besides the search / reach split, it reports the policy's
 probability on the poses the latest low view shows, with and without the target in that
@@ -48,6 +51,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch
+from sb3_contrib import RecurrentPPO
 from search_phases import split_phases
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
@@ -62,6 +66,7 @@ from baselines.ppo.train import RandomSceneTarget, ScaleReward, build_ppo, train
 from baselines.ppo.variants import (
     TaskView,
     TaskViewExtractor,
+    TaskViewLstmPolicy,
     TaskViewObservation,
     offset_classes,
     square_layout,
@@ -162,59 +167,104 @@ class TaskViewRegionsPolicy(TaskViewPooledPolicy):
         return self._region
 
 
+def build_cells_head(policy: Any, memory_width: int = 0) -> None:
+    """Give a built policy ``ppo``'s per-cell head on the latest view (``cells_logits``):
+    ``GridMemoryExtractor``'s cell encoder (two strided convolutions, one feature vector per
+    view) and two 3 x 3 convolutions over the grid ending in a 1 x 1 score per cell, as
+    ``CellLogits`` scores the canvas. ``memory_width`` > 0 adds that many grid channels
+    projected from the policy latent (``memory_net``), one set per cell. Low-pose grids
+    only."""
+    if int(policy.offset_class.max()) + 1 != 10:
+        raise ValueError("the cells head works on low-pose grids only (no high views)")
+    policy.side = square_layout(int(policy.action_space.n))[0]
+    channels = 32
+    policy.cell_encoder = nn.Sequential(
+        nn.Conv2d(3, channels // 2, kernel_size=4, stride=4),
+        nn.ReLU(),
+        nn.Conv2d(channels // 2, channels, kernel_size=2, stride=2),
+        nn.ReLU(),
+        nn.Flatten(),
+    )
+    policy.with_visited = "visited" in policy.observation_space.spaces
+    policy.memory_width = memory_width
+    if memory_width:
+        cells = policy.side * policy.side
+        policy.memory_net = nn.Linear(policy.mlp_extractor.latent_dim_pi, memory_width * cells)
+    policy.grid_net = nn.Sequential(
+        nn.Conv2d(
+            channels + 1 + policy.with_visited + memory_width + 3,
+            channels,
+            kernel_size=3,
+            padding=1,
+        ),
+        nn.ReLU(),
+        nn.Conv2d(channels, channels, kernel_size=3, padding=1),
+        nn.ReLU(),
+        nn.Conv2d(channels, 1, kernel_size=1),
+    )
+    if policy.ortho_init:
+        policy.grid_net[-1].apply(partial(policy.init_weights, gain=0.01))
+    policy.optimizer = policy.optimizer_class(
+        policy.parameters(), lr=policy.lr_schedule_start, **policy.optimizer_kwargs
+    )
+
+
+def cells_logits(policy: Any, obs: Any, latent_pi: torch.Tensor) -> torch.Tensor:
+    """(B, N): each pose's logit, SB3's absolute head on the latent plus the per-cell head
+    of ``build_cells_head`` over a grid holding the latest view's features at its pose's
+    cell (no view yet: an empty grid), where that is, the visited mask if the observation
+    has one, the latent's per-cell projection if the head has one, and the target one-hot."""
+    if obs is None or obs["pose"].shape[0] != latent_pi.shape[0]:
+        raise RuntimeError("the cells head needs the observations of its latent")
+    batch, cells = latent_pi.shape[0], policy.side * policy.side
+    features = policy.cell_encoder(obs["image"].float() / 255.0)  # (B, C)
+    pose = obs["pose"].argmax(dim=1)
+    placed = (pose < cells).float()
+    where = F.one_hot(pose.clamp(max=cells - 1), cells).float() * placed[:, None]
+    grid = features[:, :, None] * where[:, None, :]  # (B, C, cells)
+    target = obs["target"].float()[:, :, None].expand(-1, -1, cells)
+    marks = [where[:, None, :]]
+    if policy.with_visited:  # ppo's visited channel: a memory of where it looked
+        marks.append(obs["visited"].float()[:, None, :cells])
+    if policy.memory_width:  # what the LSTM holds, read out cell by cell
+        marks.append(policy.memory_net(latent_pi).reshape(batch, policy.memory_width, cells))
+    grid = torch.cat([grid, *marks, target], dim=1).reshape(batch, -1, policy.side, policy.side)
+    return policy.action_net(latent_pi) + policy.grid_net(grid).flatten(1)
+
+
 class TaskViewCellsPolicy(TaskViewRelativePolicy):
-    """``ppo``'s per-cell head read from the latest view only: the view goes through
-    ``GridMemoryExtractor``'s cell encoder (two strided convolutions, one feature vector
-    per view), is placed at its pose's cell of an otherwise empty grid (no memory: earlier
-    views are not there), and two 3 x 3 convolutions over the grid plus the target one-hot
-    give each cell's logit by a 1 x 1 convolution, as ``CellLogits`` does on the canvas.
-    Pose ``p``'s logit is that plus the absolute one (SB3's head on the latent); the
-    learnt per-offset term is left out. Low-pose grids only."""
+    """``ppo``'s per-cell head read from the latest view only (``build_cells_head`` without
+    a memory: earlier views are not in the grid). Pose ``p``'s logit is that plus the
+    absolute one (SB3's head on the latent); the learnt per-offset term is left out."""
 
     def _build(self, lr_schedule: Any) -> None:
         super()._build(lr_schedule)
-        if int(self.offset_class.max()) + 1 != 10:
-            raise ValueError("the cells head works on low-pose grids only (no high views)")
-        self.side = square_layout(int(self.action_space.n))[0]  # type: ignore[attr-defined]
-        channels = 32
-        self.cell_encoder = nn.Sequential(
-            nn.Conv2d(3, channels // 2, kernel_size=4, stride=4),
-            nn.ReLU(),
-            nn.Conv2d(channels // 2, channels, kernel_size=2, stride=2),
-            nn.ReLU(),
-            nn.Flatten(),
-        )
-        self.with_visited = "visited" in self.observation_space.spaces  # type: ignore[attr-defined]
-        self.grid_net = nn.Sequential(
-            nn.Conv2d(channels + 1 + self.with_visited + 3, channels, kernel_size=3, padding=1),
-            nn.ReLU(),
-            nn.Conv2d(channels, channels, kernel_size=3, padding=1),
-            nn.ReLU(),
-            nn.Conv2d(channels, 1, kernel_size=1),
-        )
-        if self.ortho_init:
-            self.grid_net[-1].apply(partial(self.init_weights, gain=0.01))
-        self.optimizer = self.optimizer_class(  # type: ignore[call-arg]
-            self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
-        )
+        self.lr_schedule_start = lr_schedule(1)
+        build_cells_head(self)
 
     def _get_action_dist_from_latent(self, latent_pi: torch.Tensor) -> Any:
         obs, self._obs = self._obs, None
-        if obs is None or obs["pose"].shape[0] != latent_pi.shape[0]:
-            raise RuntimeError("the cells head needs the observations of its latent")
-        batch, cells = latent_pi.shape[0], self.side * self.side
-        features = self.cell_encoder(obs["image"].float() / 255.0)  # (B, C)
-        pose = obs["pose"].argmax(dim=1)
-        placed = (pose < cells).float()  # no view yet: an empty grid
-        where = F.one_hot(pose.clamp(max=cells - 1), cells).float() * placed[:, None]
-        grid = features[:, :, None] * where[:, None, :]  # (B, C, cells)
-        target = obs["target"].float()[:, :, None].expand(-1, -1, cells)
-        marks = [where[:, None, :]]
-        if self.with_visited:  # ppo's visited channel: a memory of where it looked
-            marks.append(obs["visited"].float()[:, None, :cells])
-        grid = torch.cat([grid, *marks, target], dim=1)
-        grid = grid.reshape(batch, -1, self.side, self.side)
-        logits = self.action_net(latent_pi) + self.grid_net(grid).flatten(1)
+        logits = cells_logits(self, obs, latent_pi)
+        return self.action_dist.proba_distribution(action_logits=logits)
+
+
+class TaskViewLstmCellsPolicy(TaskViewLstmPolicy):
+    """The recurrent per-cell head (``--arm recurrent --head cells``): `ppo-lstm`'s network
+    (extractor, LSTM, 64-unit policy layer) with ``TaskViewCellsPolicy``'s per-cell head,
+    whose grid also gets ``MEMORY_WIDTH`` channels per cell projected from the LSTM's
+    latent. The LSTM stays the only memory; the projection lets what it holds about a cell
+    reach that cell's score, as ``ppo``'s visited channel does (``cells-visited``)."""
+
+    MEMORY_WIDTH = 8
+
+    def _build(self, lr_schedule: Any) -> None:
+        super()._build(lr_schedule)
+        self.lr_schedule_start = lr_schedule(1)
+        build_cells_head(self, self.MEMORY_WIDTH)
+
+    def _get_action_dist_from_latent(self, latent_pi: torch.Tensor) -> Any:
+        obs, self._obs = self._obs, None
+        logits = cells_logits(self, obs, latent_pi)
         return self.action_dist.proba_distribution(action_logits=logits)
 
 
@@ -364,6 +414,15 @@ class Curve(BaseCallback):
         )
 
 
+def ppo_settings(config: TrainConfig) -> dict[str, Any]:
+    """``build_ppo``'s hyperparameters of ``config`` (``ppo``'s), for the arms it does not build."""
+    names = (
+        "learning_rate n_steps batch_size n_epochs gamma gae_lambda clip_range ent_coef "
+        "vf_coef max_grad_norm"
+    )
+    return {name: getattr(config, name) for name in names.split()}
+
+
 def train(
     level: str, arm: str, steps: int, seed: int, changes: dict[str, float], head: str = "relative"
 ) -> tuple[Any, Curve, float]:
@@ -388,22 +447,18 @@ def train(
             return ScaleReward(Monitor(env), config.reward_scale)
 
         venv = DummyVecEnv([make_env for _ in range(config.n_envs)])
-    if arm == "recurrent":
+    model: Any
+    if arm == "recurrent" and head == "cells":
+        model = RecurrentPPO(
+            TaskViewLstmCellsPolicy, venv, **ppo_settings(config), seed=seed, device="cpu"
+        )
+    elif arm == "recurrent":
         model = build_ppo(config, venv, seed=seed)
     else:
         model = PPO(
             HEADS[head],
             venv,
-            learning_rate=config.learning_rate,
-            n_steps=config.n_steps,
-            batch_size=config.batch_size,
-            n_epochs=config.n_epochs,
-            gamma=config.gamma,
-            gae_lambda=config.gae_lambda,
-            clip_range=config.clip_range,
-            ent_coef=config.ent_coef,
-            vf_coef=config.vf_coef,
-            max_grad_norm=config.max_grad_norm,
+            **ppo_settings(config),
             policy_kwargs=dict(
                 features_extractor_class=(
                     TaskViewVisitedExtractor if head == "relative-visited" else TaskViewExtractor
@@ -477,7 +532,9 @@ def main() -> None:
         help="memoryless arm: relative (ppo-lstm's head); pooled (it plus a detector shared "
         "by the offsets); regions (SB3's absolute head plus that detector); cells (ppo's "
         "per-cell head on the latest view, plus the absolute head); cells-visited and "
-        "relative-visited (those with ppo's visited mask in the observation)",
+        "relative-visited (those with ppo's visited mask in the observation). Recurrent "
+        "arm: relative (shipped) or cells (the per-cell head with a per-cell projection of "
+        "the LSTM's latent)",
     )
     parser.add_argument(
         "--set",
@@ -490,8 +547,8 @@ def main() -> None:
     args = parser.parse_args()
     if args.steps < 0 or args.threads < 1:
         raise SystemExit("--steps must be at least 0 (0: untrained) and --threads at least 1")
-    if args.head != "relative" and args.arm != "memoryless":
-        raise SystemExit(f"--head {args.head} is a head of --arm memoryless only")
+    if args.arm == "recurrent" and args.head not in ("relative", "cells"):
+        raise SystemExit(f"--arm recurrent takes --head relative or cells, not {args.head}")
     floats = {f.name for f in dataclasses.fields(TrainConfig) if f.type in (float, "float")}
     changes: dict[str, float] = {}
     for item in args.set:
@@ -511,7 +568,7 @@ def main() -> None:
             writer = csv.DictWriter(fh, fieldnames=list(curve.rows[0]))
             writer.writeheader()
             writer.writerows(curve.rows)
-    arm = f"{args.arm} ({args.head} head)" if args.arm == "memoryless" else args.arm
+    arm = f"{args.arm} ({args.head} head)" if args.arm != "rule" else args.arm
     print(
         f"{arm} on {args.level}, seed {args.seed}, "
         f"changes {changes or 'none'}: "
