@@ -21,12 +21,11 @@ its pose and the target colour; no canvas) with `ppo`'s hyperparameters
 plus one detector shared by the 9 offsets of a low view), ``regions`` (SB3's absolute
 head plus that detector), ``cells`` (`ppo`'s per-cell head read from the latest view
 only) or ``cells-visited`` (that plus `ppo`'s visited mask in the observation: the one
-memory `ppo` has and this observation lacks). With ``--arm recurrent``, ``--head cells``
-puts the per-cell head on the LSTM (``TaskViewLstmCellsPolicy``: its grid also gets a
-per-cell projection of the LSTM's latent, the recurrent counterpart of the visited mask;
-the LSTM stays the only memory). ``--steps 0`` evaluates the untrained
-policy; ``--set`` changes
-``TrainConfig``'s float settings. Besides the search / reach split, it reports the policy's
+memory `ppo` has and this observation lacks). With ``--arm recurrent``, ``--head`` is
+``TrainConfig.lstm_head``: ``relative`` or ``cells`` (the core ``LatestViewCells``: the
+per-cell head whose grid also gets a per-cell projection of the LSTM's latent, the
+recurrent counterpart of the visited mask; the LSTM stays the only memory). ``--steps 0``
+evaluates the untrained policy; ``--set`` changes ``TrainConfig``'s float settings. Besides the search / reach split, it reports the policy's
 probability on the poses the latest low view shows, with and without the target in that
 view, and on the goal (``in_view_mass``).
 
@@ -44,6 +43,7 @@ import argparse
 import csv
 import dataclasses
 import time
+from dataclasses import replace
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -51,7 +51,6 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch
-from sb3_contrib import RecurrentPPO
 from search_phases import split_phases
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
@@ -66,7 +65,6 @@ from baselines.ppo.train import RandomSceneTarget, ScaleReward, build_ppo, train
 from baselines.ppo.variants import (
     TaskView,
     TaskViewExtractor,
-    TaskViewLstmPolicy,
     TaskViewObservation,
     offset_classes,
     square_layout,
@@ -167,13 +165,12 @@ class TaskViewRegionsPolicy(TaskViewPooledPolicy):
         return self._region
 
 
-def build_cells_head(policy: Any, memory_width: int = 0) -> None:
+def build_cells_head(policy: Any) -> None:
     """Give a built policy ``ppo``'s per-cell head on the latest view (``cells_logits``):
     ``GridMemoryExtractor``'s cell encoder (two strided convolutions, one feature vector per
     view) and two 3 x 3 convolutions over the grid ending in a 1 x 1 score per cell, as
-    ``CellLogits`` scores the canvas. ``memory_width`` > 0 adds that many grid channels
-    projected from the policy latent (``memory_net``), one set per cell. Low-pose grids
-    only."""
+    ``CellLogits`` scores the canvas. Low-pose grids only. (The recurrent arm's cells head is
+    the core one, ``LatestViewCells``.)"""
     if int(policy.offset_class.max()) + 1 != 10:
         raise ValueError("the cells head works on low-pose grids only (no high views)")
     policy.side = square_layout(int(policy.action_space.n))[0]
@@ -186,13 +183,9 @@ def build_cells_head(policy: Any, memory_width: int = 0) -> None:
         nn.Flatten(),
     )
     policy.with_visited = "visited" in policy.observation_space.spaces
-    policy.memory_width = memory_width
-    if memory_width:
-        cells = policy.side * policy.side
-        policy.memory_net = nn.Linear(policy.mlp_extractor.latent_dim_pi, memory_width * cells)
     policy.grid_net = nn.Sequential(
         nn.Conv2d(
-            channels + 1 + policy.with_visited + memory_width + 3,
+            channels + 1 + policy.with_visited + 3,
             channels,
             kernel_size=3,
             padding=1,
@@ -213,7 +206,7 @@ def cells_logits(policy: Any, obs: Any, latent_pi: torch.Tensor) -> torch.Tensor
     """(B, N): each pose's logit, SB3's absolute head on the latent plus the per-cell head
     of ``build_cells_head`` over a grid holding the latest view's features at its pose's
     cell (no view yet: an empty grid), where that is, the visited mask if the observation
-    has one, the latent's per-cell projection if the head has one, and the target one-hot."""
+    has one, and the target one-hot."""
     if obs is None or obs["pose"].shape[0] != latent_pi.shape[0]:
         raise RuntimeError("the cells head needs the observations of its latent")
     batch, cells = latent_pi.shape[0], policy.side * policy.side
@@ -226,8 +219,6 @@ def cells_logits(policy: Any, obs: Any, latent_pi: torch.Tensor) -> torch.Tensor
     marks = [where[:, None, :]]
     if policy.with_visited:  # ppo's visited channel: a memory of where it looked
         marks.append(obs["visited"].float()[:, None, :cells])
-    if policy.memory_width:  # what the LSTM holds, read out cell by cell
-        marks.append(policy.memory_net(latent_pi).reshape(batch, policy.memory_width, cells))
     grid = torch.cat([grid, *marks, target], dim=1).reshape(batch, -1, policy.side, policy.side)
     return policy.action_net(latent_pi) + policy.grid_net(grid).flatten(1)
 
@@ -241,26 +232,6 @@ class TaskViewCellsPolicy(TaskViewRelativePolicy):
         super()._build(lr_schedule)
         self.lr_schedule_start = lr_schedule(1)
         build_cells_head(self)
-
-    def _get_action_dist_from_latent(self, latent_pi: torch.Tensor) -> Any:
-        obs, self._obs = self._obs, None
-        logits = cells_logits(self, obs, latent_pi)
-        return self.action_dist.proba_distribution(action_logits=logits)
-
-
-class TaskViewLstmCellsPolicy(TaskViewLstmPolicy):
-    """The recurrent per-cell head (``--arm recurrent --head cells``): `ppo-lstm`'s network
-    (extractor, LSTM, 64-unit policy layer) with ``TaskViewCellsPolicy``'s per-cell head,
-    whose grid also gets ``MEMORY_WIDTH`` channels per cell projected from the LSTM's
-    latent. The LSTM stays the only memory; the projection lets what it holds about a cell
-    reach that cell's score, as ``ppo``'s visited channel does (``cells-visited``)."""
-
-    MEMORY_WIDTH = 8
-
-    def _build(self, lr_schedule: Any) -> None:
-        super()._build(lr_schedule)
-        self.lr_schedule_start = lr_schedule(1)
-        build_cells_head(self, self.MEMORY_WIDTH)
 
     def _get_action_dist_from_latent(self, latent_pi: torch.Tensor) -> Any:
         obs, self._obs = self._obs, None
@@ -448,12 +419,8 @@ def train(
 
         venv = DummyVecEnv([make_env for _ in range(config.n_envs)])
     model: Any
-    if arm == "recurrent" and head == "cells":
-        model = RecurrentPPO(
-            TaskViewLstmCellsPolicy, venv, **ppo_settings(config), seed=seed, device="cpu"
-        )
-    elif arm == "recurrent":
-        model = build_ppo(config, venv, seed=seed)
+    if arm == "recurrent":  # the shipped network with the head asked for (TrainConfig.lstm_head)
+        model = build_ppo(replace(config, lstm_head=head), venv, seed=seed)
     else:
         model = PPO(
             HEADS[head],
