@@ -61,6 +61,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from baselines.ppo.config import TrainConfig
+from baselines.ppo.network import cell_encoder_layers, grid_mixer_layers
 from baselines.ppo.train import RandomSceneTarget, ScaleReward, build_ppo, training_envs
 from baselines.ppo.variants import (
     TaskView,
@@ -175,25 +176,11 @@ def build_cells_head(policy: Any) -> None:
         raise ValueError("the cells head works on low-pose grids only (no high views)")
     policy.side = square_layout(int(policy.action_space.n))[0]
     channels = 32
-    policy.cell_encoder = nn.Sequential(
-        nn.Conv2d(3, channels // 2, kernel_size=4, stride=4),
-        nn.ReLU(),
-        nn.Conv2d(channels // 2, channels, kernel_size=2, stride=2),
-        nn.ReLU(),
-        nn.Flatten(),
-    )
+    policy.cell_encoder = nn.Sequential(*cell_encoder_layers(8, channels), nn.Flatten())
     policy.with_visited = "visited" in policy.observation_space.spaces
+    in_channels = channels + 1 + policy.with_visited + 3
     policy.grid_net = nn.Sequential(
-        nn.Conv2d(
-            channels + 1 + policy.with_visited + 3,
-            channels,
-            kernel_size=3,
-            padding=1,
-        ),
-        nn.ReLU(),
-        nn.Conv2d(channels, channels, kernel_size=3, padding=1),
-        nn.ReLU(),
-        nn.Conv2d(channels, 1, kernel_size=1),
+        *grid_mixer_layers(in_channels, channels), nn.Conv2d(channels, 1, kernel_size=1)
     )
     if policy.ortho_init:
         policy.grid_net[-1].apply(partial(policy.init_weights, gain=0.01))

@@ -42,6 +42,32 @@ __all__ = [
 ]
 
 
+def cell_encoder_layers(cell_px: int, channels: int) -> list[nn.Module]:
+    """The cell encoder: two strided convolutions (ReLU after each) whose strides multiply to
+    ``cell_px``, so each ``cell_px``-pixel cell of a view becomes one ``channels``-vector,
+    with the same weights for every cell (``cell_px`` a multiple of 4, or 2 x an odd one:
+    ``MemoryCanvas`` and ``TaskView`` check it)."""
+    first = 4 if cell_px % 4 == 0 else 2
+    second = cell_px // first
+    return [
+        nn.Conv2d(3, channels // 2, kernel_size=first, stride=first),
+        nn.ReLU(),
+        nn.Conv2d(channels // 2, channels, kernel_size=second, stride=second),
+        nn.ReLU(),
+    ]
+
+
+def grid_mixer_layers(in_channels: int, channels: int) -> list[nn.Module]:
+    """Two 3 x 3 convolutions over the grid of cells (ReLU after each), so a cube seen near a
+    view's edge can point at the neighbouring cell (one view covers about 3 x 3 cells)."""
+    return [
+        nn.Conv2d(in_channels, channels, kernel_size=3, padding=1),
+        nn.ReLU(),
+        nn.Conv2d(channels, channels, kernel_size=3, padding=1),
+        nn.ReLU(),
+    ]
+
+
 class GridMemoryExtractor(BaseFeaturesExtractor):
     """A small CNN that encodes each canvas cell, then mixes neighbouring cells.
 
@@ -77,23 +103,9 @@ class GridMemoryExtractor(BaseFeaturesExtractor):
         self.high_cells = high_pose_cells(self.rows, self.cols, self.num_high)
         super().__init__(observation_space, channels * self.rows * self.cols)
         self.channels = channels
-        first = 4 if cell_px % 4 == 0 else 2  # MemoryCanvas guarantees cell_px >= 4
-        second = cell_px // first
-        self.cells = nn.Sequential(
-            nn.Conv2d(3, channels // 2, kernel_size=first, stride=first),
-            nn.ReLU(),
-            nn.Conv2d(channels // 2, channels, kernel_size=second, stride=second),
-            nn.ReLU(),
-        )
-        self.grid = nn.Sequential(
-            nn.Conv2d(
-                channels + 1 + 2 * self.above + n_colours, channels, kernel_size=3, padding=1
-            ),
-            nn.ReLU(),
-            nn.Conv2d(channels, channels, kernel_size=3, padding=1),
-            nn.ReLU(),
-            nn.Flatten(),
-        )
+        self.cells = nn.Sequential(*cell_encoder_layers(cell_px, channels))
+        in_channels = channels + 1 + 2 * self.above + n_colours
+        self.grid = nn.Sequential(*grid_mixer_layers(in_channels, channels), nn.Flatten())
 
     def forward(self, observations: dict[str, torch.Tensor]) -> torch.Tensor:
         cells = self.cells(observations["canvas"])  # SB3 already scaled uint8 to [0, 1]

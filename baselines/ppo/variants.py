@@ -42,7 +42,13 @@ from baselines.ppo.memory import (
     downsample,
     high_pose_cells,
 )
-from baselines.ppo.network import GridActorCriticPolicy, cell_head, grid_defaults
+from baselines.ppo.network import (
+    GridActorCriticPolicy,
+    cell_encoder_layers,
+    cell_head,
+    grid_defaults,
+    grid_mixer_layers,
+)
 from baselines.ppo.network import policy_kwargs as grid_policy_kwargs
 from envs.config import COLOURS, SearchConfig
 
@@ -190,9 +196,8 @@ class LatestViewCells(nn.Module):
     """``ppo-lstm``'s per-cell scores: ``ppo``'s per-cell head on the latest view and the
     LSTM's latent, with no canvas.
 
-    The latest view goes through ``GridMemoryExtractor``'s cell encoder (two strided
-    convolutions, one feature vector per view) and is placed at its pose's cell of an
-    otherwise empty grid (a high pose: the cell under it, marked apart); the LSTM's latent
+    The latest view goes through ``ppo``'s cell encoder (``cell_encoder_layers``: one
+    feature vector per view) and is placed at its pose's cell of an otherwise empty grid (a high pose: the cell under it, marked apart); the LSTM's latent
     is projected to ``memory_width`` channels per cell, so what it holds about a cell reaches
     that cell's score as ``ppo``'s visited channel does; the target colour joins every cell.
     Two 3 x 3 convolutions and a 1 x 1 score per cell give the low poses' logits, a second
@@ -227,25 +232,12 @@ class LatestViewCells(nn.Module):
         kind = [1] * self.cells + [2] * len(self.high_cells) + [0]
         self.register_buffer("under", torch.as_tensor(under), persistent=False)
         self.register_buffer("kind", torch.as_tensor(kind), persistent=False)
-        first = 4 if cell_px % 4 == 0 else 2  # TaskView guarantees cell_px >= 4
-        self.encoder = nn.Sequential(
-            nn.Conv2d(3, channels // 2, kernel_size=first, stride=first),
-            nn.ReLU(),
-            nn.Conv2d(
-                channels // 2, channels, kernel_size=cell_px // first, stride=cell_px // first
-            ),
-            nn.ReLU(),
-            nn.Flatten(),
-        )
+        self.encoder = nn.Sequential(*cell_encoder_layers(cell_px, channels), nn.Flatten())
         self.memory_width = memory_width
         self.memory = nn.Linear(latent_dim, memory_width * self.cells)
         marks = 1 + bool(self.high_cells)  # where a low view is, where a high one is
-        self.grid = nn.Sequential(
-            nn.Conv2d(channels + marks + memory_width + n_colours, channels, 3, padding=1),
-            nn.ReLU(),
-            nn.Conv2d(channels, channels, kernel_size=3, padding=1),
-            nn.ReLU(),
-        )
+        in_channels = channels + marks + memory_width + n_colours
+        self.grid = nn.Sequential(*grid_mixer_layers(in_channels, channels))
         self.score = nn.Conv2d(channels, 1, kernel_size=1)
         self.high_score = nn.Conv2d(channels, 1, kernel_size=1) if self.high_cells else None
 
