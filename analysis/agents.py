@@ -521,12 +521,13 @@ _SPECS = (
         failures=(
             (
                 "large",
-                "measured on 40 dev scenes, training seed 0: ppo's per-cell head on the "
-                "latest view learns large given ppo's visited mask laid out per cell (14.1 "
-                "steps, 100% success; seed 1: 18.0, 100%) and collapses without it (31.5, "
-                "57%); ppo-lstm's pose-relative head collapses with the mask as without it "
-                "(30.3, 68%). Its LSTM's memory is one vector, and its head cannot use a memory "
-                "not laid out per cell (benchmarks/lstm_head_check.py, docs/experiments.md)",
+                "measured on 40 dev scenes, two training seeds each: ppo's own per-cell head "
+                "on the LSTM, its grid given a per-cell projection of the LSTM's state, "
+                "collapses as ppo-lstm's head does (32.3 and 34.0 steps, 55-57% success), "
+                "and learns large when ppo's visited mask is handed to it instead (14.1 and "
+                "18.0 steps, 100%): in ppo's 1 M-step budget the LSTM does not learn the "
+                "memory of where it looked (benchmarks/lstm_head_check.py, "
+                "docs/experiments.md)",
             ),
         ),
     ),

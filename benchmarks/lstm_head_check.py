@@ -22,8 +22,8 @@ plus one detector shared by the 9 offsets of a low view), ``regions`` (SB3's abs
 head plus that detector), ``cells`` (`ppo`'s per-cell head read from the latest view
 only) or ``cells-visited`` (that plus `ppo`'s visited mask in the observation: the one
 memory `ppo` has and this observation lacks). With ``--arm recurrent``, ``--head`` is
-``TrainConfig.lstm_head``: ``relative`` or ``cells`` (the core ``LatestViewCells``: the
-per-cell head whose grid also gets a per-cell projection of the LSTM's latent, the
+``relative`` (shipped) or ``cells`` (``TaskViewLstmCellsPolicy``: ``LatestViewCells``,
+the per-cell head whose grid also gets a per-cell projection of the LSTM's latent, the
 recurrent counterpart of the visited mask; the LSTM stays the only memory). ``--steps 0``
 evaluates the untrained policy; ``--set`` changes ``TrainConfig``'s float settings. Besides the search / reach split, it reports the policy's
 probability on the poses the latest low view shows, with and without the target in that
@@ -43,7 +43,6 @@ import argparse
 import csv
 import dataclasses
 import time
-from dataclasses import replace
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -51,22 +50,28 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch
+from sb3_contrib import RecurrentPPO
+from sb3_contrib.common.recurrent.policies import RecurrentMultiInputActorCriticPolicy
 from search_phases import split_phases
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.policies import ActorCriticPolicy, MultiInputActorCriticPolicy
+from stable_baselines3.common.preprocessing import preprocess_obs
 from stable_baselines3.common.vec_env import DummyVecEnv
 from torch import nn
 from torch.nn import functional as F
 
 from baselines.ppo.config import TrainConfig
+from baselines.ppo.memory import high_pose_cells
 from baselines.ppo.network import cell_encoder_layers, grid_mixer_layers
 from baselines.ppo.train import RandomSceneTarget, ScaleReward, build_ppo, training_envs
 from baselines.ppo.variants import (
     TaskView,
     TaskViewExtractor,
+    TaskViewLstmPolicy,
     TaskViewObservation,
+    get_variant,
     offset_classes,
     square_layout,
 )
@@ -170,8 +175,8 @@ def build_cells_head(policy: Any) -> None:
     """Give a built policy ``ppo``'s per-cell head on the latest view (``cells_logits``):
     ``GridMemoryExtractor``'s cell encoder (two strided convolutions, one feature vector per
     view) and two 3 x 3 convolutions over the grid ending in a 1 x 1 score per cell, as
-    ``CellLogits`` scores the canvas. Low-pose grids only. (The recurrent arm's cells head is
-    the core one, ``LatestViewCells``.)"""
+    ``CellLogits`` scores the canvas. Low-pose grids only (the recurrent arm's cells head,
+    ``LatestViewCells``, also takes high views)."""
     if int(policy.offset_class.max()) + 1 != 10:
         raise ValueError("the cells head works on low-pose grids only (no high views)")
     policy.side = square_layout(int(policy.action_space.n))[0]
@@ -223,6 +228,109 @@ class TaskViewCellsPolicy(TaskViewRelativePolicy):
     def _get_action_dist_from_latent(self, latent_pi: torch.Tensor) -> Any:
         obs, self._obs = self._obs, None
         logits = cells_logits(self, obs, latent_pi)
+        return self.action_dist.proba_distribution(action_logits=logits)
+
+
+class LatestViewCells(nn.Module):
+    """The recurrent arm's per-cell scores (``--arm recurrent --head cells``): ``ppo``'s
+    per-cell head on the latest view and the LSTM's latent, with no canvas.
+
+    The latest view goes through ``ppo``'s cell encoder (``cell_encoder_layers``: one
+    feature vector per view) and is placed at its pose's cell of an otherwise empty grid (a high pose: the cell under it, marked apart); the LSTM's latent
+    is projected to ``memory_width`` channels per cell, so what it holds about a cell reaches
+    that cell's score as ``ppo``'s visited channel does; the target colour joins every cell.
+    Two 3 x 3 convolutions and a 1 x 1 score per cell give the low poses' logits, a second
+    1 x 1 score read at the cell under each the high poses', as ``CellLogits`` scores the
+    canvas. The LSTM is still the only memory: the grid holds only the latest view.
+
+    Measured on ``large`` (``docs/experiments.md``): it collapses as the pose-relative head
+    did (two training seeds), where the same head with ``ppo``'s visited mask in place of
+    the latent's projection learns: the LSTM's memory, not the head, is what fails.
+    """
+
+    under: torch.Tensor
+    """(N + 1,): the grid cell of each pose (a high pose: the cell under it; row N: none)."""
+    kind: torch.Tensor
+    """(N + 1,): each pose's kind, 1 low, 2 high, 0 "no view yet"."""
+
+    def __init__(
+        self,
+        num_poses: int,
+        n_colours: int,
+        latent_dim: int,
+        cell_px: int = 8,
+        channels: int = 32,
+        memory_width: int = 8,
+    ) -> None:
+        super().__init__()
+        side, high_side = square_layout(num_poses)
+        self.side, self.cells = side, side * side
+        self.high_cells = high_pose_cells(side, side, high_side * high_side)
+        # each pose's cell and kind, with a last row for "no view yet" (an empty grid)
+        under = list(range(self.cells)) + self.high_cells + [0]
+        kind = [1] * self.cells + [2] * len(self.high_cells) + [0]
+        self.register_buffer("under", torch.as_tensor(under), persistent=False)
+        self.register_buffer("kind", torch.as_tensor(kind), persistent=False)
+        self.encoder = nn.Sequential(*cell_encoder_layers(cell_px, channels), nn.Flatten())
+        self.memory_width = memory_width
+        self.memory = nn.Linear(latent_dim, memory_width * self.cells)
+        marks = 1 + bool(self.high_cells)  # where a low view is, where a high one is
+        in_channels = channels + marks + memory_width + n_colours
+        self.grid = nn.Sequential(*grid_mixer_layers(in_channels, channels))
+        self.score = nn.Conv2d(channels, 1, kernel_size=1)
+        self.high_score = nn.Conv2d(channels, 1, kernel_size=1) if self.high_cells else None
+
+    def forward(
+        self, image: torch.Tensor, pose: torch.Tensor, target: torch.Tensor, latent: torch.Tensor
+    ) -> torch.Tensor:
+        """(B, N) logits from the latest view (B, 3, px, px) in [0, 1], its pose one-hot
+        (B, N + 1), the target one-hot (B, colours) and the LSTM's policy latent (B, L)."""
+        batch = image.shape[0]
+        index = pose.argmax(dim=1)
+        cell = F.one_hot(self.under[index], self.cells).float()  # (B, cells)
+        kind = self.kind[index]
+        low, high = cell * (kind == 1).float()[:, None], cell * (kind == 2).float()[:, None]
+        features = self.encoder(image)[:, :, None] * (low + high)[:, None, :]  # (B, C, cells)
+        planes = [features, low[:, None]] + ([high[:, None]] if self.high_cells else [])
+        planes.append(self.memory(latent).reshape(batch, self.memory_width, self.cells))
+        planes.append(target[:, :, None].expand(-1, -1, self.cells))
+        hidden = self.grid(torch.cat(planes, dim=1).reshape(batch, -1, self.side, self.side))
+        logits = self.score(hidden).flatten(1)
+        if self.high_score is None:
+            return logits
+        return torch.cat([logits, self.high_score(hidden).flatten(1)[:, self.high_cells]], dim=1)
+
+
+class TaskViewLstmCellsPolicy(TaskViewLstmPolicy):
+    """`ppo-lstm`'s network (extractor, LSTM, 64-unit policy layer, SB3's absolute head) with
+    ``LatestViewCells`` in place of its pose-relative term: pose ``p``'s logit is SB3's
+    absolute one plus the cell scores of the latest view and the LSTM's latent. The LSTM
+    stays the only memory."""
+
+    def _build(self, lr_schedule: Any) -> None:
+        # SB3's recurrent network alone: the pose-relative head is not built
+        RecurrentMultiInputActorCriticPolicy._build(self, lr_schedule)
+        self.cell_net = LatestViewCells(
+            int(self.action_space.n),
+            int(np.prod(self.observation_space["target"].shape or ())),
+            self.mlp_extractor.latent_dim_pi,
+        )
+        if self.ortho_init:  # SB3's small output gain: a near-uniform policy at start
+            for score in (self.cell_net.score, self.cell_net.high_score):
+                if score is not None:
+                    score.apply(partial(self.init_weights, gain=0.01))
+        self.optimizer = self.optimizer_class(
+            self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
+        )
+        self._obs = None
+
+    def _get_action_dist_from_latent(self, latent_pi: torch.Tensor) -> Any:
+        obs, self._obs = self._obs, None  # one latent, one batch: never reuse a stale one
+        if obs is None or obs["pose"].shape[0] != latent_pi.shape[0]:
+            raise RuntimeError("the cells head needs the observations of its latent")
+        image = preprocess_obs(obs, self.observation_space, self.normalize_images)["image"]
+        cells = self.cell_net(image, obs["pose"], obs["target"], latent_pi)
+        logits = self.action_net(latent_pi) + cells
         return self.action_dist.proba_distribution(action_logits=logits)
 
 
@@ -406,8 +514,18 @@ def train(
 
         venv = DummyVecEnv([make_env for _ in range(config.n_envs)])
     model: Any
-    if arm == "recurrent":  # the shipped network with the head asked for (TrainConfig.lstm_head)
-        model = build_ppo(replace(config, lstm_head=head), venv, seed=seed)
+    if arm == "recurrent" and head == "cells":
+        model = RecurrentPPO(
+            TaskViewLstmCellsPolicy,
+            venv,
+            **ppo_settings(config),
+            policy_kwargs=get_variant("ppo-lstm").policy_kwargs(config),
+            seed=seed,
+            device="cpu",
+            verbose=0,
+        )
+    elif arm == "recurrent":  # the shipped network
+        model = build_ppo(config, venv, seed=seed)
     else:
         model = PPO(
             HEADS[head],

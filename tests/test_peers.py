@@ -55,34 +55,6 @@ def test_variant_trains_saves_and_loads_without_unpickling(
     assert len(summary.steps) == 2
 
 
-@pytest.mark.parametrize("head", ["cells", "relative"])
-def test_a_recurrent_checkpoint_loads_with_the_head_it_was_trained_with(
-    head, small_bank, tmp_path_factory
-) -> None:
-    """``lstm_head`` travels in model.json: a checkpoint trained with either head loads
-    with it, weight for weight, and picks the actions the trained model picks."""
-    import torch
-
-    config = tiny_train_config(
-        small_bank[1], tmp_path_factory.mktemp("runs"), "ppo-lstm", lstm_head=head
-    )
-    result = train(config)
-    policy = load_ppo(result.model_path)
-    loaded, trained = policy.model.policy, result.model.policy
-    assert loaded.head == head and hasattr(loaded, "cell_net") == (head == "cells")
-    weights = trained.state_dict()
-    assert set(loaded.state_dict()) == set(weights)
-    assert all(torch.equal(v, weights[k]) for k, v in loaded.state_dict().items())
-    bank, _ = small_bank
-    env = ViewBankSearchEnv(bank)
-    from baselines.ppo.policy import PPOPolicy
-
-    again = PPOPolicy(result.model, bank.config, algorithm="ppo-lstm")
-    assert run_episode(env, policy, 10002, target=1).poses == (
-        run_episode(env, again, 10002, target=1).poses
-    )
-
-
 def test_masked_ppo_never_revisits_a_pose(mask_run, small_bank):
     result = mask_run
     bank, _ = small_bank
@@ -260,10 +232,7 @@ def test_the_relative_head_points_each_view_at_its_own_offset() -> None:
 
     config = SearchConfig()
     policy = TaskViewLstmPolicy(
-        TaskView(config).space,
-        gym.spaces.Discrete(config.num_poses),
-        lambda _: 3e-4,
-        head="relative",
+        TaskView(config).space, gym.spaces.Discrete(config.num_poses), lambda _: 3e-4
     )
     with torch.no_grad():
         for layer in (policy.action_net, policy.offset_net):
@@ -282,47 +251,6 @@ def test_the_relative_head_points_each_view_at_its_own_offset() -> None:
     probs = distribution.distribution.probs
     assert probs[0].argmax() == 7 and probs[1].argmax() == 3 and probs[0, 7] > 0.99
     assert torch.allclose(probs[2], torch.full((25,), 1 / 25))  # the top row: no cell above
-
-
-@pytest.mark.parametrize("level", ["large", "zoom"])
-def test_the_cells_head_scores_a_view_alike_from_every_pose(level: str) -> None:
-    """``LatestViewCells`` places the latest view at its pose's cell: with nothing else on
-    the grid (the LSTM's projection, the target and the first layer's bias zeroed, so the
-    zero padding is no edge) the same view from cells (1, 1) and (2, 2) gives the same
-    logits shifted by one cell each way (learnt once for every pose), and a view from a
-    high pose differs from that view from the low pose beneath it (marked apart)."""
-    import torch
-
-    from baselines.ppo.memory import high_pose_cells
-    from baselines.ppo.variants import LatestViewCells, square_layout
-
-    config = get_level(level).config
-    n = config.num_poses
-    side, high_side = square_layout(n)
-    head = LatestViewCells(n, 3, latent_dim=64)
-    torch.manual_seed(0)
-    with torch.no_grad():
-        head.memory.weight.zero_()
-        head.memory.bias.zero_()
-        head.grid[0].bias.zero_()
-        head.score.weight.normal_()
-    first, second = side + 1, 2 * side + 2  # cells (1, 1) and (2, 2)
-    pose = torch.nn.functional.one_hot(torch.tensor([first, second]), n + 1).float()
-    image = torch.rand(1, 3, 8, 8).expand(2, -1, -1, -1)
-    target = torch.zeros(2, 3)
-    with torch.no_grad():
-        logits = head(image, pose, target, torch.zeros(2, 64))
-    grids = logits[:, : side * side].reshape(2, side, side)
-    assert torch.allclose(grids[0, :-1, :-1], grids[1, 1:, 1:], atol=1e-6)
-    assert not torch.allclose(grids[0], grids[1])
-    assert logits.shape == (2, n)
-    if high_side:
-        under = high_pose_cells(side, side, high_side * high_side)
-        high = side * side + under.index(2 * side + 2)  # the high pose above cell (2, 2)
-        both = torch.nn.functional.one_hot(torch.tensor([second, high]), n + 1).float()
-        with torch.no_grad():
-            low_high = head(image, both, target, torch.zeros(2, 64))
-        assert not torch.allclose(low_high[0], low_high[1])
 
 
 @pytest.mark.parametrize("cell_px", [3, 7])

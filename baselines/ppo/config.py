@@ -13,11 +13,6 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-LSTM_HEADS = ("cells", "relative")
-"""``ppo-lstm``'s action heads (``TrainConfig.lstm_head``, ``variants.TaskViewLstmPolicy``):
-``cells`` (``variants.LatestViewCells``, ppo's per-cell head on the latest view) and
-``relative`` (pose-relative offsets of the latest view, the shipped head before 2026-12-20)."""
-
 
 @dataclass
 class TrainConfig:
@@ -63,10 +58,6 @@ class TrainConfig:
     """Hidden units of the value head's MLP."""
     lstm_hidden: int = 128
     """ppo-lstm: hidden units of its LSTM (one for the actor, one for the critic)."""
-    lstm_head: str = "relative"
-    """ppo-lstm: its action head, cells (ppo's per-cell head on the latest view, with a
-    per-cell projection of the LSTM's latent) or relative (pose-relative offsets: the head
-    of checkpoints made before 2026-12-20, whose model.json does not name one)."""
     eval_freq: int = 50_000
     """Environment steps between dev evaluations (also evaluated at start and end)."""
     eval_scenes: str = "dev"
@@ -113,8 +104,6 @@ class TrainConfig:
         ]
         if non_finite:
             raise ValueError(f"these options must be finite numbers: {', '.join(non_finite)}")
-        if self.lstm_head not in LSTM_HEADS:
-            raise ValueError(f"--lstm-head must be one of {LSTM_HEADS}, got {self.lstm_head!r}")
         if self.max_grad_norm <= 0:
             raise ValueError(f"--max-grad-norm must be above 0, got {self.max_grad_norm}")
         if self.learning_rate <= 0 or not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:

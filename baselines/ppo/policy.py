@@ -162,8 +162,6 @@ def _custom_objects(
         channels=int(train["channels"]),
         value_hidden=int(train["value_hidden"]),
         lstm_hidden=int(train.get("lstm_hidden", 128)),
-        # checkpoints from before the cells head name no head: theirs is the relative one
-        lstm_head=str(train.get("lstm_head", "relative")),
     )
     return dict(
         policy_class=variant.policy_class,

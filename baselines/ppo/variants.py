@@ -16,7 +16,7 @@ unpickling it, ``policy.load_ppo``).
 from __future__ import annotations
 
 from functools import partial
-from typing import Any, NamedTuple, cast
+from typing import Any, NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -29,12 +29,10 @@ from sb3_contrib.common.recurrent.policies import RecurrentMultiInputActorCritic
 from stable_baselines3 import PPO
 from stable_baselines3.common.buffers import DictRolloutBuffer
 from stable_baselines3.common.policies import ActorCriticPolicy
-from stable_baselines3.common.preprocessing import preprocess_obs
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
-from torch.nn import functional as F
 
-from baselines.ppo.config import LSTM_HEADS, TrainConfig
+from baselines.ppo.config import TrainConfig
 from baselines.ppo.memory import (
     MemoryCanvas,
     SearchMemory,
@@ -42,13 +40,7 @@ from baselines.ppo.memory import (
     downsample,
     high_pose_cells,
 )
-from baselines.ppo.network import (
-    GridActorCriticPolicy,
-    cell_encoder_layers,
-    cell_head,
-    grid_defaults,
-    grid_mixer_layers,
-)
+from baselines.ppo.network import GridActorCriticPolicy, cell_head, grid_defaults
 from baselines.ppo.network import policy_kwargs as grid_policy_kwargs
 from envs.config import COLOURS, SearchConfig
 
@@ -57,8 +49,6 @@ __all__ = [
     "MaskableGridPolicy",
     "TaskView",
     "TaskViewExtractor",
-    "LSTM_HEADS",
-    "LatestViewCells",
     "TaskViewLstmPolicy",
     "TaskViewObservation",
     "Variant",
@@ -192,135 +182,40 @@ def offset_classes(side: int, high_side: int) -> np.ndarray:
     return classes
 
 
-class LatestViewCells(nn.Module):
-    """``ppo-lstm``'s per-cell scores: ``ppo``'s per-cell head on the latest view and the
-    LSTM's latent, with no canvas.
-
-    The latest view goes through ``ppo``'s cell encoder (``cell_encoder_layers``: one
-    feature vector per view) and is placed at its pose's cell of an otherwise empty grid (a high pose: the cell under it, marked apart); the LSTM's latent
-    is projected to ``memory_width`` channels per cell, so what it holds about a cell reaches
-    that cell's score as ``ppo``'s visited channel does; the target colour joins every cell.
-    Two 3 x 3 convolutions and a 1 x 1 score per cell give the low poses' logits, a second
-    1 x 1 score read at the cell under each the high poses', as ``CellLogits`` scores the
-    canvas. The LSTM is still the only memory: the grid holds only the latest view.
-
-    Measured on ``large`` (``benchmarks/lstm_head_check.py``, ``docs/experiments.md``): the
-    same head without the latent's projection collapses as the pose-relative head did;
-    with ``ppo``'s visited mask in its place it learns.
-    """
-
-    under: torch.Tensor
-    """(N + 1,): the grid cell of each pose (a high pose: the cell under it; row N: none)."""
-    kind: torch.Tensor
-    """(N + 1,): each pose's kind, 1 low, 2 high, 0 "no view yet"."""
-
-    def __init__(
-        self,
-        num_poses: int,
-        n_colours: int,
-        latent_dim: int,
-        cell_px: int = 8,
-        channels: int = 32,
-        memory_width: int = 8,
-    ) -> None:
-        super().__init__()
-        side, high_side = square_layout(num_poses)
-        self.side, self.cells = side, side * side
-        self.high_cells = high_pose_cells(side, side, high_side * high_side)
-        # each pose's cell and kind, with a last row for "no view yet" (an empty grid)
-        under = list(range(self.cells)) + self.high_cells + [0]
-        kind = [1] * self.cells + [2] * len(self.high_cells) + [0]
-        self.register_buffer("under", torch.as_tensor(under), persistent=False)
-        self.register_buffer("kind", torch.as_tensor(kind), persistent=False)
-        self.encoder = nn.Sequential(*cell_encoder_layers(cell_px, channels), nn.Flatten())
-        self.memory_width = memory_width
-        self.memory = nn.Linear(latent_dim, memory_width * self.cells)
-        marks = 1 + bool(self.high_cells)  # where a low view is, where a high one is
-        in_channels = channels + marks + memory_width + n_colours
-        self.grid = nn.Sequential(*grid_mixer_layers(in_channels, channels))
-        self.score = nn.Conv2d(channels, 1, kernel_size=1)
-        self.high_score = nn.Conv2d(channels, 1, kernel_size=1) if self.high_cells else None
-
-    def forward(
-        self, image: torch.Tensor, pose: torch.Tensor, target: torch.Tensor, latent: torch.Tensor
-    ) -> torch.Tensor:
-        """(B, N) logits from the latest view (B, 3, px, px) in [0, 1], its pose one-hot
-        (B, N + 1), the target one-hot (B, colours) and the LSTM's policy latent (B, L)."""
-        batch = image.shape[0]
-        index = pose.argmax(dim=1)
-        cell = F.one_hot(self.under[index], self.cells).float()  # (B, cells)
-        kind = self.kind[index]
-        low, high = cell * (kind == 1).float()[:, None], cell * (kind == 2).float()[:, None]
-        features = self.encoder(image)[:, :, None] * (low + high)[:, None, :]  # (B, C, cells)
-        planes = [features, low[:, None]] + ([high[:, None]] if self.high_cells else [])
-        planes.append(self.memory(latent).reshape(batch, self.memory_width, self.cells))
-        planes.append(target[:, :, None].expand(-1, -1, self.cells))
-        hidden = self.grid(torch.cat(planes, dim=1).reshape(batch, -1, self.side, self.side))
-        logits = self.score(hidden).flatten(1)
-        if self.high_score is None:
-            return logits
-        return torch.cat([logits, self.high_score(hidden).flatten(1)[:, self.high_cells]], dim=1)
-
-
 class TaskViewLstmPolicy(RecurrentMultiInputActorCriticPolicy):
     """``ppo-lstm``'s network: ``TaskViewExtractor``, the LSTM, a 64-unit policy layer, and
     an action head aligned with what the view shows.
 
     Pose ``p``'s logit is an absolute term (SB3's dense head on the LSTM's latent, one logit
-    per pose) plus, by ``head``:
-
-    - ``cells``: ``LatestViewCells``, ``ppo``'s per-cell head on the latest view, its grid
-      also holding a per-cell projection of the LSTM's latent;
-    - ``relative``: a pose-relative term, the offset of ``p`` from the cell of the latest
-      view (``offset_classes``: 9 offsets a low view shows, 25 a high one, one "elsewhere"),
-      scored from the LSTM's latent and the latest view's features.
-
-    Either way "the cube is at the top of this view, look one cell up" is learnt once for
-    every pose, as ``ppo``'s per-cell head has it; with the absolute head alone it is 25
-    separate pose-offset pairs, and the policy stayed uniform over 1 M steps. On ``large``
-    the relative head collapsed (it stops looking next to a view, the goal included) and
-    the cells head learns (``docs/experiments.md``). The LSTM is still its only memory:
-    the latest view is what the task shows now, not what was seen before.
+    per pose) plus a pose-relative one: the offset of ``p`` from the cell of the latest
+    view (``offset_classes``: 9 offsets a low view shows, 25 a high one, one "elsewhere"),
+    scored from the LSTM's latent and the latest view's features. "The cube is at the top
+    of this view, look one cell up" is then one logit for every pose, as ``ppo``'s per-cell
+    head has it; with the absolute head alone it is 25 separate pose-offset pairs, and the
+    policy stayed uniform over 1 M steps (``docs/experiments.md``). The LSTM is still its
+    only memory: the latest view is what the task shows now, not what was seen before.
 
     Unset arguments are the training command's defaults (``TrainConfig``), so rl-zoo can
     name it as a class (``baselines/zoo/ppo_lstm.yml``).
     """
 
     offset_class: torch.Tensor
-    """(N + 1, N): ``offset_classes`` of the task, a buffer (the relative head)."""
+    """(N + 1, N): ``offset_classes`` of the task, a buffer."""
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         defaults = VARIANTS["ppo-lstm"].policy_kwargs(TrainConfig())
-        kwargs = {**defaults, **kwargs}
-        self.head = str(kwargs.pop("head"))
-        self.cell_px = int(kwargs.pop("cell_px"))
-        if self.head not in LSTM_HEADS:
-            raise ValueError(f"unknown ppo-lstm head {self.head!r}; choose from {LSTM_HEADS}")
-        super().__init__(*args, **kwargs)
+        super().__init__(*args, **{**defaults, **kwargs})
 
     def _build(self, lr_schedule: Any) -> None:
         super()._build(lr_schedule)
-        num_poses = int(self.action_space.n)  # type: ignore[attr-defined]
-        if self.head == "cells":
-            self.cell_net = LatestViewCells(
-                num_poses,
-                int(np.prod(self.observation_space["target"].shape or ())),  # type: ignore[index]
-                self.mlp_extractor.latent_dim_pi,
-                cell_px=self.cell_px,
-            )
-            if self.ortho_init:  # SB3's small output gain: a near-uniform policy at start
-                for score in (self.cell_net.score, self.cell_net.high_score):
-                    if score is not None:
-                        score.apply(partial(self.init_weights, gain=0.01))
-        else:
-            side, high_side = square_layout(num_poses)
-            classes = torch.as_tensor(offset_classes(side, high_side))
-            # derived from the task's layout, so not saved: a checkpoint holds only weights
-            self.register_buffer("offset_class", classes, persistent=False)
-            width = self.mlp_extractor.latent_dim_pi + self.features_dim
-            self.offset_net = nn.Linear(width, int(classes.max()) + 1)
-            if self.ortho_init:
-                self.offset_net.apply(partial(self.init_weights, gain=0.01))
+        side, high_side = square_layout(int(self.action_space.n))  # type: ignore[attr-defined]
+        classes = torch.as_tensor(offset_classes(side, high_side))
+        # derived from the task's layout, so not saved: a checkpoint holds only weights
+        self.register_buffer("offset_class", classes, persistent=False)
+        width = self.mlp_extractor.latent_dim_pi + self.features_dim
+        self.offset_net = nn.Linear(width, int(classes.max()) + 1)
+        if self.ortho_init:  # SB3's small output gain: a near-uniform policy at start
+            self.offset_net.apply(partial(self.init_weights, gain=0.01))
         # rebuilt because the optimizer was created before the head existed
         self.optimizer = self.optimizer_class(  # type: ignore[call-arg]
             self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
@@ -344,19 +239,12 @@ class TaskViewLstmPolicy(RecurrentMultiInputActorCriticPolicy):
     def _get_action_dist_from_latent(self, latent_pi: torch.Tensor) -> Any:
         obs, self._obs = self._obs, None  # one latent, one batch: never reuse a stale one
         if obs is None or obs["pose"].shape[0] != latent_pi.shape[0]:
-            raise RuntimeError(f"the {self.head} head needs the observations of its latent")
-        logits = self.action_net(latent_pi)
-        if self.head == "cells":
-            scaled = preprocess_obs(obs, self.observation_space, self.normalize_images)
-            image = cast(dict[str, torch.Tensor], scaled)["image"]  # a Dict space's: a dict
-            logits = logits + self.cell_net(image, obs["pose"], obs["target"], latent_pi)
-        else:
-            # BaseModel's extract_features: SB3's preprocessing, then the view extractor
-            view = super(ActorCriticPolicy, self).extract_features(obs, self.pi_features_extractor)
-            offsets = self.offset_class[obs["pose"].argmax(dim=1)]
-            logits = logits + self.offset_net(torch.cat([latent_pi, view], dim=1)).gather(
-                1, offsets
-            )
+            raise RuntimeError("the pose-relative head needs the observations of its latent")
+        # BaseModel's extract_features: SB3's preprocessing, then the view extractor
+        view = super(ActorCriticPolicy, self).extract_features(obs, self.pi_features_extractor)
+        offsets = self.offset_class[obs["pose"].argmax(dim=1)]
+        relative = self.offset_net(torch.cat([latent_pi, view], dim=1)).gather(1, offsets)
+        logits = self.action_net(latent_pi) + relative
         return self.action_dist.proba_distribution(action_logits=logits)
 
 
@@ -396,8 +284,6 @@ class Variant(NamedTuple):
                 features_extractor_kwargs=dict(channels=int(settings.channels)),
                 net_arch=dict(pi=[64], vf=[int(settings.value_hidden)]),
                 lstm_hidden_size=int(settings.lstm_hidden),
-                head=str(settings.lstm_head),
-                cell_px=int(settings.cell_px),
             )
         return grid_policy_kwargs(settings)
 
