@@ -25,9 +25,10 @@ memory `ppo` has and this observation lacks). With ``--arm recurrent``, ``--head
 ``relative`` (shipped) or ``cells`` (``TaskViewLstmCellsPolicy``: ``LatestViewCells``,
 the per-cell head whose grid also gets a per-cell projection of the LSTM's latent, the
 recurrent counterpart of the visited mask; the LSTM stays the only memory). ``--steps 0``
-evaluates the untrained policy; ``--set`` changes ``TrainConfig``'s float settings. Besides the search / reach split, it reports the policy's
-probability on the poses the latest low view shows, with and without the target in that
-view, and on the goal (``in_view_mass``).
+evaluates the untrained policy; ``--set`` changes ``TrainConfig``'s float settings.
+Besides the search / reach split, it reports the policy's probability on the poses the
+latest low view shows, with and without the target in that view, and on the goal
+(``in_view_mass``).
 
 If the memoryless arm learns to reach a cube in view where the recurrent one does not, the
 head is not what fails: the recurrent training is. Each arm prints its training curve
@@ -236,9 +237,10 @@ class LatestViewCells(nn.Module):
     per-cell head on the latest view and the LSTM's latent, with no canvas.
 
     The latest view goes through ``ppo``'s cell encoder (``cell_encoder_layers``: one
-    feature vector per view) and is placed at its pose's cell of an otherwise empty grid (a high pose: the cell under it, marked apart); the LSTM's latent
-    is projected to ``memory_width`` channels per cell, so what it holds about a cell reaches
-    that cell's score as ``ppo``'s visited channel does; the target colour joins every cell.
+    feature vector per view) and is placed at its pose's cell of an otherwise empty grid (a
+    high pose: the cell under it, marked apart); the LSTM's latent is projected to
+    ``memory_width`` channels per cell, so what it holds about a cell reaches that cell's
+    score as ``ppo``'s visited channel does; the target colour joins every cell.
     Two 3 x 3 convolutions and a 1 x 1 score per cell give the low poses' logits, a second
     1 x 1 score read at the cell under each the high poses', as ``CellLogits`` scores the
     canvas. The LSTM is still the only memory: the grid holds only the latest view.
