@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 import numpy as np
 import torch
@@ -161,8 +161,11 @@ class FiLM(nn.Module):
         nn.init.zeros_(self.proj.weight)
         nn.init.zeros_(self.proj.bias)
 
-    def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, cond: torch.Tensor, inplace: bool = False) -> torch.Tensor:
+        """``inplace`` overwrites ``x`` (same numbers; for a temporary, without autograd)."""
         gamma, beta = self.proj(cond).chunk(2, dim=-1)
+        if inplace:
+            return x.mul_(1 + gamma[..., None, None]).add_(beta[..., None, None])
         return x * (1 + gamma[..., None, None]) + beta[..., None, None]
 
 
@@ -213,10 +216,18 @@ class Encoder(nn.Module):
     ) -> tuple[torch.Tensor, torch.Tensor]:
         viewpoint = self.norm(viewpoint)
         x = (image - 0.5) * 2.0  # centred inputs: the grey table would otherwise bias every unit
-        x = torch.cat([x, coordinate_channels(x, viewpoint, self.half_width)], dim=1)
+        fast = evaluating(self)
         keypoints = None
         for i, (conv, film) in enumerate(zip(self.convs, self.films, strict=True)):
-            x = F.leaky_relu(film(conv(x), viewpoint), 0.2)
+            if i > 0:
+                x = conv(x)
+            elif fast:
+                first = cast(nn.Conv2d, conv)
+                out = F.conv2d(x, first.weight[:, :-2], first.bias, first.stride, first.padding)
+                x = add_coordinate_response(out, first, x.shape[-2:], viewpoint, self.half_width)
+            else:
+                x = conv(torch.cat([x, coordinate_channels(x, viewpoint, self.half_width)], 1))
+            x = F.leaky_relu(film(x, viewpoint, inplace=fast), 0.2, inplace=fast)
             if i == 2:
                 keypoints = spatial_soft_argmax(x).flatten(1)
         assert keypoints is not None
@@ -250,6 +261,66 @@ def coordinate_channels(
     return torch.cat([vx - half_width * us, vy - half_width * vs], dim=1)
 
 
+def evaluating(module: nn.Module) -> bool:
+    """Whether ``module`` runs for evaluation only: eval mode and no autograd (an agent's
+    decisions). There the encoder and decoder take faster forms of the same sums
+    (``add_coordinate_response``, ``upsampled_conv``, in-place activations): the views differ
+    from the training graph's by float rounding, under 3e-4 in [0, 1]
+    (``tests/test_model.py``), and a decision costs about half (``docs/scale.md``). Training
+    keeps the graph the shipped checkpoints were trained with."""
+    return not (module.training or torch.is_grad_enabled())
+
+
+def add_coordinate_response(
+    out: torch.Tensor,
+    conv: nn.Conv2d,
+    size: tuple[int, ...],
+    viewpoint: torch.Tensor,
+    half_width: float,
+) -> torch.Tensor:
+    """``out`` plus what ``conv``'s last two input channels contribute when they hold
+    ``coordinate_channels`` of an input of ``size`` (H, W) at ``viewpoint``, in closed form.
+
+    The coordinates are affine in the viewpoint, ``(vx, vy) - half_width * (u, v)``, so their
+    convolution is ``vx * A + vy * B - half_width * U`` for three maps that depend on the
+    weights alone (A, B: a constant 1 in one channel, zero-padded like the features; U: the
+    image coordinates). Added as one product ``[vx, vy, 1] @ [A; B; -half_width U]``: one
+    pass over ``out``, where the concatenation copied every feature map and made the
+    convolution read C + 2 channels (34 and 66 run at half the speed of 32 and 64 here).
+    """
+    b = len(out)
+    us, vs = coordinate_channels(out.new_zeros(1, 1, *size), viewpoint[:1], 0.0)[0]
+    ones, zeros = torch.ones_like(us), torch.zeros_like(us)
+    basis = torch.stack(
+        [torch.stack([ones, zeros]), torch.stack([zeros, ones]), torch.stack([us, vs])]
+    )
+    a, b_map, u_map = F.conv2d(basis, conv.weight[:, -2:], None, conv.stride, conv.padding)
+    if half_width == 0.0:  # CoordConv: the image coordinates themselves
+        return out + u_map
+    coefficients = torch.cat([viewpoint[:, :2], viewpoint.new_ones(b, 1)], dim=1)
+    maps = torch.stack([a, b_map, -half_width * u_map]).flatten(1)
+    return torch.addmm(out.flatten(1), coefficients, maps).view(out.shape)
+
+
+_NEAREST_TAPS = torch.tensor([[0, 0, 1], [0, 1, 1], [1, 1, 0], [1, 0, 0]], dtype=torch.float32)
+"""Which taps of a 3-tap kernel over a nearest-2x-upsampled row reach an input row at each
+offset -1, 0, 1, 2 (rows) of a stride-2, 4-tap transposed convolution (``upsampled_conv``)."""
+
+
+def upsampled_conv(
+    x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None
+) -> torch.Tensor:
+    """``F.conv2d(upsample2x(x), weight, bias, padding=1)`` for a 3 x 3 ``weight``, as one
+    stride-2 transposed convolution of ``x`` with a 4 x 4 kernel.
+
+    An output pixel of the upsampled convolution reads 2 x 2 input pixels, each under a sum
+    of the 3 x 3 taps (``_NEAREST_TAPS``): 16 products per output pixel and channel where the
+    convolution of the upsampled map does 36, and the upsampled map is never written.
+    """
+    kernel = torch.einsum("ay,ocyx,bx->coab", _NEAREST_TAPS, weight, _NEAREST_TAPS)
+    return F.conv_transpose2d(x, kernel.contiguous(), bias, stride=2, padding=1)
+
+
 class Decoder(nn.Module):
     """(latent sample, query viewpoint) -> mean image in [0, 1]."""
 
@@ -278,12 +349,18 @@ class Decoder(nn.Module):
     def forward(self, latent: torch.Tensor, viewpoint: torch.Tensor) -> torch.Tensor:
         query = self.norm(viewpoint)
         cond = torch.cat([latent, query], dim=-1)
+        fast = evaluating(self)
         x = F.leaky_relu(self.stem(cond), 0.2).view(len(cond), -1, self.side, self.side)
         for conv_a, conv_b, film in zip(self.conv_a, self.conv_b, self.films, strict=True):
-            x = upsample2x(x)
-            coords = coordinate_channels(x, query, self.half_width)
-            x = F.leaky_relu(conv_a(torch.cat([x, coords], dim=1)), 0.2)
-            x = F.leaky_relu(film(conv_b(x), cond), 0.2)
+            if fast:
+                conv = cast(nn.Conv2d, conv_a)
+                x = upsampled_conv(x, conv.weight[:, :-2], conv.bias)
+                x = add_coordinate_response(x, conv, x.shape[-2:], query, self.half_width)
+            else:
+                x = upsample2x(x)
+                x = conv_a(torch.cat([x, coordinate_channels(x, query, self.half_width)], 1))
+            x = F.leaky_relu(x, 0.2, inplace=fast)
+            x = F.leaky_relu(film(conv_b(x), cond, inplace=fast), 0.2, inplace=fast)
         return torch.sigmoid(F.pixel_shuffle(self.out(x), 2))
 
 

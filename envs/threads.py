@@ -11,6 +11,8 @@ given. No user needs an environment variable for this.
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import math
 import os
 import resource
@@ -18,7 +20,13 @@ import sys
 import time
 from pathlib import Path
 
-__all__ = ["configure_threads", "free_cores", "others_busy_cores", "usable_cores"]
+__all__ = [
+    "configure_threads",
+    "free_cores",
+    "others_busy_cores",
+    "retain_freed_memory",
+    "usable_cores",
+]
 
 SAMPLE_S = 0.2
 """How long ``others_busy_cores`` watches the machine (paid once per command)."""
@@ -85,6 +93,30 @@ def free_cores() -> int:
     return max(1, min(cores, cores - busy))
 
 
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc's mallopt parameters (malloc.h)
+RETAINED_BYTES = 1 << 30
+"""Freed memory glibc's malloc keeps for reuse, and the block size below which it serves
+blocks from its heap (``retain_freed_memory``)."""
+
+
+def retain_freed_memory(limit_bytes: int = RETAINED_BYTES) -> bool:
+    """Make glibc's malloc serve blocks under ``limit_bytes`` from its heap and keep up to
+    that much freed memory, instead of mapping every large block fresh from the kernel and
+    unmapping it on free. Returns whether it applied (False without glibc).
+
+    An ``aif`` decision allocates and frees tensors of 10-26 MB dozens of times; by default
+    each is a fresh mapping whose every page faults when first written. Kept in the heap they
+    are reused: a GQN decision's decoding and encoding took 0.45 s against 0.33 s here
+    (``docs/scale.md``). Numbers are unchanged; the process may hold ``limit_bytes`` more.
+    """
+    try:
+        mallopt = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").mallopt
+    except (OSError, AttributeError):  # not glibc (macOS, musl): its defaults stay
+        return False
+    trim = mallopt(_M_TRIM_THRESHOLD, ctypes.c_int(limit_bytes))
+    return bool(trim and mallopt(_M_MMAP_THRESHOLD, ctypes.c_int(limit_bytes)))
+
+
 XLA_ONE_THREAD = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 """XLA's flags for one CPU thread (it reads ``XLA_FLAGS`` once, when JAX first runs)."""
 
@@ -97,11 +129,14 @@ def configure_threads(threads: int | None = None) -> int:
     Call before the first render and before JAX is imported: llvmpipe reads
     ``LP_NUM_THREADS`` when its device is made, XLA ``XLA_FLAGS`` at its first use. BLAS
     is limited in place (``threadpoolctl``): numpy's OpenBLAS starts one thread per core,
-    so two 1-thread workers would otherwise each run two in every matrix product.
+    so two 1-thread workers would otherwise each run two in every matrix product. It also
+    keeps freed memory for reuse (:func:`retain_freed_memory`): the commands that set their
+    threads here are the ones whose speed is measured.
     """
     if threads is not None and threads < 1:
         raise ValueError(f"threads must be at least 1, got {threads}")
     count = free_cores() if threads is None else threads
+    retain_freed_memory()
     import torch
     from threadpoolctl import threadpool_limits
 

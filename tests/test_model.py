@@ -18,8 +18,12 @@ from aif.model import (
     OUT_OF_VIEW_VAR,
     GenerativeModel,
     ModelConfig,
+    add_coordinate_response,
     check_map_fits_task,
+    coordinate_channels,
     neighbourhood_cells,
+    upsample2x,
+    upsampled_conv,
     viewpoint_normalisation,
 )
 from aif.train_data import batch_loss, sample_batch
@@ -35,6 +39,49 @@ def test_shapes() -> None:
     assert mu.shape == var.shape == (5, 32) and bool((var > 0).all())
     out = model.decoder(torch.randn(5, 32), viewpoints)
     assert out.shape == (5, 3, 64, 64) and float(out.min()) >= 0 and float(out.max()) <= 1
+
+
+@pytest.mark.parametrize("half_width", [0.0, 0.75])
+@pytest.mark.parametrize(("kernel", "stride"), [(3, 1), (4, 2)])  # decoder's, encoder's
+def test_closed_form_coordinate_response_equals_convolving_the_coordinates(
+    half_width: float, kernel: int, stride: int
+) -> None:
+    generator = torch.Generator().manual_seed(0)
+    conv = torch.nn.Conv2d(6 + 2, 5, kernel, stride=stride, padding=1)
+    x = torch.randn(7, 6, 16, 16, generator=generator)
+    viewpoint = torch.randn(7, 7, generator=generator)
+    exact = conv(torch.cat([x, coordinate_channels(x, viewpoint, half_width)], dim=1))
+    out = torch.nn.functional.conv2d(x, conv.weight[:, :6], conv.bias, stride, 1)
+    closed = add_coordinate_response(out, conv, x.shape[-2:], viewpoint, half_width)
+    assert closed.shape == exact.shape
+    torch.testing.assert_close(closed, exact, rtol=0, atol=1e-5)
+
+
+def test_upsampled_conv_equals_convolving_the_upsampled_map() -> None:
+    generator = torch.Generator().manual_seed(0)
+    x = torch.randn(3, 4, 5, 6, generator=generator)
+    weight = torch.randn(7, 4, 3, 3, generator=generator)
+    bias = torch.randn(7, generator=generator)
+    exact = torch.nn.functional.conv2d(upsample2x(x), weight, bias, padding=1)
+    torch.testing.assert_close(upsampled_conv(x, weight, bias), exact, rtol=0, atol=1e-5)
+
+
+@pytest.mark.parametrize("stem", [GQN_MODEL, DEFAULT_MODEL], ids=lambda s: s.name)
+def test_shipped_models_evaluate_as_they_were_trained(stem: Path) -> None:
+    """Evaluation mode (the closed form) gives the training graph's views and beliefs."""
+    model, _ = load_model(stem)
+    generator = torch.Generator().manual_seed(0)
+    viewpoints = torch.from_numpy(camera_poses(SearchConfig())).repeat(2, 1)
+    latents = torch.randn(len(viewpoints), model.config.latent_dim, generator=generator)
+    with torch.inference_mode():
+        views = model.eval().decoder(latents, viewpoints)
+        mu, var = model.encoder(views, viewpoints)
+        views_trained = model.train().decoder(latents, viewpoints)
+        mu_trained, var_trained = model.encoder(views, viewpoints)
+    model.eval()
+    torch.testing.assert_close(views, views_trained, rtol=0, atol=3e-4)
+    torch.testing.assert_close(mu, mu_trained, rtol=0, atol=1e-5)
+    torch.testing.assert_close(var, var_trained, rtol=1e-5, atol=0)
 
 
 def test_product_of_gaussians_matches_closed_form() -> None:

@@ -73,3 +73,32 @@ def test_one_thread_limits_blas_and_xla_too() -> None:
     )
     if len(os.sched_getaffinity(0)) > 1:
         assert int(before) > 1  # the default it corrects
+
+
+_REALLOCATE = """
+import resource, sys
+import numpy as np
+from envs.threads import retain_freed_memory
+if sys.argv[1] == "retain":
+    assert retain_freed_memory()
+block = np.ones(4 << 20, dtype=np.float32)  # 16 MB, every page written
+del block
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+block = np.ones(4 << 20, dtype=np.float32)
+print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's malloc")
+def test_retained_memory_is_reused_without_faulting_its_pages_again() -> None:
+    """A freed 16 MB block comes back without page faults once freed memory is retained
+    (by default glibc unmaps it, and writing its replacement faults page by page)."""
+
+    def faults(mode: str) -> int:
+        run = subprocess.run(
+            [sys.executable, "-c", _REALLOCATE, mode], capture_output=True, text=True, check=True
+        )
+        return int(run.stdout)
+
+    assert faults("default") > 100
+    assert faults("retain") < 10
