@@ -102,11 +102,12 @@ class CompareArgs:
     baselines/zoo/ppo.yml or ppo_lstm.yml)."""
     num_samples: int | None = None
     """Override the active-inference agents' belief samples per candidate."""
-    workers: int = 1
-    """Worker processes, one thread each, that share the episodes (1: everything in this
-    process, at the free cores' thread count). Not the default: ``make compare`` on this
-    2-core machine took 313 s on 2 workers and 356 s in one 2-thread process, quiet
-    (docs/scale.md); the GQN agents that dominate it already use both cores."""
+    workers: int | None = None
+    """Worker processes, one thread each, that share the episodes one at a time (1:
+    everything in this process, at the free cores' thread count). Default: the command
+    starts one per core free when it starts (``envs.threads.free_cores``: beside a busy
+    process on this 2-core machine, none, and it runs here on the one free core); a
+    ``compare(args)`` call from Python runs in its own process."""
     figures: bool = True
     """Also write the ECDF figure."""
     search: SearchConfig = field(default_factory=SearchConfig)
@@ -404,21 +405,16 @@ def run_jobs(
 ) -> Iterator[tuple[str, list[dict[str, Any]], float]]:
     """The episodes of ``todo`` as (agent, rows, wall seconds) batches, as they finish:
     here in ``env``, one episode at a time, without a ``pool``; else in the pool's
-    processes, each taking an agent's next few scenes at a time."""
+    processes, each taking the next episode."""
     if pool is None:
         _WORKER.update(env=env, policies={})  # this process's env: no second one
         for agent, seed in todo:
             yield _run_job(args, seeds, agent, [seed])
         _WORKER.clear()
         return
-    chunk = max(1, min(10, len(todo) // (4 * args.workers)))
-    jobs: list[tuple[str, list[int]]] = []
-    for agent, seed in todo:
-        if jobs and jobs[-1][0] == agent and len(jobs[-1][1]) < chunk:
-            jobs[-1][1].append(seed)
-        else:
-            jobs.append((agent, [seed]))
-    pending = [pool.apply_async(_run_job, (args, seeds, a, s)) for a, s in jobs]
+    # one episode a job: an aif-explore episode costs 100 times a grid search's, and the
+    # last jobs of a few long chunks left one worker idle (a job's overhead is milliseconds)
+    pending = [pool.apply_async(_run_job, (args, seeds, a, [s])) for a, s in todo]
     for job in pending:  # in submission order: the file grows in the table's order
         yield job.get()
 
@@ -433,7 +429,7 @@ def compare(args: CompareArgs, argv: list[str] | None = None) -> tuple[pd.DataFr
     names = agents_for(args.level) if args.agents is None else args.agents
     agents = unique_in_order(check_agent_names(names), "--agents", agents_for(args.level))
     check_policy_seed(args.policy_seed)
-    if args.workers < 1:
+    if args.workers is not None and args.workers < 1:
         raise ValueError(f"--workers must be at least 1 (processes), got {args.workers}")
     if args.num_samples is not None and args.num_samples < 1:
         raise ValueError(
@@ -450,9 +446,10 @@ def compare(args: CompareArgs, argv: list[str] | None = None) -> tuple[pd.DataFr
     refuse_splits(seeds, TRAINING_SPLITS, "evaluation")
     out = args.out or results_dir(args.level, args.scene_seeds)
     search = resolve_config(args.level, args.search)
-    args = dataclasses.replace(args, agents=agents, out=out, search=search)
+    workers = args.workers or 1
+    args = dataclasses.replace(args, agents=agents, out=out, search=search, workers=workers)
     with exclusive_folder(out, "comparison folder"):
-        with worker_pool(args, seeds, args.workers) as pool:
+        with worker_pool(args, seeds, workers) as pool:
             return _compare(args, seeds, argv, pool)
 
 
@@ -546,7 +543,9 @@ def _compare(
 
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(CompareArgs, argv, "analysis.compare")
-    configure_threads()  # from the cores free now: two threads on one free core stall
+    free = configure_threads()  # from the cores free now: two threads on one free core stall
+    if args.workers is None:  # one 1-thread worker per free core (none for one: run here)
+        args = dataclasses.replace(args, workers=free)
     t0 = time.perf_counter()
     _, table = compare(args, argv)
     print(table)

@@ -125,3 +125,21 @@ def test_worker_processes_give_the_same_episodes(small_bank, tmp_path, backend: 
         runs[workers] = pd.read_csv(out / "episodes.csv").drop(columns=["decision_s", "row_sha256"])
     pd.testing.assert_frame_equal(runs[1], runs[2])
     assert runs[2]["agent"].tolist() == [a for a in agents for _ in range(scenes)]
+
+
+@pytest.mark.parametrize(("free", "given", "expected"), [(2, None, 2), (1, None, 1), (2, "1", 1)])
+def test_the_command_starts_one_worker_per_free_core(
+    monkeypatch: pytest.MonkeyPatch, free: int, given: str | None, expected: int
+) -> None:
+    """``make compare`` shares its episodes among the free cores, one thread each (issue
+    #26), unless told how many workers; beside a busy process it runs in one process."""
+    import analysis.compare as compare_module
+
+    seen: list[int | None] = []
+    monkeypatch.setattr(compare_module, "configure_threads", lambda: free)
+    monkeypatch.setattr(
+        compare_module, "compare", lambda args, argv: seen.append(args.workers) or (None, "")
+    )
+    argv = ["--agents", "grid"] + (["--workers", given] if given else [])
+    compare_module.main(argv)
+    assert seen == [expected]
