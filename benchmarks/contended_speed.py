@@ -27,7 +27,7 @@ from analysis.agents import AGENTS, BuildOptions, build_policy
 from envs.levels import bank_path, get_level
 from envs.policy import episode_seed, run_episode
 from envs.splits import parse_seeds
-from envs.threads import free_cores
+from envs.threads import free_cores, retain_freed_memory
 from envs.view_bank import ViewBank, ViewBankSearchEnv
 
 
@@ -49,6 +49,7 @@ def main() -> None:
     parser.add_argument("--scenes", type=int, default=10, help="first N dev scenes")
     args = parser.parse_args()
     os.environ.pop("OMP_NUM_THREADS", None)  # measure the suite's own choice
+    retain_freed_memory()  # as every command does (envs.threads.configure_threads)
     seeds = parse_seeds("dev")[: args.scenes]
     assert AGENTS["aif"].aif is not None
     print(f"{platform.machine()}, {os.cpu_count()} cores; aif on {len(seeds)} dev scenes per level")

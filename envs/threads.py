@@ -106,8 +106,10 @@ def retain_freed_memory(limit_bytes: int = RETAINED_BYTES) -> bool:
 
     An ``aif`` decision allocates and frees tensors of 10-26 MB dozens of times; by default
     each is a fresh mapping whose every page faults when first written. Kept in the heap they
-    are reused: a GQN decision's decoding and encoding took 0.45 s against 0.33 s here
-    (``docs/scale.md``). Numbers are unchanged; the process may hold ``limit_bytes`` more.
+    are reused: a decision's decoding and re-encoding through the training graph took
+    0.386 s against 0.292 s here, through the map model's evaluation forms 0.226 s
+    against 0.199 s (``benchmarks/decision_forms.py``, ``docs/scale.md``). Numbers are
+    unchanged; the process may hold ``limit_bytes`` more.
     """
     try:
         mallopt = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").mallopt
