@@ -136,10 +136,13 @@ def test_the_command_starts_one_worker_per_free_core(
     import analysis.compare as compare_module
 
     seen: list[int | None] = []
+
+    def record_workers(args: CompareArgs, argv: list[str] | None) -> tuple[None, str]:
+        seen.append(args.workers)
+        return None, ""
+
     monkeypatch.setattr(compare_module, "configure_threads", lambda: free)
-    monkeypatch.setattr(
-        compare_module, "compare", lambda args, argv: seen.append(args.workers) or (None, "")
-    )
+    monkeypatch.setattr(compare_module, "compare", record_workers)
     argv = ["--agents", "grid"] + (["--workers", given] if given else [])
     compare_module.main(argv)
     assert seen == [expected]
