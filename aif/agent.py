@@ -172,6 +172,29 @@ class ActiveInferenceAgent:
         epistemic = epistemic_value(belief, obs_mu, obs_var, self.config.min_var)
         return imagined.view(p, k, *imagined.shape[1:]), epistemic.view(p, k)
 
+    def _imagine_unseen(self, latents: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Every pose's imagined views (N, K, 3, H, W) and epistemic values (N,), decoding
+        only the poses not yet seen when ``remember_views`` gives a seen pose's terms from its
+        recorded view (placed at all K samples; its epistemic value is set to 0 by the caller).
+        A view depends only on its own (sample, pose) pair, so the others' views are the ones
+        a decode of every pose gives, to the bit (``tests/test_agent.py``)."""
+        n = self.num_poses
+        if not (self.config.remember_views and self.recorded):
+            views, per_view = self._imagine(self.belief, latents, torch.arange(n))
+            return views, per_view.mean(1)
+        seen = sorted(self.recorded)
+        unseen = torch.ones(n, dtype=torch.bool)
+        unseen[seen] = False
+        poses = torch.nonzero(unseen).flatten()
+        size = self.search_config.image_size
+        views = torch.empty(n, len(latents), 3, size, size)
+        epistemic = torch.zeros(n)
+        if len(poses):
+            views[poses], per_view = self._imagine(self.belief, latents, poses)
+            epistemic[poses] = per_view.mean(1)
+        views[seen] = torch.stack([self.recorded[i] for i in seen]).unsqueeze(1)
+        return views, epistemic
+
     @torch.inference_mode()
     def observe(self, image: np.ndarray, pose_index: int) -> None:
         """Fuse one real observation into the belief.
@@ -213,8 +236,7 @@ class ActiveInferenceAgent:
             self._stale.fill_(False)
             views, epistemic = self._views, self._epistemic.clone()
         else:
-            views, per_view = self._imagine(self.belief, latents, torch.arange(n))
-            epistemic = per_view.mean(1)
+            views, epistemic = self._imagine_unseen(latents)
         instrumental = self._instrumental(views.flatten(0, 1)).view(n, k).mean(1)
         seen = sorted(self.recorded)
         if cfg.remember_views and seen:

@@ -45,6 +45,9 @@ from envs.config import SearchConfig
 from envs.scene import camera_poses, footprints, view_reach_m
 
 VIEWPOINT_DIM = 7
+FAST_LAYOUT = torch.channels_last
+"""Memory layout of the evaluation forms' feature maps: oneDNN's convolutions over these
+few-channel maps run 1.1-1.5x faster with the channels innermost (``docs/scale.md``)."""
 OUT_OF_VIEW_VAR = 1e8
 """Variance a spatial encoder gives the cells a view does not show: precision ~0, no evidence."""
 
@@ -264,7 +267,8 @@ def coordinate_channels(
 def evaluating(module: nn.Module) -> bool:
     """Whether ``module`` runs for evaluation only: eval mode and no autograd (an agent's
     decisions). There the encoder and decoder take faster forms of the same sums
-    (``add_coordinate_response``, ``upsampled_conv``, in-place activations): the views differ
+    (``add_coordinate_response``, ``upsampled_conv``, in-place activations, the decoder's
+    maps channels-last and its output through ``sub_pixel_image``): the views differ
     from the training graph's by float rounding, under 3e-4 in [0, 1]
     (``tests/test_model.py``), and a decision costs about half (``docs/scale.md``). Training
     keeps the graph the shipped checkpoints were trained with."""
@@ -278,7 +282,7 @@ def add_coordinate_response(
     viewpoint: torch.Tensor,
     half_width: float,
 ) -> torch.Tensor:
-    """``out`` plus what ``conv``'s last two input channels contribute when they hold
+    """``out`` plus (in place) what ``conv``'s last two input channels contribute when they hold
     ``coordinate_channels`` of an input of ``size`` (H, W) at ``viewpoint``, in closed form.
 
     The coordinates are affine in the viewpoint, ``(vx, vy) - half_width * (u, v)``, so their
@@ -296,10 +300,16 @@ def add_coordinate_response(
     )
     a, b_map, u_map = F.conv2d(basis, conv.weight[:, -2:], None, conv.stride, conv.padding)
     if half_width == 0.0:  # CoordConv: the image coordinates themselves
-        return out + u_map
+        return out.add_(u_map)
     coefficients = torch.cat([viewpoint[:, :2], viewpoint.new_ones(b, 1)], dim=1)
-    maps = torch.stack([a, b_map, -half_width * u_map]).flatten(1)
-    return torch.addmm(out.flatten(1), coefficients, maps).view(out.shape)
+    maps = torch.stack([a, b_map, -half_width * u_map])  # (3, C, H, W)
+    if out.is_contiguous(memory_format=torch.channels_last):  # in its own layout
+        pixels_last = maps.permute(0, 2, 3, 1).flatten(1)  # (3, H * W * C)
+        out.permute(0, 2, 3, 1).view(b, -1).addmm_(coefficients, pixels_last)
+        return out
+    out = out.contiguous()
+    out.view(b, -1).addmm_(coefficients, maps.flatten(1))
+    return out
 
 
 _NEAREST_TAPS = torch.tensor([[0, 0, 1], [0, 1, 1], [1, 1, 0], [1, 0, 0]], dtype=torch.float32)
@@ -319,6 +329,25 @@ def upsampled_conv(
     """
     kernel = torch.einsum("ay,ocyx,bx->coab", _NEAREST_TAPS, weight, _NEAREST_TAPS)
     return F.conv_transpose2d(x, kernel.contiguous(), bias, stride=2, padding=1)
+
+
+def sub_pixel_image(x: torch.Tensor, conv: nn.Conv2d) -> torch.Tensor:
+    """``torch.sigmoid(F.pixel_shuffle(conv(x), 2))`` as a contiguous image, for a
+    channels-last ``x``: the convolution's outputs are padded with zero filters to a multiple
+    of 8 (oneDNN's AVX2 block: 12 outputs ran slower than 16), one permuted copy of the real
+    ones writes the image (``F.pixel_shuffle`` of a channels-last map is a slow strided
+    kernel), and the sigmoid runs over that in place."""
+    out_channels = conv.out_channels
+    padding = -out_channels % 8
+    weight, bias = conv.weight, conv.bias
+    if padding:
+        weight = torch.cat([weight, weight.new_zeros(padding, *weight.shape[1:])])
+        bias = None if bias is None else torch.cat([bias, bias.new_zeros(padding)])
+    y = F.conv2d(x, weight, bias, conv.stride, conv.padding)
+    b, _, h, w = y.shape
+    pixels = y.permute(0, 2, 3, 1)[..., :out_channels]  # (B, H, W, 4C) as it lies in memory
+    blocks = pixels.reshape(b, h, w, out_channels // 4, 2, 2).permute(0, 3, 1, 4, 2, 5)
+    return blocks.reshape(b, out_channels // 4, 2 * h, 2 * w).sigmoid_()
 
 
 class Decoder(nn.Module):
@@ -351,6 +380,8 @@ class Decoder(nn.Module):
         cond = torch.cat([latent, query], dim=-1)
         fast = evaluating(self)
         x = F.leaky_relu(self.stem(cond), 0.2).view(len(cond), -1, self.side, self.side)
+        if fast:
+            x = x.contiguous(memory_format=FAST_LAYOUT)
         for conv_a, conv_b, film in zip(self.conv_a, self.conv_b, self.films, strict=True):
             if fast:
                 conv = cast(nn.Conv2d, conv_a)
@@ -361,6 +392,8 @@ class Decoder(nn.Module):
                 x = conv_a(torch.cat([x, coordinate_channels(x, query, self.half_width)], 1))
             x = F.leaky_relu(x, 0.2, inplace=fast)
             x = F.leaky_relu(film(conv_b(x), cond, inplace=fast), 0.2, inplace=fast)
+        if fast:
+            return sub_pixel_image(x, cast(nn.Conv2d, self.out))
         return torch.sigmoid(F.pixel_shuffle(self.out(x), 2))
 
 

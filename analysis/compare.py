@@ -10,7 +10,7 @@ Writes into ``--out``:
   table.md       the same as Markdown, with a paired Wilcoxon test of each agent against aif
   steps_ecdf.png distribution of steps-to-goal per agent
   timing.csv     per agent: seconds spent in its episodes (episode_s, summed over the
-                 worker processes that ran them) and the episodes run
+                 worker threads that ran them) and the episodes run
 Episodes are saved as they finish (atomic rewrite), so a killed run resumes without
 losing or repeating an episode. One process writes a folder at a time (a second one is
 refused), each episode's agent seed comes from its scene seed alone
@@ -20,17 +20,20 @@ decides an episode (checkpoints, agent settings, code), checked on every resume.
 
 from __future__ import annotations
 
-import contextlib
+import concurrent.futures
 import dataclasses
 import json
 import platform
+import queue
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import pandas as pd
 from tqdm import tqdm
@@ -103,11 +106,11 @@ class CompareArgs:
     num_samples: int | None = None
     """Override the active-inference agents' belief samples per candidate."""
     workers: int | None = None
-    """Worker processes, one thread each, that share the episodes one at a time (1:
-    everything in this process, at the free cores' thread count). Default: the command
-    starts one per core free when it starts (``envs.threads.free_cores``: beside a busy
-    process on this 2-core machine, none, and it runs here on the one free core); a
-    ``compare(args)`` call from Python runs in its own process."""
+    """Worker threads, each with its own env and one torch thread, that share the episodes
+    one at a time (1: everything in this thread, at the process's thread count). Default:
+    the command starts one per core free when it starts (``envs.threads.free_cores``:
+    beside a busy process on this 2-core machine, one, on the free core); a
+    ``compare(args)`` call from Python runs in its own thread."""
     figures: bool = True
     """Also write the ECDF figure."""
     search: SearchConfig = field(default_factory=SearchConfig)
@@ -343,80 +346,92 @@ def plot_ecdf(episodes: pd.DataFrame, path: Path, caption: str) -> None:
     plt.close(fig)
 
 
-_WORKER: dict[str, Any] = {}
-"""A worker process's env and policies (built on its first job, kept for the next)."""
+@dataclass
+class Worker:
+    """One worker's env and the policies built on it (an agent keeps episode state, so no
+    two workers share a policy)."""
+
+    env: Any
+    policies: dict[str, Any] = field(default_factory=dict)
+
+    def run(
+        self, args: CompareArgs, agent: str, scenes: list[int]
+    ) -> tuple[str, list[dict[str, Any]], float]:
+        """Run ``agent`` on ``scenes``: its rows and their wall time."""
+        if agent not in self.policies:
+            self.policies[agent] = build_policy(agent, self.env, args.search, build_options(args))
+        rows, start = [], time.perf_counter()
+        for seed in scenes:
+            result = run_episode(
+                self.env,
+                self.policies[agent],
+                seed,
+                target=target_for(seed),
+                policy_seed=episode_seed(seed, args.policy_seed),
+            )
+            rows.append(episode_row(agent, seed, result))
+        return agent, rows, time.perf_counter() - start
 
 
-def _run_job(
-    args: CompareArgs, seeds: list[int], agent: str, scenes: list[int]
-) -> tuple[str, list[dict[str, Any]], float]:
-    """Run ``agent`` on ``scenes`` (in a worker or here): its rows and their wall time."""
-    if "error" in _WORKER:
-        raise _WORKER["error"]
-    if "env" not in _WORKER:
-        _WORKER["env"] = make_env(args, seeds)
-        _WORKER["policies"] = {}
-    env, policies = _WORKER["env"], _WORKER["policies"]
-    if agent not in policies:
-        policies[agent] = build_policy(agent, env, args.search, build_options(args))
-    rows, start = [], time.perf_counter()
-    for seed in scenes:
-        result = run_episode(
-            env,
-            policies[agent],
-            seed,
-            target=target_for(seed),
-            policy_seed=episode_seed(seed, args.policy_seed),
-        )
-        rows.append(episode_row(agent, seed, result))
-    return agent, rows, time.perf_counter() - start
+class SerialEnv(gym.Wrapper):
+    """An env whose resets and steps hold one lock shared by every worker thread: the
+    workers' decisions overlap, their calls into SAPIEN and PhysX (a millisecond a step)
+    never do."""
+
+    def __init__(self, env: Any, lock: threading.Lock) -> None:
+        super().__init__(env)
+        self._lock = lock
+
+    def reset(self, **kwargs: Any) -> Any:
+        with self._lock:
+            return self.env.reset(**kwargs)
+
+    def step(self, action: Any) -> Any:
+        with self._lock:
+            return self.env.step(action)
 
 
-def _start_worker(args: CompareArgs, seeds: list[int]) -> None:
-    """A worker's start: one thread (the processes share the cores), then a live env, made
-    while the parent is still checking provenance (a bank env waits for the first job: the
-    parent renders a missing bank first)."""
-    configure_threads(1)
-    if args.backend != "live":
-        return
-    try:
-        _WORKER["env"] = make_env(args, seeds)
-        _WORKER["policies"] = {}
-    except Exception as exc:  # an initializer that raises makes the pool respawn forever
-        _WORKER["error"] = exc
-
-
-@contextlib.contextmanager
-def worker_pool(args: CompareArgs, seeds: list[int], workers: int) -> Iterator[Any]:
-    """``workers`` processes (forkserver: a forked SAPIEN or torch hangs), started at once so
-    that their imports and envs overlap the parent's set-up; None for one worker."""
+def make_workers(args: CompareArgs, seeds: list[int], workers: int) -> list[Worker]:
+    """``workers`` envs, made one after another in this thread. On the live task the first
+    pays the renderer's start-up (SAPIEN computes its BRDF lookup table, about 10 s of one
+    core), which the others share: one process holds them all."""
     if workers <= 1:
-        yield None
-        return
-    import multiprocessing
-
-    context = multiprocessing.get_context("forkserver")
-    with context.Pool(workers, initializer=_start_worker, initargs=(args, seeds)) as pool:
-        yield pool
+        return [Worker(make_env(args, seeds))]
+    lock = threading.Lock()
+    return [Worker(SerialEnv(make_env(args, seeds), lock)) for _ in range(workers)]
 
 
 def run_jobs(
-    args: CompareArgs, seeds: list[int], todo: list[tuple[str, int]], pool: Any, env: Any
+    args: CompareArgs, todo: list[tuple[str, int]], workers: list[Worker]
 ) -> Iterator[tuple[str, list[dict[str, Any]], float]]:
-    """The episodes of ``todo`` as (agent, rows, wall seconds) batches, as they finish:
-    here in ``env``, one episode at a time, without a ``pool``; else in the pool's
-    processes, each taking the next episode."""
-    if pool is None:
-        _WORKER.update(env=env, policies={})  # this process's env: no second one
+    """The episodes of ``todo`` as (agent, rows, wall seconds), one episode each, in
+    ``todo``'s order: here with one worker; else in one thread per worker, each taking the
+    next episode (torch releases the GIL in its operations, so the threads' decisions run on
+    the cores side by side)."""
+    if len(workers) == 1:
         for agent, seed in todo:
-            yield _run_job(args, seeds, agent, [seed])
-        _WORKER.clear()
+            yield workers[0].run(args, agent, [seed])
         return
+    idle: queue.SimpleQueue[Worker] = queue.SimpleQueue()
+    for worker in workers:
+        idle.put(worker)
+
+    def job(agent: str, seed: int) -> tuple[str, list[dict[str, Any]], float]:
+        worker = idle.get()  # as many threads as workers: one is always free
+        try:
+            return worker.run(args, agent, [seed])
+        finally:
+            idle.put(worker)
+
     # one episode a job: an aif-explore episode costs 100 times a grid search's, and the
-    # last jobs of a few long chunks left one worker idle (a job's overhead is milliseconds)
-    pending = [pool.apply_async(_run_job, (args, seeds, a, [s])) for a, s in todo]
-    for job in pending:  # in submission order: the file grows in the table's order
-        yield job.get()
+    # last jobs of a few long chunks left one worker idle
+    pool = concurrent.futures.ThreadPoolExecutor(len(workers), thread_name_prefix="compare")
+    try:
+        pending = [pool.submit(job, a, s) for a, s in todo]
+        for future in pending:  # in submission order: the file grows in the table's order
+            yield future.result()
+    finally:  # on an error or Ctrl-C: no new episode starts, the running ones end
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def compare(args: CompareArgs, argv: list[str] | None = None) -> tuple[pd.DataFrame, str]:
@@ -430,7 +445,7 @@ def compare(args: CompareArgs, argv: list[str] | None = None) -> tuple[pd.DataFr
     agents = unique_in_order(check_agent_names(names), "--agents", agents_for(args.level))
     check_policy_seed(args.policy_seed)
     if args.workers is not None and args.workers < 1:
-        raise ValueError(f"--workers must be at least 1 (processes), got {args.workers}")
+        raise ValueError(f"--workers must be at least 1 (threads), got {args.workers}")
     if args.num_samples is not None and args.num_samples < 1:
         raise ValueError(
             "--num-samples must be a positive integer (belief samples per candidate pose), "
@@ -449,21 +464,24 @@ def compare(args: CompareArgs, argv: list[str] | None = None) -> tuple[pd.DataFr
     workers = args.workers or 1
     args = dataclasses.replace(args, agents=agents, out=out, search=search, workers=workers)
     with exclusive_folder(out, "comparison folder"):
-        with worker_pool(args, seeds, workers) as pool:
-            return _compare(args, seeds, argv, pool)
+        if workers > 1:  # one torch, BLAS and JAX thread per worker thread (module doc)
+            configure_threads(1, render_threads=workers)
+        runners = make_workers(args, seeds, workers)
+        try:
+            return _compare(args, seeds, argv, runners)
+        finally:
+            for runner in runners:
+                runner.env.close()
 
 
 def _compare(
-    args: CompareArgs, seeds: list[int], argv: list[str] | None, pool: Any
+    args: CompareArgs, seeds: list[int], argv: list[str] | None, workers: list[Worker]
 ) -> tuple[pd.DataFrame, str]:
     out, agents = args.out, args.agents
     assert out is not None and agents is not None  # set by compare()
-    # the workers run the episodes: the parent needs a live env for nothing (a bank env
-    # for the provenance of its views)
-    env = make_env(args, seeds) if pool is None or args.backend == "bank" else None
     episodes_path = out / "episodes.csv"
     episodes = load_episodes(episodes_path, args.search)
-    current = provenance(args, env)
+    current = provenance(args, workers[0].env)
     check_provenance(out, episodes, current)
     kept = json.loads((out / "provenance.json").read_text()) if len(episodes) else {}
     outside = {**kept.get("outside_agents", {}), **current.get("outside_agents", {})}
@@ -474,7 +492,7 @@ def _compare(
     timing: dict[str, float] = {}
     counts: dict[str, int] = {}
     bar = tqdm(total=len(todo), desc="episodes", unit="ep", mininterval=2.0)
-    for agent, rows, wall_s in run_jobs(args, seeds, todo, pool, env):
+    for agent, rows, wall_s in run_jobs(args, todo, workers):
         timing[agent] = timing.get(agent, 0.0) + wall_s
         counts[agent] = counts.get(agent, 0) + len(rows)
         episodes = pd.concat([episodes, pd.DataFrame(rows)], ignore_index=True)
@@ -536,8 +554,6 @@ def _compare(
             out / "steps_ecdf.png",
             f"level {args.level}, {args.scene_seeds} scenes, {args.backend} backend",
         )
-    if env is not None:
-        env.close()
     return summary, table
 
 

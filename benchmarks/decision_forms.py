@@ -7,7 +7,7 @@ imagined views (25 poses x 8 samples on the paper level). For the shipped GQN an
 models this times that batch through the graph the models were trained with (train mode,
 ``aif.model``'s concatenated coordinates and upsampled maps) and through the evaluation
 forms an agent runs (eval mode: ``add_coordinate_response``, ``upsampled_conv``, in-place
-activations), each with glibc's default allocator and with freed memory retained
+activations, channels-last decoder maps, ``sub_pixel_image``), each with glibc's default allocator and with freed memory retained
 (``envs.threads.retain_freed_memory``, which every command sets). The allocator setting
 holds for a whole process, so each allocator runs in its own child process; all four
 rows come from one run, with their ratio to the first. It also prints the largest

@@ -93,7 +93,7 @@ def free_cores() -> int:
     return max(1, min(cores, cores - busy))
 
 
-_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc's mallopt parameters (malloc.h)
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD, _M_ARENA_MAX = -1, -3, -8  # mallopt's (malloc.h)
 RETAINED_BYTES = 1 << 30
 """Freed memory glibc's malloc keeps for reuse, and the block size below which it serves
 blocks from its heap (``retain_freed_memory``)."""
@@ -110,23 +110,32 @@ def retain_freed_memory(limit_bytes: int = RETAINED_BYTES) -> bool:
     0.386 s against 0.292 s here, through the map model's evaluation forms 0.226 s
     against 0.199 s (``benchmarks/decision_forms.py``, ``docs/scale.md``). Numbers are
     unchanged; the process may hold ``limit_bytes`` more.
+
+    Every thread allocates from the one heap these settings govern (one arena): a thread's
+    own arena grew and shrank its heaps with each such block, so two ``analysis.compare``
+    worker threads deciding side by side page-faulted 180,000 times in 20 decisions each
+    against 46,000 in one arena. A lock on the shared arena costs nothing here: the
+    threads allocate a few large blocks per decision.
     """
     try:
         mallopt = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").mallopt
     except (OSError, AttributeError):  # not glibc (macOS, musl): its defaults stay
         return False
     trim = mallopt(_M_TRIM_THRESHOLD, ctypes.c_int(limit_bytes))
-    return bool(trim and mallopt(_M_MMAP_THRESHOLD, ctypes.c_int(limit_bytes)))
+    mapped = trim and mallopt(_M_MMAP_THRESHOLD, ctypes.c_int(limit_bytes))
+    return bool(mapped and mallopt(_M_ARENA_MAX, ctypes.c_int(1)))
 
 
 XLA_ONE_THREAD = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 """XLA's flags for one CPU thread (it reads ``XLA_FLAGS`` once, when JAX first runs)."""
 
 
-def configure_threads(threads: int | None = None) -> int:
+def configure_threads(threads: int | None = None, render_threads: int | None = None) -> int:
     """Set the thread counts of torch (intra-op), llvmpipe (rendering), numpy's BLAS and,
     for one thread, JAX's XLA to ``threads`` (default :func:`free_cores`); returns the
-    count.
+    count. ``render_threads`` gives llvmpipe its own count: a process whose worker threads
+    each run one torch thread (``analysis.compare``) renders with one llvmpipe thread per
+    worker, since a worker waits for its frame while llvmpipe draws it.
 
     Call before the first render and before JAX is imported: llvmpipe reads
     ``LP_NUM_THREADS`` when its device is made, XLA ``XLA_FLAGS`` at its first use. BLAS
@@ -135,15 +144,16 @@ def configure_threads(threads: int | None = None) -> int:
     keeps freed memory for reuse (:func:`retain_freed_memory`): the commands that set their
     threads here are the ones whose speed is measured.
     """
-    if threads is not None and threads < 1:
-        raise ValueError(f"threads must be at least 1, got {threads}")
+    for name, given in (("threads", threads), ("render_threads", render_threads)):
+        if given is not None and given < 1:
+            raise ValueError(f"{name} must be at least 1, got {given}")
     count = free_cores() if threads is None else threads
     retain_freed_memory()
     import torch
     from threadpoolctl import threadpool_limits
 
     torch.set_num_threads(count)
-    os.environ["LP_NUM_THREADS"] = str(count)
+    os.environ["LP_NUM_THREADS"] = str(count if render_threads is None else render_threads)
     threadpool_limits(limits=count, user_api="blas")
     flags = os.environ.get("XLA_FLAGS", "")
     if count == 1 and "jax" not in sys.modules and "intra_op_parallelism" not in flags:

@@ -96,6 +96,32 @@ def test_remembered_view_replaces_the_prediction_of_a_visited_pose(model, live_e
     assert not forgetful.config.remember_views and agent.config.remember_views
 
 
+def test_view_memory_decodes_only_the_unseen_poses(model, live_env) -> None:
+    """With ``remember_views`` a seen pose's terms come from its recorded view, so a decision
+    decodes only the other poses, and their terms are the bits a decode of every pose gives."""
+    agent = ActiveInferenceAgent(model, SearchConfig(), AgentConfig(num_samples=4), "aif-gqn")
+    _observe(agent, live_env, 10_002, pose=12)
+    obs, *_ = live_env.step(3)
+    agent.observe(obs["image"], 3)
+    state = agent.generator.get_state()
+    batches: list[int] = []
+    hook = model.decoder.register_forward_hook(lambda m, i, o: batches.append(len(i[0])))
+    try:
+        terms = agent.score_poses()
+    finally:
+        hook.remove()
+    assert batches == [23 * 4]
+    agent.generator.set_state(state)
+    with torch.inference_mode():
+        latents = sample(agent.belief, 4, agent.generator)
+        views, per_view = agent._imagine(agent.belief, latents, torch.arange(25))
+        instrumental = agent._instrumental(views.flatten(0, 1)).view(25, 4).mean(1)
+    unseen = [p for p in range(25) if p not in (3, 12)]
+    np.testing.assert_array_equal(terms.epistemic[unseen], per_view.mean(1)[unseen].numpy())
+    np.testing.assert_array_equal(terms.instrumental[unseen], instrumental[unseen].numpy())
+    assert terms.epistemic[[3, 12]].tolist() == [0.0, 0.0]
+
+
 def test_revisit_is_not_fused_twice_with_view_memory(model, live_env) -> None:
     agent = ActiveInferenceAgent(model, SearchConfig(), AgentConfig(num_samples=8), "aif-gqn")
     obs = _observe(agent, live_env, 10_002, pose=12)

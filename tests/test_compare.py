@@ -97,10 +97,10 @@ def test_bootstrap_interval_brackets_the_mean() -> None:
 
 
 @pytest.mark.parametrize("backend", ["bank", "live"])
-def test_worker_processes_give_the_same_episodes(small_bank, tmp_path, backend: str) -> None:
-    """Two 1-thread worker processes (issue #26: make compare's speed) run the same
-    episodes as this process alone, and write them in the table's order; on the live task
-    each worker renders in its own env (the parent makes none)."""
+def test_worker_threads_give_the_same_episodes(small_bank, tmp_path, backend: str) -> None:
+    """Two worker threads with one torch thread each (issue #26: make compare's speed) run
+    the same episodes as one worker alone, and write them in the table's order; on the live
+    task each worker renders in its own env."""
     from analysis.compare import CompareArgs, compare
 
     _, bank = small_bank

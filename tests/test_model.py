@@ -15,6 +15,7 @@ from aif.belief import Belief, fuse, fuse_many, kl_divergence, kl_to_standard_no
 from aif.checkpoint import DEFAULT_MODEL, GQN_MODEL, CheckpointError, load_model, save_model, seal
 from aif.geco import GecoState, geco_update
 from aif.model import (
+    FAST_LAYOUT,
     OUT_OF_VIEW_VAR,
     GenerativeModel,
     ModelConfig,
@@ -22,6 +23,7 @@ from aif.model import (
     check_map_fits_task,
     coordinate_channels,
     neighbourhood_cells,
+    sub_pixel_image,
     upsample2x,
     upsampled_conv,
     viewpoint_normalisation,
@@ -55,6 +57,34 @@ def test_closed_form_coordinate_response_equals_convolving_the_coordinates(
     closed = add_coordinate_response(out, conv, x.shape[-2:], viewpoint, half_width)
     assert closed.shape == exact.shape
     torch.testing.assert_close(closed, exact, rtol=0, atol=1e-5)
+
+
+@pytest.mark.parametrize("half_width", [0.0, 0.75])
+def test_coordinate_response_adds_in_place_to_a_channels_last_map(half_width: float) -> None:
+    """The decoder's evaluation form keeps its maps channels-last (``FAST_LAYOUT``): there the
+    response is added in place, in that layout, with the same numbers."""
+    generator = torch.Generator().manual_seed(1)
+    conv = torch.nn.Conv2d(6 + 2, 5, 3, padding=1)
+    x = torch.randn(7, 6, 16, 16, generator=generator)
+    viewpoint = torch.randn(7, 7, generator=generator)
+    out = torch.nn.functional.conv2d(x, conv.weight[:, :6], conv.bias, 1, 1)
+    expected = add_coordinate_response(out.clone(), conv, x.shape[-2:], viewpoint, half_width)
+    last = out.contiguous(memory_format=FAST_LAYOUT)
+    closed = add_coordinate_response(last, conv, x.shape[-2:], viewpoint, half_width)
+    assert closed.data_ptr() == last.data_ptr() and closed.is_contiguous(memory_format=FAST_LAYOUT)
+    torch.testing.assert_close(closed, expected, rtol=0, atol=1e-5)
+
+
+@pytest.mark.parametrize("layout", [torch.contiguous_format, torch.channels_last])
+def test_sub_pixel_image_is_the_sigmoid_of_the_shuffled_convolution(layout) -> None:
+    generator = torch.Generator().manual_seed(2)
+    conv = torch.nn.Conv2d(16, 12, 3, padding=1)
+    x = torch.randn(5, 16, 8, 8, generator=generator).contiguous(memory_format=layout)
+    expected = torch.sigmoid(torch.nn.functional.pixel_shuffle(conv(x), 2))
+    with torch.inference_mode():
+        image = sub_pixel_image(x, conv)
+    assert image.shape == (5, 3, 16, 16) and image.is_contiguous()
+    torch.testing.assert_close(image, expected, rtol=0, atol=1e-6)
 
 
 def test_upsampled_conv_equals_convolving_the_upsampled_map() -> None:

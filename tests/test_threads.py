@@ -102,3 +102,54 @@ def test_retained_memory_is_reused_without_faulting_its_pages_again() -> None:
 
     assert faults("default") > 100
     assert faults("retain") < 10
+
+
+_DECIDE_IN_TWO_THREADS = """
+import ctypes, resource, sys, threading
+import torch
+from envs.threads import retain_freed_memory
+if sys.argv[1] == "retain":
+    assert retain_freed_memory()
+else:  # its two thresholds alone: each thread allocates from an arena of its own
+    mallopt = ctypes.CDLL("libc.so.6").mallopt
+    assert mallopt(-1, ctypes.c_int(1 << 30)) and mallopt(-3, ctypes.c_int(1 << 30))
+torch.set_num_threads(1)
+from aif.checkpoint import GQN_MODEL, load_model
+from envs.config import SearchConfig
+from envs.scene import camera_poses
+model, _ = load_model(GQN_MODEL)
+model.eval()
+viewpoints = torch.from_numpy(camera_poses(SearchConfig())).repeat_interleave(8, 0)
+latents = torch.zeros(len(viewpoints), model.config.latent_dim)
+def decide():
+    with torch.inference_mode():
+        for _ in range(4):
+            model.encoder(model.decoder(latents, viewpoints), viewpoints)
+decide()
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+threads = [threading.Thread(target=decide) for _ in range(2)]
+for thread in threads:
+    thread.start()
+for thread in threads:
+    thread.join()
+print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's malloc")
+def test_worker_threads_share_the_retained_heap() -> None:
+    """Two threads deciding side by side (``analysis.compare``'s workers) reuse the one
+    retained heap; each in its own arena, they page-fault several times as often (measured
+    55,000 against 10,000-19,000 for four decisions each)."""
+
+    def faults(mode: str) -> int:
+        run = subprocess.run(
+            [sys.executable, "-c", _DECIDE_IN_TWO_THREADS, mode],
+            capture_output=True,
+            text=True,
+            check=True,
+            timeout=300,
+        )
+        return int(run.stdout.split()[-1])
+
+    assert 2 * faults("retain") < faults("arenas")
