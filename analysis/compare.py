@@ -26,7 +26,6 @@ import json
 import platform
 import queue
 import sys
-import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -72,7 +71,7 @@ from envs.runs import (
     source_closure,
 )
 from envs.splits import TRAINING_SPLITS, parse_seeds, refuse_splits, target_for, unique_in_order
-from envs.threads import configure_threads
+from envs.threads import GLOBAL_RANDOM_STREAM, configure_threads
 
 
 @dataclass
@@ -374,20 +373,17 @@ class Worker:
 
 
 class SerialEnv(gym.Wrapper):
-    """An env whose resets and steps hold one lock shared by every worker thread: the
-    workers' decisions overlap, their calls into SAPIEN and PhysX (a millisecond a step)
-    never do."""
-
-    def __init__(self, env: Any, lock: threading.Lock) -> None:
-        super().__init__(env)
-        self._lock = lock
+    """An env whose resets and steps hold ``envs.threads.GLOBAL_RANDOM_STREAM``: the worker
+    threads' decisions overlap, their calls into SAPIEN and PhysX (a millisecond a step)
+    never do, nor ManiSkill's reseeding of torch's global stream (around each reset) with a
+    sampling agent's draws from it."""
 
     def reset(self, **kwargs: Any) -> Any:
-        with self._lock:
+        with GLOBAL_RANDOM_STREAM:
             return self.env.reset(**kwargs)
 
     def step(self, action: Any) -> Any:
-        with self._lock:
+        with GLOBAL_RANDOM_STREAM:
             return self.env.step(action)
 
 
@@ -397,8 +393,7 @@ def make_workers(args: CompareArgs, seeds: list[int], workers: int) -> list[Work
     core), which the others share: one process holds them all."""
     if workers <= 1:
         return [Worker(make_env(args, seeds))]
-    lock = threading.Lock()
-    return [Worker(SerialEnv(make_env(args, seeds), lock)) for _ in range(workers)]
+    return [Worker(SerialEnv(make_env(args, seeds))) for _ in range(workers)]
 
 
 def run_jobs(

@@ -127,6 +127,27 @@ def test_worker_threads_give_the_same_episodes(small_bank, tmp_path, backend: st
     assert runs[2]["agent"].tolist() == [a for a in agents for _ in range(scenes)]
 
 
+def test_worker_envs_reset_and_step_under_the_global_stream_lock(small_bank) -> None:
+    """ManiSkill's reset forks and reseeds torch's global stream, so a worker thread's env
+    resets and steps only while it holds ``GLOBAL_RANDOM_STREAM`` (the lock a sampling PPO
+    agent draws under): held by another thread, the reset waits for it."""
+    import threading
+
+    from analysis.compare import SerialEnv
+    from envs.threads import GLOBAL_RANDOM_STREAM
+    from envs.view_bank import ViewBankSearchEnv
+
+    bank, _ = small_bank
+    env = SerialEnv(ViewBankSearchEnv(bank))
+    done = threading.Event()
+    worker = threading.Thread(target=lambda: (env.reset(seed=10000), env.step(3), done.set()))
+    with GLOBAL_RANDOM_STREAM:
+        worker.start()
+        assert not done.wait(1.0)  # waits for the lock
+    worker.join(timeout=60)
+    assert done.is_set()
+
+
 @pytest.mark.parametrize(("free", "given", "expected"), [(2, None, 2), (1, None, 1), (2, "1", 1)])
 def test_the_command_starts_one_worker_per_free_core(
     monkeypatch: pytest.MonkeyPatch, free: int, given: str | None, expected: int

@@ -100,6 +100,30 @@ def test_sampled_actions_follow_the_episode_seed_alone(lstm_run, small_bank) -> 
     assert greedy[0] == greedy[1]
 
 
+def test_sampled_actions_hold_the_global_stream_lock(lstm_run, small_bank) -> None:
+    """A sampling PPO policy draws while it holds ``envs.threads.GLOBAL_RANDOM_STREAM``, so a
+    ManiSkill reset in another worker thread (which reseeds the global stream) cannot come
+    between its seeding and its draw; greedy, it draws nothing and takes no lock."""
+    from envs.threads import GLOBAL_RANDOM_STREAM
+
+    bank, _ = small_bank
+    env = ViewBankSearchEnv(bank)
+    policy = load_ppo(lstm_run.model_path)
+    held: list[bool] = []
+    predict = policy.model.predict
+
+    def recording_predict(*args, **kwargs):
+        held.append(GLOBAL_RANDOM_STREAM.locked())
+        return predict(*args, **kwargs)
+
+    policy.model.predict = recording_predict
+    for sample in (True, False):
+        policy.sample = sample
+        held.clear()
+        run_episode(env, policy, 10002, target=1, policy_seed=0)
+        assert held and set(held) == {sample}
+
+
 def _readme_command(module: str) -> list[str]:
     """The guide's shell command that runs ``python -m module`` (docs/task.md, the outside
     clients' quick start the README links), split into arguments."""

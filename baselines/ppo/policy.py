@@ -12,7 +12,6 @@ from __future__ import annotations
 import dataclasses
 import io
 import json
-import threading
 import zipfile
 from pathlib import Path
 from types import SimpleNamespace
@@ -30,12 +29,9 @@ from envs.errors import UserError
 from envs.io import refuse_non_finite
 from envs.runs import check_format
 from envs.scene import validate_action
+from envs.threads import GLOBAL_RANDOM_STREAM
 
 __all__ = ["CHECKPOINT_FORMAT", "DEFAULT_CHECKPOINT", "PPOCheckpointError", "PPOPolicy", "load_ppo"]
-
-_GLOBAL_STREAM = threading.Lock()
-"""Held while a sampling policy draws from torch's global random stream (``PPOPolicy.act``)."""
-
 CHECKPOINT_FORMAT = 1
 """Bumped when the memory observation or the JSON beside a checkpoint changes meaning."""
 
@@ -105,8 +101,8 @@ class PPOPolicy:
             action = self._predict(observation)
         else:
             # SB3 samples from torch's global stream, which every thread of the process
-            # shares (analysis.compare's workers): one episode's draws at a time
-            with _GLOBAL_STREAM, torch.random.fork_rng(devices=[]):
+            # shares (analysis.compare's workers)
+            with GLOBAL_RANDOM_STREAM, torch.random.fork_rng(devices=[]):
                 torch.set_rng_state(self._rng_state)
                 action = self._predict(observation)
                 self._rng_state = torch.get_rng_state()
