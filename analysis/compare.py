@@ -357,8 +357,11 @@ class Worker:
         self, args: CompareArgs, agent: str, scenes: list[int]
     ) -> tuple[str, list[dict[str, Any]], float]:
         """Run ``agent`` on ``scenes``: its rows and their wall time."""
-        if agent not in self.policies:
-            self.policies[agent] = build_policy(agent, self.env, args.search, build_options(args))
+        if agent not in self.policies:  # a model's construction draws its initial weights
+            with GLOBAL_RANDOM_STREAM:  # from torch's global stream (then loads its own)
+                self.policies[agent] = build_policy(
+                    agent, self.env, args.search, build_options(args)
+                )
         rows, start = [], time.perf_counter()
         for seed in scenes:
             result = run_episode(
@@ -376,7 +379,7 @@ class SerialEnv(gym.Wrapper):
     """An env whose resets and steps hold ``envs.threads.GLOBAL_RANDOM_STREAM``: the worker
     threads' decisions overlap, their calls into SAPIEN and PhysX (a millisecond a step)
     never do, nor ManiSkill's reseeding of torch's global stream (around each reset) with a
-    sampling agent's draws from it."""
+    sampling agent's draws from it (or a policy's construction, ``Worker.run``)."""
 
     def reset(self, **kwargs: Any) -> Any:
         with GLOBAL_RANDOM_STREAM:

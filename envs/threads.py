@@ -33,8 +33,9 @@ __all__ = [
 GLOBAL_RANDOM_STREAM = threading.Lock()
 """Held by whatever reseeds or draws from torch's global random stream while other threads
 of the process may too (``analysis.compare``'s worker threads): ManiSkill's reset, which
-forks and reseeds it around each episode's set-up, and a sampling PPO agent, whose SB3
-policy draws from it. Without it one thread's draws came from another's seeded stream."""
+forks and reseeds it around each episode's set-up, a model's construction (its initial
+weights, before its checkpoint is loaded) and a sampling PPO agent, whose SB3 policy draws
+from it. Without it one thread's draws came from another's seeded stream."""
 
 SAMPLE_S = 0.2
 """How long ``others_busy_cores`` watches the machine (paid once per command)."""

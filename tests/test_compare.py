@@ -148,6 +148,31 @@ def test_worker_envs_reset_and_step_under_the_global_stream_lock(small_bank) -> 
     assert done.is_set()
 
 
+def test_a_worker_builds_its_policies_under_the_global_stream_lock(
+    small_bank, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A model's construction draws its initial weights from torch's global stream, so a
+    worker builds an agent's policy only while it holds ``GLOBAL_RANDOM_STREAM``."""
+    import analysis.compare as compare_module
+    from envs.threads import GLOBAL_RANDOM_STREAM
+    from envs.view_bank import ViewBankSearchEnv
+
+    held: list[bool] = []
+    build = compare_module.build_policy
+
+    def recording_build(*args, **kwargs):
+        held.append(GLOBAL_RANDOM_STREAM.locked())
+        return build(*args, **kwargs)
+
+    monkeypatch.setattr(compare_module, "build_policy", recording_build)
+    bank, _ = small_bank
+    worker = compare_module.Worker(ViewBankSearchEnv(bank))
+    args = compare_module.CompareArgs(search=bank.config)
+    worker.run(args, "grid", [10000])
+    worker.run(args, "grid", [10001])  # built once
+    assert held == [True]
+
+
 @pytest.mark.parametrize(("free", "given", "expected"), [(2, None, 2), (1, None, 1), (2, "1", 1)])
 def test_the_command_starts_one_worker_per_free_core(
     monkeypatch: pytest.MonkeyPatch, free: int, given: str | None, expected: int
