@@ -105,7 +105,7 @@ def test_worker_threads_give_the_same_episodes(small_bank, tmp_path, backend: st
 
     _, bank = small_bank
     live = backend == "live"
-    agents = ["random", "grid"] if live else ["random", "grid", "aif", "bayes"]
+    agents = ["random", "grid"] if live else ["random", "grid", "aif", "ppo-lstm", "bayes"]
     scenes = 2 if live else 4
     runs = {}
     for workers in (1, 2):
