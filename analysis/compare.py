@@ -462,8 +462,8 @@ def compare(args: CompareArgs, argv: list[str] | None = None) -> tuple[pd.DataFr
     workers = args.workers or 1
     args = dataclasses.replace(args, agents=agents, out=out, search=search, workers=workers)
     with exclusive_folder(out, "comparison folder"):
-        if workers > 1:  # one torch, BLAS and JAX thread per worker thread (module doc)
-            configure_threads(1, render_threads=workers)
+        if workers > 1:  # one torch, BLAS and JAX thread per worker thread, for good:
+            configure_threads(1, render_threads=workers)  # llvmpipe reads its count once
         runners = make_workers(args, seeds, workers)
         try:
             return _compare(args, seeds, argv, runners)
