@@ -396,7 +396,19 @@ def make_workers(args: CompareArgs, seeds: list[int], workers: int) -> list[Work
     core), which the others share: one process holds them all."""
     if workers <= 1:
         return [Worker(make_env(args, seeds))]
-    return [Worker(SerialEnv(make_env(args, seeds))) for _ in range(workers)]
+    made: list[Worker] = []
+    try:
+        for _ in range(workers):
+            made.append(Worker(SerialEnv(make_env(args, seeds))))
+    except BaseException:  # the envs already made are closed, not left to the interpreter
+        for worker in made:
+            worker.env.close()
+        raise
+    return made
+
+
+class _Stopped(Exception):
+    """An episode not started because an earlier one raised (``run_jobs``)."""
 
 
 def run_jobs(
@@ -413,11 +425,17 @@ def run_jobs(
     idle: queue.SimpleQueue[Worker] = queue.SimpleQueue()
     for worker in workers:
         idle.put(worker)
+    failed: list[BaseException] = []  # the first episode that raised: no other starts after it
 
     def job(agent: str, seed: int) -> tuple[str, list[dict[str, Any]], float]:
+        if failed:
+            raise _Stopped
         worker = idle.get()  # as many threads as workers: one is always free
         try:
             return worker.run(args, agent, [seed])
+        except BaseException as error:
+            failed.append(error)
+            raise
         finally:
             idle.put(worker)
 
@@ -427,7 +445,11 @@ def run_jobs(
     try:
         pending = [pool.submit(job, a, s) for a, s in todo]
         for future in pending:  # in submission order: the file grows in the table's order
-            yield future.result()
+            try:
+                result = future.result()
+            except _Stopped:  # an episode after the failed one: raise the failure itself
+                raise failed[0] from None
+            yield result
     finally:  # on an error or Ctrl-C: no new episode starts, the running ones end
         pool.shutdown(wait=True, cancel_futures=True)
 
@@ -558,7 +580,7 @@ def _compare(
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(CompareArgs, argv, "analysis.compare")
     free = configure_threads()  # from the cores free now: two threads on one free core stall
-    if args.workers is None:  # one 1-thread worker per free core (none for one: run here)
+    if args.workers is None:  # one 1-thread worker per free core (one: in this thread)
         args = dataclasses.replace(args, workers=free)
     t0 = time.perf_counter()
     _, table = compare(args, argv)

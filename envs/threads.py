@@ -30,12 +30,13 @@ __all__ = [
     "usable_cores",
 ]
 
-GLOBAL_RANDOM_STREAM = threading.Lock()
+GLOBAL_RANDOM_STREAM = threading.RLock()
 """Held by whatever reseeds or draws from torch's global random stream while other threads
 of the process may too (``analysis.compare``'s worker threads): ManiSkill's reset, which
 forks and reseeds it around each episode's set-up, a model's construction (its initial
 weights, before its checkpoint is loaded) and a sampling PPO agent, whose SB3 policy draws
-from it. Without it one thread's draws came from another's seeded stream."""
+from it. Without it one thread's draws came from another's seeded stream. Reentrant: an
+outside agent's factory, run under it, may build and run a sampling PPO policy."""
 
 SAMPLE_S = 0.2
 """How long ``others_busy_cores`` watches the machine (paid once per command)."""

@@ -21,6 +21,25 @@ if TYPE_CHECKING:
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
+def held_by_another_thread(lock: Any) -> bool:
+    """Whether a thread other than a fresh one holds ``lock`` (a ``threading.RLock`` before
+    Python 3.14 has no ``locked()``): a fresh thread tries to take it without waiting."""
+    import threading
+
+    taken: list[bool] = []
+
+    def probe() -> None:
+        got = lock.acquire(blocking=False)
+        if got:
+            lock.release()
+        taken.append(got)
+
+    thread = threading.Thread(target=probe)
+    thread.start()
+    thread.join()
+    return not taken[0]
+
+
 def view_at(env: gym.Env, pose: int) -> np.ndarray:
     """The (H, W, 3) uint8 view at ``pose``, stepped on the raw task inside ``env``: tests
     that look at every pose step on past the goal, which the NumPy form refuses."""

@@ -7,6 +7,7 @@ import pytest
 
 from analysis.compare import EPISODE_COLUMNS, CompareArgs, compare
 from analysis.stats import SUMMARY_COLUMNS, bootstrap_ci
+from tests.conftest import held_by_another_thread
 
 
 def _args(tmp_path, bank_path, agents) -> CompareArgs:
@@ -133,19 +134,49 @@ def test_worker_envs_reset_and_step_under_the_global_stream_lock(small_bank) -> 
     agent draws under): held by another thread, the reset waits for it."""
     import threading
 
-    from analysis.compare import SerialEnv
+    from analysis.compare import CompareArgs, SerialEnv, make_workers
     from envs.threads import GLOBAL_RANDOM_STREAM
     from envs.view_bank import ViewBankSearchEnv
 
-    bank, _ = small_bank
+    bank, bank_file = small_bank
     env = SerialEnv(ViewBankSearchEnv(bank))
-    done = threading.Event()
-    worker = threading.Thread(target=lambda: (env.reset(seed=10000), env.step(3), done.set()))
-    with GLOBAL_RANDOM_STREAM:
-        worker.start()
-        assert not done.wait(1.0)  # waits for the lock
-    worker.join(timeout=60)
-    assert done.is_set()
+    for call in (lambda: env.reset(seed=10000), lambda: env.step(3)):
+        done = threading.Event()
+        worker = threading.Thread(target=lambda call=call, done=done: (call(), done.set()))
+        with GLOBAL_RANDOM_STREAM:
+            worker.start()
+            assert not done.wait(1.0)  # waits for the lock
+        worker.join(timeout=60)
+        assert done.is_set()
+    args = CompareArgs(backend="bank", bank=bank_file, search=bank.config)
+    workers = make_workers(args, [10000], 2)
+    assert all(isinstance(w.env, SerialEnv) for w in workers)  # every worker thread's env
+
+
+def test_an_episode_that_raises_stops_the_rest_and_is_the_error_raised() -> None:
+    """With worker threads, once an episode raises no episode after it starts, and the
+    command fails with that episode's error."""
+    import threading
+    import time as clock
+
+    from analysis.compare import CompareArgs, Worker, run_jobs
+
+    started: list[int] = []
+    lock = threading.Lock()
+
+    class FakeWorker(Worker):
+        def run(self, args, agent, scenes):
+            with lock:
+                started.append(scenes[0])
+            if scenes[0] == 0:
+                raise ValueError("episode 0 broke")
+            clock.sleep(0.3)
+            return agent, [], 0.0
+
+    workers = [FakeWorker(env=None), FakeWorker(env=None)]
+    with pytest.raises(ValueError, match="episode 0 broke"):
+        list(run_jobs(CompareArgs(), [("grid", s) for s in range(10)], workers))
+    assert 0 in started and set(started) <= {0, 1}  # the one beside it may have started
 
 
 def test_a_worker_builds_its_policies_under_the_global_stream_lock(
@@ -161,7 +192,7 @@ def test_a_worker_builds_its_policies_under_the_global_stream_lock(
     build = compare_module.build_policy
 
     def recording_build(*args, **kwargs):
-        held.append(GLOBAL_RANDOM_STREAM.locked())
+        held.append(held_by_another_thread(GLOBAL_RANDOM_STREAM))
         return build(*args, **kwargs)
 
     monkeypatch.setattr(compare_module, "build_policy", recording_build)

@@ -19,7 +19,7 @@ from envs.config import SearchConfig
 from envs.levels import get_level
 from envs.policy import run_episode
 from envs.view_bank import ViewBankSearchEnv
-from tests.conftest import REPO_ROOT, tiny_train_config
+from tests.conftest import REPO_ROOT, held_by_another_thread, tiny_train_config
 
 
 @pytest.fixture(scope="module")
@@ -113,7 +113,7 @@ def test_sampled_actions_hold_the_global_stream_lock(lstm_run, small_bank) -> No
     predict = policy.model.predict
 
     def recording_predict(*args, **kwargs):
-        held.append(GLOBAL_RANDOM_STREAM.locked())
+        held.append(held_by_another_thread(GLOBAL_RANDOM_STREAM))
         return predict(*args, **kwargs)
 
     policy.model.predict = recording_predict
