@@ -124,8 +124,8 @@ def retain_freed_memory(limit_bytes: int = RETAINED_BYTES) -> bool:
     Every thread allocates from the one heap these settings govern (one arena): a thread's
     own arena grew and shrank its heaps with each such block, so two ``analysis.compare``
     worker threads deciding side by side page-faulted 180,000 times in 20 decisions each
-    against 46,000 in one arena. A lock on the shared arena costs nothing here: the
-    threads allocate a few large blocks per decision.
+    against 46,000 in one arena, and in three paired runs of that a decision took 0.36-0.49 s
+    in their own arenas against 0.33-0.44 s in one (``docs/scale.md``).
     """
     try:
         mallopt = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").mallopt

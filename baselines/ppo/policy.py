@@ -32,6 +32,7 @@ from envs.scene import validate_action
 from envs.threads import GLOBAL_RANDOM_STREAM
 
 __all__ = ["CHECKPOINT_FORMAT", "DEFAULT_CHECKPOINT", "PPOCheckpointError", "PPOPolicy", "load_ppo"]
+
 CHECKPOINT_FORMAT = 1
 """Bumped when the memory observation or the JSON beside a checkpoint changes meaning."""
 
