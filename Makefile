@@ -2,7 +2,7 @@
 PY := .venv/bin/python
 SETUP := bash scripts/setup.sh
 
-.PHONY: setup test test-all compare compare-levels demo demo-levels lint format typecheck bench banks banks-levels train-model train-spatial-model train-ppo train-levels train-seeds sweep-test heldout report figures tables
+.PHONY: setup test test-all compare compare-live compare-levels demo demo-levels lint format typecheck bench banks banks-levels train-model train-spatial-model train-ppo train-levels train-seeds sweep-test heldout report figures tables
 
 LEVELS := lookalike large zoom
 ## The agents of the across-seed table (analysis.sweep; learned ones over 5 training seeds).
@@ -17,9 +17,14 @@ test:
 test-all:
 	$(SETUP) && $(PY) -m pytest -q
 
-## The README's main command: the comparison over the 30 validation scenes.
+## The README's main command: the comparison over the 30 validation scenes, from the view
+## bank of the renderer's own views (rendered on first use, ~12 s; the same episodes as live).
 compare:
-	$(SETUP) && $(PY) -m analysis.compare --out results/validation
+	$(SETUP) && $(PY) -m analysis.compare --backend bank --out results/validation
+
+## The same comparison rendering every view live -> results/validation_live/.
+compare-live:
+	$(SETUP) && $(PY) -m analysis.compare --out results/validation_live
 
 ## Every task level's comparison on its 30 validation scenes -> results/<level>/validation/.
 compare-levels:

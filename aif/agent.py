@@ -40,11 +40,6 @@ from aif.model import GenerativeModel, check_map_fits_task, images_to_tensor, mo
 from envs.config import COLOURS, SearchConfig
 from envs.scene import camera_poses
 
-DECODE_CHUNK_VIEWS = 96
-"""Imagined views decoded and re-encoded in one batch (whole poses, at least one). Two worker
-threads deciding side by side (``make compare``) decode 200 views 15-18% faster in batches
-of about 100 than in one (``benchmarks/decode_chunks.py``); the views are the same bits."""
-
 
 @dataclass(frozen=True)
 class AgentConfig:
@@ -170,23 +165,12 @@ class ActiveInferenceAgent:
         """Imagined views (P, K, 3, H, W) at ``poses`` from belief samples ``latents`` (K, D),
         and the epistemic value (P, K) of each view."""
         p, k = len(poses), len(latents)
-        size = self.search_config.image_size
-        imagined = torch.empty(p, k, 3, size, size)
-        epistemic = torch.empty(p, k)
-        # a few poses at a time: each view is decoded and re-encoded while its maps are still
-        # in the cache, and the result is the same to the bit (no view depends on another)
-        step = max(1, DECODE_CHUNK_VIEWS // k)
-        for start in range(0, p, step):
-            chunk = poses[start : start + step]
-            c = len(chunk)
-            z = latents.unsqueeze(0).expand(c, k, -1).reshape(c * k, -1)
-            v = self.viewpoints[chunk].unsqueeze(1).expand(c, k, -1).reshape(c * k, -1)
-            views = self.model.decoder(z, v)  # (c*K, 3, H, W)
-            obs_mu, obs_var = self.model.encoder(views, v)
-            imagined[start : start + c] = views.view(c, k, 3, size, size)
-            value = epistemic_value(belief, obs_mu, obs_var, self.config.min_var)
-            epistemic[start : start + c] = value.view(c, k)
-        return imagined, epistemic
+        z = latents.unsqueeze(0).expand(p, k, -1).reshape(p * k, -1)
+        v = self.viewpoints[poses].unsqueeze(1).expand(p, k, -1).reshape(p * k, -1)
+        imagined = self.model.decoder(z, v)  # (P*K, 3, H, W)
+        obs_mu, obs_var = self.model.encoder(imagined, v)
+        epistemic = epistemic_value(belief, obs_mu, obs_var, self.config.min_var)
+        return imagined.view(p, k, *imagined.shape[1:]), epistemic.view(p, k)
 
     def _imagine_unseen(self, latents: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Every pose's imagined views (N, K, 3, H, W) and epistemic values (N,), decoding

@@ -9,7 +9,8 @@ cells the context never showed holds objects no model can know (they were placed
 at random), so part of that error is the data's, not the model's. This recomputes the same
 draws (seed 1234) for each level's shipped map model and splits the queries into those
 whose every cell some context view showed ("seen") and the others ("unseen"), with how
-many there are and the mean SSE of each. For scale, the last column is the SSE of a model
+many there are and the mean SSE of each; on a level with high poses, its low and its
+high queries get a row each too. For scale, the last column is the SSE of a model
 that knows nothing: the per-pixel mean of every dev view, against the same queries. One
 torch thread.
 """
@@ -22,14 +23,15 @@ import numpy as np
 import torch
 
 from aif.checkpoint import load_model
-from aif.model import encode_context, images_to_tensor, model_footprints
+from aif.model import encode_context, images_to_tensor, is_high, model_footprints
 from analysis.agents import get_agent
 from envs.levels import LEVELS, bank_path, get_level
 from envs.view_bank import ViewBank
 
 
-def split_errors(level: str, seed: int = 1234) -> dict[str, tuple[int, float]]:
-    """(queries, mean SSE) of the dev draws whose cells the context had all seen or not."""
+def split_errors(level: str, seed: int = 1234) -> dict[str, np.ndarray]:
+    """Per dev draw: the SSE, whether the context had seen every cell of the query, whether
+    the query is a high view, and the mean dev view's SSE."""
     config = get_level(level).config
     stem = get_agent("aif").checkpoint_for(level)
     assert stem is not None
@@ -41,7 +43,8 @@ def split_errors(level: str, seed: int = 1234) -> dict[str, tuple[int, float]]:
     rng = np.random.default_rng(seed)  # the draws of dev_error, in its order
     mean_view = images_to_tensor(torch.from_numpy(bank.images.reshape(-1, *bank.images.shape[2:])))
     mean_view = mean_view.mean(dim=0, keepdim=True)  # (1, 3, H, W)
-    sse_all, seen_all, mean_all = [], [], []
+    high = is_high(poses, model.config).numpy()
+    sse_all, seen_all, mean_all, high_all = [], [], [], []
     with torch.no_grad():
         for k in range(3, 11):
             scenes = np.arange(len(bank.seeds))
@@ -55,13 +58,17 @@ def split_errors(level: str, seed: int = 1234) -> dict[str, tuple[int, float]]:
             mean_all.append(((mean_view - target) ** 2).flatten(1).sum(dim=1).numpy())
             shown = cells[context].any(axis=1)  # (scenes, cells) seen by some context view
             seen_all.append(~(cells[query] & ~shown).any(axis=1))
-    sse, seen = np.concatenate(sse_all), np.concatenate(seen_all)
-    return {  # in the printed columns' order
-        "all": (len(sse), float(sse.mean())),
-        "seen": (int(seen.sum()), float(sse[seen].mean()) if seen.any() else float("nan")),
-        "unseen": (int((~seen).sum()), float(sse[~seen].mean()) if (~seen).any() else float("nan")),
-        "mean view": (len(sse), float(np.concatenate(mean_all).mean())),
+            high_all.append(high[query])
+    return {
+        "sse": np.concatenate(sse_all),
+        "seen": np.concatenate(seen_all),
+        "high": np.concatenate(high_all),
+        "mean_view_sse": np.concatenate(mean_all),
     }
+
+
+def cell(sse: np.ndarray) -> str:
+    return f"{sse.mean():.1f} ({len(sse)})" if len(sse) else "-"
 
 
 def main() -> None:
@@ -75,9 +82,16 @@ def main() -> None:
     )
     print("|---|---:|---:|---:|---:|")
     for level in args.levels:
-        rows = split_errors(level)
-        cells = [f"{sse:.1f} ({n})" for n, sse in rows.values()]
-        print(f"| {level} | " + " | ".join(cells) + " |", flush=True)
+        draws = split_errors(level)
+        groups = {level: np.ones_like(draws["seen"])}
+        if draws["high"].any():
+            groups[f"{level}, low queries"] = ~draws["high"]
+            groups[f"{level}, high queries"] = draws["high"]
+        for name, group in groups.items():
+            sse, seen = draws["sse"][group], draws["seen"][group]
+            cells = [cell(sse), cell(sse[seen]), cell(sse[~seen])]
+            cells.append(cell(draws["mean_view_sse"][group]))
+            print(f"| {name} | " + " | ".join(cells) + " |", flush=True)
 
 
 if __name__ == "__main__":

@@ -122,29 +122,6 @@ def test_view_memory_decodes_only_the_unseen_poses(model, live_env) -> None:
     assert terms.epistemic[[3, 12]].tolist() == [0.0, 0.0]
 
 
-def test_imagined_views_are_decoded_a_few_poses_at_a_time(spatial_model, monkeypatch) -> None:
-    """A decision decodes and re-encodes at most ``DECODE_CHUNK_VIEWS`` views at once (whole
-    poses), and its views and epistemic values are the bits of one batch of every view."""
-    import aif.agent
-
-    agent = ActiveInferenceAgent(spatial_model, SearchConfig(), AgentConfig(num_samples=8), "aif")
-    latents = sample(agent.belief, 8, torch.Generator().manual_seed(3))
-    poses = torch.arange(25)
-    batches: list[int] = []
-    hook = spatial_model.decoder.register_forward_hook(lambda m, i, o: batches.append(len(i[0])))
-    try:
-        with torch.inference_mode():
-            views, epistemic = agent._imagine(agent.belief, latents, poses)
-    finally:
-        hook.remove()
-    assert batches == [96, 96, 8]  # 12 poses of 8 samples, twice, then the last pose
-    monkeypatch.setattr(aif.agent, "DECODE_CHUNK_VIEWS", 25 * 8)
-    with torch.inference_mode():
-        whole_views, whole_epistemic = agent._imagine(agent.belief, latents, poses)
-    assert torch.equal(views, whole_views) and torch.equal(epistemic, whole_epistemic)
-    assert views.shape == (25, 8, 3, 64, 64) and epistemic.shape == (25, 8)
-
-
 def test_revisit_is_not_fused_twice_with_view_memory(model, live_env) -> None:
     agent = ActiveInferenceAgent(model, SearchConfig(), AgentConfig(num_samples=8), "aif-gqn")
     obs = _observe(agent, live_env, 10_002, pose=12)
