@@ -1,6 +1,7 @@
 """Benchmark: a map model's held-out error, split by whether its context saw the query's cells.
 
     python benchmarks/dev_error_by_coverage.py [--levels paper lookalike large zoom]
+    python benchmarks/dev_error_by_coverage.py --levels zoom --model runs/long/zoom_stage2
 
 ``aif.train_data.dev_error`` is the number GECO's tolerance (35 summed squared error per
 64 x 64 image) is compared with: for each dev scene and each context size 3-10, a random
@@ -18,6 +19,7 @@ torch thread.
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -29,11 +31,12 @@ from envs.levels import LEVELS, bank_path, get_level
 from envs.view_bank import ViewBank
 
 
-def split_errors(level: str, seed: int = 1234) -> dict[str, np.ndarray]:
+def split_errors(level: str, stem: Path | None = None, seed: int = 1234) -> dict[str, np.ndarray]:
     """Per dev draw: the SSE, whether the context had seen every cell of the query, whether
-    the query is a high view, and the mean dev view's SSE."""
+    the query is a high view, and the mean dev view's SSE. ``stem``: the map model
+    (default: the one ``aif`` ships for ``level``)."""
     config = get_level(level).config
-    stem = get_agent("aif").checkpoint_for(level)
+    stem = stem or get_agent("aif").checkpoint_for(level)
     assert stem is not None
     model, _ = load_model(stem, expect=config)
     model.eval()
@@ -74,7 +77,10 @@ def cell(sse: np.ndarray) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--levels", nargs="+", default=list(LEVELS), choices=list(LEVELS))
+    parser.add_argument("--model", type=Path, help="a map model's checkpoint stem (one level)")
     args = parser.parse_args()
+    if args.model and len(args.levels) != 1:
+        parser.error("--model needs exactly one --levels")
     torch.set_num_threads(1)
     print(
         "| level | dev SSE, all queries | queries whose cells the context saw | the others "
@@ -82,7 +88,7 @@ def main() -> None:
     )
     print("|---|---:|---:|---:|---:|")
     for level in args.levels:
-        draws = split_errors(level)
+        draws = split_errors(level, args.model)
         groups = {level: np.ones_like(draws["seen"])}
         if draws["high"].any():
             groups[f"{level}, low queries"] = ~draws["high"]
