@@ -18,7 +18,7 @@ test-all:
 	$(SETUP) && $(PY) -m pytest -q
 
 ## The README's main command: the comparison over the 30 validation scenes, from the view
-## bank of the renderer's own views (rendered on first use, ~12 s; the same episodes as live).
+## bank of the renderer's own views (rendered on first use; the same episodes as live).
 compare:
 	$(SETUP) && $(PY) -m analysis.compare --backend bank --out results/validation
 

@@ -63,8 +63,9 @@ def markdown(table: pd.DataFrame, episodes: dict[str, pd.DataFrame]) -> str:
                     f"{level}: {r.agent} {r.mean_diff:+.2f} steps vs aif (p {r.wilcoxon_p:.2g})"
                 )
     caption = (
-        "Mean steps-to-goal on each level's 30 validation scenes (live rendering, `make compare` "
-        "and `make compare-levels`); in brackets the regret, mean steps minus `bayes`'s (perfect "
+        "Mean steps-to-goal on each level's 30 validation scenes (`make compare`, from the view "
+        "bank: the same episodes as live; `make compare-levels`, live rendering); in brackets the "
+        "regret, mean steps minus `bayes`'s (perfect "
         "perception of each view's footprint, Bayes-optimal plan: exact on paper, lookalike and "
         "zoom, depth-2 expectimax on large). Empty: no checkpoint on that level. Failures count "
         "as 50 steps."
