@@ -135,7 +135,9 @@ def config_from_json(data: dict[str, Any]) -> TrainConfig:
 def spatial_preset(level: str) -> TrainConfig:
     """The shipped ``spatial_default`` map model's recipe on ``level`` (what ``aif`` and
     ``aif-no-memory`` load): 10,000 GECO steps at tolerance 35 (SSE at 64 x 64), on the
-    level's ``train-large`` bank (``large``: scenes 0-999), gradient norms clipped at 1e5."""
+    level's ``train-large`` bank (``large``: scenes 0-999), gradient norms clipped at 1e5.
+    ``zoom`` trains 20,000 steps: its high branch was still learning at 10,000 (dev SSE
+    105.6 there, 69.7 at 18,000; docs/experiments.md)."""
     from envs.levels import bank_path, get_level
 
     config = get_level(level).config
@@ -144,7 +146,7 @@ def spatial_preset(level: str) -> TrainConfig:
     if level == "paper":
         train_bank = Path("data/banks/train_large.npz")
     return TrainConfig(
-        iterations=10_000,
+        iterations=20_000 if level == "zoom" else 10_000,
         warmup_iterations=3_000,
         train_split="train-large",
         train_bank=train_bank,
