@@ -137,7 +137,7 @@ def spatial_preset(level: str) -> TrainConfig:
     ``aif-no-memory`` load): 10,000 GECO steps at tolerance 35 (SSE at 64 x 64), on the
     level's ``train-large`` bank (``large``: scenes 0-999), gradient norms clipped at 1e5.
     ``zoom`` trains 20,000 steps: its high branch was still learning at 10,000 (dev SSE
-    105.6 there, 69.7 at 18,000; docs/experiments.md)."""
+    105.6 for the 10,000-step run, 69.0 after 20,000; docs/experiments.md)."""
     from envs.levels import bank_path, get_level
 
     config = get_level(level).config
