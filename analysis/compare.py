@@ -30,7 +30,7 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
@@ -70,8 +70,18 @@ from envs.runs import (
     run_cli,
     source_closure,
 )
-from envs.splits import TRAINING_SPLITS, parse_seeds, refuse_splits, target_for, unique_in_order
+from envs.splits import (
+    SPLITS,
+    TRAINING_SPLITS,
+    parse_seeds,
+    refuse_splits,
+    target_for,
+    unique_in_order,
+)
 from envs.threads import GLOBAL_RANDOM_STREAM, configure_threads
+
+if TYPE_CHECKING:
+    from envs.view_bank import ViewBank
 
 
 @dataclass
@@ -90,7 +100,8 @@ class CompareArgs:
     backend: str = "live"
     """live: ManiSkill rendering; bank: a pre-rendered view bank (--bank)."""
     bank: Path | None = None
-    """View bank for --backend bank (default ``envs.levels.bank_path``, rendered if missing)."""
+    """View bank for --backend bank (default ``envs.levels.bank_path``; where that is
+    missing, a rendered bank of the split that holds the scenes, else rendered)."""
     policy_seed: int = 0
     """Seed of the agents' own randomness: an episode's seed is
     ``envs.policy.episode_seed(scene_seed, policy_seed)``, whatever the scene list."""
@@ -261,8 +272,10 @@ def open_env(
     seeds: list[int],
     scene_spec: str,
 ) -> Any:
-    """The env episodes run in: the live task, or a view bank holding ``seeds`` (the level's
-    default bank of ``scene_spec`` unless ``bank`` is given; rendered if missing)."""
+    """The env episodes run in: the live task, or a view bank holding ``seeds``: ``bank``
+    if given, else the level's default bank of ``scene_spec``; where that is not rendered,
+    the rendered bank of an evaluation split holding every seed (``--scene-seeds
+    20000-20004`` reads the validation bank), and only then a new one, rendered."""
     if backend == "live":
         import gymnasium as gym
 
@@ -274,6 +287,10 @@ def open_env(
     from envs.view_bank import ViewBank, ViewBankSearchEnv, render_bank
 
     path = bank or bank_path(level, scene_spec)
+    if bank is None and not path.exists():
+        split_bank = split_bank_holding(level, seeds, search)
+        if split_bank is not None:
+            return ViewBankSearchEnv(split_bank)
     if path.exists():
         loaded = ViewBank.load(path, expect=search)
         absent = sorted(set(seeds) - set(loaded.seeds.tolist()))
@@ -284,6 +301,26 @@ def open_env(
     else:
         loaded = render_bank(seeds, search, path)
     return ViewBankSearchEnv(loaded)
+
+
+def split_bank_holding(level: str, seeds: list[int], search: SearchConfig) -> ViewBank | None:
+    """The level's rendered bank of an evaluation split that holds every one of ``seeds``
+    and was made for ``search``, loaded (None: none is rendered). Its views of a scene are
+    the ones a bank of that scene alone holds, so the episodes are the same."""
+    from envs.view_bank import ViewBank, ViewBankError
+
+    wanted = set(seeds)
+    for split, split_seeds in SPLITS.items():
+        candidate = bank_path(level, split)
+        if split in TRAINING_SPLITS or not wanted <= set(split_seeds) or not candidate.exists():
+            continue
+        try:
+            loaded = ViewBank.load(candidate, expect=search)
+        except ViewBankError:  # another configuration's, or damaged: not these scenes
+            continue
+        if wanted <= set(loaded.seeds.tolist()):
+            return loaded
+    return None
 
 
 def episode_row(agent: str, scene_seed: int, result: Any) -> dict[str, Any]:

@@ -223,3 +223,33 @@ def test_the_command_starts_one_worker_per_free_core(
     argv = ["--agents", "grid"] + (["--workers", given] if given else [])
     compare_module.main(argv)
     assert seen == [expected]
+
+
+def test_a_subset_of_a_split_reads_the_splits_bank(small_bank, tmp_path, monkeypatch) -> None:
+    """Scenes that an evaluation split's rendered bank holds run from it, with the same
+    episodes as from that bank named outright; a seed it lacks still gets its own bank."""
+    import shutil
+
+    _, path = small_bank
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "data" / "banks").mkdir(parents=True)
+    shutil.copy(path, tmp_path / "data" / "banks" / "dev.npz")  # the paper level's dev bank
+    timeless = ["agent", "scene_seed", "target", "steps", "success", "poses", "goal_index"]
+
+    def run(out: str, seeds: str, bank=None) -> pd.DataFrame:
+        args = CompareArgs(
+            out=tmp_path / out,
+            scene_seeds=seeds,
+            agents=["heuristic"],
+            backend="bank",
+            bank=bank,
+            figures=False,
+        )
+        compare(args)
+        return pd.read_csv(tmp_path / out / "episodes.csv")[timeless]
+
+    from_split = run("split", "10001-10002")
+    assert not (tmp_path / "data" / "banks" / "10001-10002.npz").exists()
+    pd.testing.assert_frame_equal(from_split, run("named", "10001-10002", bank=path))
+    run("own", "10003-10004")  # 10004 is not in the dev bank: rendered on its own
+    assert (tmp_path / "data" / "banks" / "10003-10004.npz").exists()
