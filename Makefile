@@ -2,11 +2,9 @@
 PY := .venv/bin/python
 SETUP := bash scripts/setup.sh
 
-.PHONY: setup test test-all compare compare-live compare-levels demo demo-levels lint format typecheck bench banks banks-levels train-model train-spatial-model train-ppo train-levels train-seeds sweep-test heldout report figures tables
+.PHONY: setup test test-all compare compare-live compare-levels demo demo-levels lint format typecheck bench banks banks-levels train-model train-spatial-model train-ppo train-levels train-seeds seeds-test heldout report figures tables
 
 LEVELS := lookalike large zoom
-## The agents of the across-seed table (analysis.sweep; learned ones over 5 training seeds).
-SWEEP_AGENTS := aif-pymdp ppo ppo-mask ppo-lstm random grid heuristic heuristic-template bayes oracle aif
 setup:
 	$(SETUP)
 
@@ -60,14 +58,20 @@ train-levels: banks-levels
 	$(PY) -m analysis.sweep train --levels lookalike large zoom --agents aif ppo ppo-mask \
 		--training-seeds 0 --retrain --ship
 
-## The multi-seed checkpoints (training seeds 1-4 on the paper level; seed 0 is the default),
-## then the across-seed table on the 300 test scenes -> results/sweeps/paper_test/.
+## The multi-seed checkpoints: training seeds 1-4 of aif's map model and ppo on every level
+## (seed 0 is the default; shipped seeds are skipped), as Ray tasks, one CPU each.
 train-seeds:
-	$(SETUP) && $(PY) -m analysis.sweep train --levels paper --agents aif ppo --training-seeds 1-4 --ship
+	$(SETUP) && $(PY) -m analysis.sweep train --levels paper $(LEVELS) --agents aif ppo \
+		--training-seeds 1-4 --ship
 
-sweep-test: train-seeds
-	$(SETUP) && $(PY) -m analysis.sweep --levels paper --training-seeds 0-4 --scene-seeds test \
-		--agents $(SWEEP_AGENTS) --out results/sweeps/paper_test
+## The learned agents over their shipped training seeds on every level's 300 test scenes
+## (seed 0 checked against its held-out record), then docs/results/seeds/ and the README's table.
+seeds-test:
+	$(SETUP) && $(PY) -m analysis.sweep --levels paper $(LEVELS) --agents aif ppo \
+		--training-seeds 0-4 --scene-seeds test --out results/sweeps/seeds
+	$(PY) -m analysis.training_seeds --sweeps results/sweeps/seeds \
+		--records docs/results/seeds/records
+	$(PY) -m analysis.tables
 
 ## Every agent on every level's 300 test scenes (view banks, default checkpoints), then the
 ## tables under docs/results/ (analysis.heldout) and the README's (analysis.tables).

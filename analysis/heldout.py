@@ -56,11 +56,11 @@ def _run_key(level: Any, agent: Any, training_seed: Any) -> str:
     return f"{level}/{agent}/{None if pd.isna(seed) else int(seed)}"
 
 
-def load_sweeps(folders: list[Path]) -> pd.DataFrame:
+def load_sweeps(folders: list[Path], every_training_seed: bool = False) -> pd.DataFrame:
     """The checked episodes of the sweeps' shards, default checkpoints only (training seed
-    0; agents without training have none), each with its sweep's ``policy_seed`` and its
-    ``sweep`` folder. An episode (level, agent, policy seed, scene) in two folders is
-    refused."""
+    0; agents without training have none) unless ``every_training_seed``, each with its
+    sweep's ``policy_seed`` and its ``sweep`` folder. An episode (level, agent, training
+    seed, policy seed, scene) in two folders is refused."""
     from analysis.sweep import load_done
 
     frames = []
@@ -79,18 +79,23 @@ def load_sweeps(folders: list[Path]) -> pd.DataFrame:
         )
     episodes = pd.concat(frames, ignore_index=True)
     seed = pd.to_numeric(episodes["training_seed"], errors="coerce")
-    episodes = episodes[seed.isna() | (seed == 0)].copy()
+    if not every_training_seed:
+        episodes = episodes[seed.isna() | (seed == 0)]
+    episodes = episodes.copy()
     for column in ("scene_seed", "steps", "target", "goal_index"):
         episodes[column] = episodes[column].astype(int)
     episodes["success"] = episodes["success"].map(lambda v: str(v) in ("1", "True", "true"))
     for column in ("travel_m", "decision_s"):
         episodes[column] = episodes[column].astype(float)
-    repeated = episodes.duplicated(["level", "agent", "policy_seed", "scene_seed"])
+    key = episodes["training_seed"].astype("Float64").fillna(-1)
+    repeated = episodes.assign(_seed=key).duplicated(
+        ["level", "agent", "_seed", "policy_seed", "scene_seed"]
+    )
     if repeated.any():
         row = episodes[repeated].iloc[0]
         raise ValueError(
-            f"{row.agent} on {row.level}, policy seed {row.policy_seed}, scene "
-            f"{row.scene_seed}, is in two sweep folders"
+            f"{row.agent} on {row.level}, training seed {row.training_seed}, policy seed "
+            f"{row.policy_seed}, scene {row.scene_seed}, is in two sweep folders"
         )
     return episodes
 

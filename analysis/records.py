@@ -149,10 +149,12 @@ def make_record(
 
 
 def write_record(record: ResultRecord, folder: Path) -> Path:
-    """Write ``record`` as ``<folder>/<level>__<agent>.json`` (atomically; another policy
-    seed than 0 adds ``__policy<seed>``, so a run of several seeds keeps each one)."""
+    """Write ``record`` as ``<folder>/<level>__<agent>.json`` (atomically; another training
+    seed than 0 adds ``__train<seed>``, another policy seed ``__policy<seed>``, so a run of
+    several seeds keeps each one)."""
     safe = record.agent.replace(":", "_").replace("/", "_")
-    seed = f"__policy{record.policy_seed}" if record.policy_seed else ""
+    seed = f"__train{record.training_seed}" if record.training_seed else ""
+    seed += f"__policy{record.policy_seed}" if record.policy_seed else ""
     path = folder / f"{record.level}__{safe}{seed}.json"
     data = asdict(record)
     episodes = data.pop("episodes")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Callable
+from typing import NamedTuple
 
 import numpy as np
 import pandas as pd
@@ -325,6 +326,58 @@ def across_seeds(episodes: pd.DataFrame, seed: int = 0) -> pd.DataFrame:
                 )
             )
     return pd.DataFrame(rows, columns=SEED_COLUMNS)
+
+
+class SeedTest(NamedTuple):
+    """A comparison of two agents whose units are training runs (``seed_level_test``)."""
+
+    mean_diff: float
+    """Mean of ``other``'s seed means minus mean of ``reference``'s."""
+    p: float
+    """Two-sided t-test p that the difference is 0 (NaN: too few seeds to test)."""
+    tost_p: float
+    """Two one-sided t-tests that it lies within ±margin (small: equivalent)."""
+
+
+def seed_level_test(
+    reference: np.ndarray, other: np.ndarray, margin: float = EQUIVALENCE_MARGIN_STEPS
+) -> SeedTest:
+    """Test ``other``'s mean steps against ``reference``'s with the training seeds as the
+    units: each array holds one agent's seed means (over the same scenes).
+
+    With two or more seeds each: Welch's t-test. With one seed on one side (an agent
+    without training, whose mean over these scenes is then a fixed number, or a learned
+    agent with one checkpoint): a one-sample t-test of the other side's seed means against
+    it. One seed on both sides: nothing to test (NaN). A scene-level paired test, which
+    treats the seeds drawn as fixed, says nothing about a new training run; this one does.
+    """
+    x, y = np.asarray(reference, dtype=float), np.asarray(other, dtype=float)
+    diff = float(y.mean() - x.mean())
+    if len(x) < 2 and len(y) < 2:
+        return SeedTest(diff, float("nan"), float("nan"))
+    if len(x) < 2 or len(y) < 2:
+        many, one, sign = (y, x[0], 1.0) if len(x) < 2 else (x, y[0], -1.0)
+        d = sign * (many - one)  # other minus reference, one value per seed of the many
+        return SeedTest(
+            diff,
+            float(stats.ttest_1samp(d, 0.0).pvalue) if np.ptp(d) else _exact(d),
+            tost_p(d, margin),
+        )
+    vx, vy = x.var(ddof=1) / len(x), y.var(ddof=1) / len(y)
+    se = float(np.sqrt(vx + vy))
+    if se == 0:
+        return SeedTest(diff, 0.0 if diff else 1.0, 0.0 if abs(diff) < margin else 1.0)
+    # Welch-Satterthwaite degrees of freedom
+    dof = (vx + vy) ** 2 / (vx**2 / (len(x) - 1) + vy**2 / (len(y) - 1))
+    p = float(2 * stats.t.sf(abs(diff) / se, dof))
+    lower = stats.t.sf((diff + margin) / se, dof)
+    upper = stats.t.cdf((diff - margin) / se, dof)
+    return SeedTest(diff, p, float(max(lower, upper)))
+
+
+def _exact(d: np.ndarray) -> float:
+    """A t-test's p where every value is the same: 1 at 0, else 0 (no spread to test)."""
+    return 1.0 if d[0] == 0 else 0.0
 
 
 def probability_of_improvement(x: np.ndarray, y: np.ndarray) -> float:

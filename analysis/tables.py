@@ -159,10 +159,54 @@ def heldout_claims() -> str:
     return "\n".join(lines)
 
 
+SEEDS = HELDOUT / "seeds"
+"""Where ``python -m analysis.training_seeds`` writes the across-training-seed files."""
+
+
+def seeds_table() -> str:
+    """The learned agents shipped with several training seeds: per level, the mean over
+    seeds of each seed's mean steps on the 300 test scenes with its t-interval across
+    seeds, and against ``aif`` the seed-level Holm p (``docs/results/seeds/``, made by
+    ``analysis.training_seeds``); where a level has one seed, its held-out row stands."""
+    import pandas as pd
+
+    from analysis.agents import get_agent, table_order
+    from envs.levels import LEVELS
+
+    summary = pd.read_csv(SEEDS / "seeds_summary.csv")
+    paired = pd.read_csv(SEEDS / "seeds_paired.csv")
+    learned = summary[[get_agent(a).learned for a in summary["agent"]]]
+    agents = [
+        a
+        for a in table_order(learned["agent"])
+        if (learned[learned["agent"] == a]["n_seeds"] > 1).any()
+    ]
+    cell = {(r.level, r.agent): r for r in learned.itertuples()}
+    versus = {(r.level, r.agent): r for r in paired.itertuples()}
+    rows = ["| agent | " + " | ".join(LEVELS) + " |", "|---|" + "---:|" * len(LEVELS)]
+    for agent in agents:
+        cells = []
+        for level in LEVELS:
+            r = cell.get((level, agent))
+            if r is None or r.n_seeds < 2:
+                cells.append("")
+                continue
+            text = (
+                f"{r.mean_of_means:.2f} [{r.seed_ci_low:.2f}, {r.seed_ci_high:.2f}] ({r.n_seeds})"
+            )
+            v = versus.get((level, agent))
+            if v is not None and not pd.isna(v.seed_holm_p):
+                text += f" p {v.seed_holm_p:.2g}"
+            cells.append(text)
+        rows.append(f"| `{agent}` | " + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
 TABLES: dict[str, Callable[[], str]] = {
     "agents": agents_table,
     "heldout": heldout_table,
     "heldout-claims": heldout_claims,
+    "seeds": seeds_table,
 }
 """Every generated table, by the name its README markers carry."""
 

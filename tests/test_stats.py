@@ -7,7 +7,14 @@ import pandas as pd
 import pytest
 from scipy import stats
 
-from analysis.stats import holm, markdown_table, paired_against, summarise, tost_p
+from analysis.stats import (
+    holm,
+    markdown_table,
+    paired_against,
+    seed_level_test,
+    summarise,
+    tost_p,
+)
 
 
 def test_holm_matches_the_step_down_by_hand() -> None:
@@ -50,3 +57,31 @@ def test_the_table_carries_holm_and_tost_columns() -> None:
     assert "| p (Holm) | TOST p (±0.5) |" in table
     grid_line = next(line for line in table.splitlines() if line.startswith("| grid |"))
     assert grid_line.rstrip().endswith(f"| {paired.loc['grid', 'holm_p']:.2g} | 1 |")
+
+
+def test_the_seed_level_test_is_welchs_t_test_with_the_seeds_as_units() -> None:
+    aif = np.array([2.39, 2.46, 3.59, 2.41, 2.50])
+    ppo = np.array([4.61, 4.40, 4.90, 4.75])
+    test = seed_level_test(aif, ppo, margin=0.5)
+    assert test.mean_diff == pytest.approx(ppo.mean() - aif.mean())
+    welch = stats.ttest_ind(ppo, aif, equal_var=False)
+    assert test.p == pytest.approx(welch.pvalue)
+    # TOST: the larger of the two one-sided Welch tests against -0.5 and +0.5
+    lower = stats.ttest_ind(ppo + 0.5, aif, equal_var=False, alternative="greater").pvalue
+    upper = stats.ttest_ind(ppo - 0.5, aif, equal_var=False, alternative="less").pvalue
+    assert test.tost_p == pytest.approx(max(lower, upper))
+
+
+def test_against_an_agent_with_one_seed_the_seed_level_test_is_one_sample() -> None:
+    aif = np.array([2.39, 2.46, 3.59])
+    heuristic = np.array([2.96])
+    test = seed_level_test(aif, heuristic)
+    assert test.mean_diff == pytest.approx(2.96 - aif.mean())
+    assert test.p == pytest.approx(stats.ttest_1samp(aif, 2.96).pvalue)
+    assert test.tost_p == pytest.approx(tost_p(2.96 - aif))
+    # the sign follows "other minus reference" whichever side has one seed
+    flipped = seed_level_test(heuristic, aif)
+    assert flipped.mean_diff == pytest.approx(-test.mean_diff)
+    assert flipped.p == pytest.approx(test.p)
+    one_each = seed_level_test(np.array([3.0]), np.array([4.0]))
+    assert one_each.mean_diff == 1.0 and np.isnan(one_each.p) and np.isnan(one_each.tost_p)

@@ -86,6 +86,32 @@ def test_the_heldout_table_marks_a_failing_cell_and_gives_the_measured_reason() 
         )
 
 
+def test_the_seeds_table_shows_each_learned_agents_seeds_and_nothing_else() -> None:
+    """Every learned agent with several training seeds on a level has that cell, from the
+    across-seed summary; single-seed cells and agents without training stay out."""
+    import pandas as pd
+
+    from analysis.tables import SEEDS, seeds_table
+
+    summary = pd.read_csv(SEEDS / "seeds_summary.csv")
+    lines = seeds_table().splitlines()
+    levels = [c.strip() for c in lines[0].strip("|").split("|")][1:]
+    cells = {
+        (row[0].strip().strip("`"), level): cell.strip()
+        for line in lines[2:]
+        for row in [line.strip("|").split("|")]
+        for level, cell in zip(levels, row[1:], strict=True)
+    }
+    several = summary[(summary["n_seeds"] > 1)]
+    assert len(several) and all(AGENTS[a].learned for a in several["agent"])
+    for r in several.itertuples():
+        assert cells[(r.agent, r.level)].startswith(
+            f"{r.mean_of_means:.2f} [{r.seed_ci_low:.2f}, {r.seed_ci_high:.2f}] ({r.n_seeds})"
+        )
+    shown = {key for key, cell in cells.items() if cell}
+    assert shown == {(r.agent, r.level) for r in several.itertuples()}
+
+
 def test_the_agent_table_shows_every_agent_and_its_told_column() -> None:
     table = TABLES["agents"]().splitlines()
     assert len(table) == 2 + len(AGENTS)

@@ -1,0 +1,366 @@
+"""The learned agents across training seeds on the 300 `test` scenes, as tables.
+
+    python -m analysis.training_seeds --sweeps results/sweeps/lookalike_seeds
+
+reads finished ``analysis.sweep`` runs of the test split that ran learned agents under
+several training seeds (every row checked: ``analysis.sweep.load_done``), joins them with
+the held-out result records (``docs/results/records``: every agent of the level, training
+seed 0, policy seed 0) and writes, under ``--out`` (default ``docs/results/seeds``):
+
+- ``records/<level>__<agent>__train<k>.json``: one result record per learned agent, level
+  and training seed k other than 0 (seed 0's is the held-out record);
+- ``seeds_summary.csv``: per level and agent, the mean over training seeds of each seed's
+  mean steps, a Student-t interval across seeds (the seeds are the independent units), a
+  bootstrap interval across scenes, the IQM with its seeds-and-scenes interval, and the
+  mean expected regret (``analysis.stats.across_seeds``);
+- ``seeds_paired.csv``: per level, each agent against ``aif`` on the per-scene steps
+  averaged over each agent's training seeds (Wilcoxon, Holm over the level's table, TOST
+  at ``EQUIVALENCE_MARGIN_STEPS``), with P(aif better) over every pair of seeds;
+- ``seeds_<level>.md``: each level's table with its caption.
+
+A sweep's training-seed-0 episodes must be the held-out record's, scene for scene, with the
+same checkpoint: otherwise the two tables would be of other code or models, and the run is
+refused (rerun ``analysis.heldout`` from a sweep of this code first).
+
+``--records docs/results/seeds/records`` rebuilds the tables from the shipped records alone;
+a sweep's (level, agent, training seed) replaces that record, said on the console.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from analysis.agents import get_agent, table_order
+from analysis.heldout import expected_regret_column, load_sweeps
+from analysis.records import ResultRecord, make_record, merge, write_record
+from analysis.regret import Limit, limit_expected_steps
+from analysis.stats import (
+    EQUIVALENCE_MARGIN_STEPS,
+    across_seeds,
+    holm,
+    improvement_table,
+    paired_against,
+    seed_level_test,
+    steps_matrix,
+)
+from envs.errors import UserError
+from envs.io import atomic_write, atomic_write_text
+from envs.levels import LEVELS
+from envs.runs import git_commit
+from envs.splits import parse_seeds
+from envs.threads import free_cores
+
+__all__ = ["check_seed_zero", "level_table", "seed_tables"]
+
+HELDOUT_RECORDS = Path("docs/results/records")
+OUT = Path("docs/results/seeds")
+ALPHA = 0.05
+RUN = ["level", "agent", "training_seed"]
+
+
+def _records(paths: list[Path]) -> tuple[pd.DataFrame, list[ResultRecord]]:
+    files = [f for p in paths for f in (sorted(p.glob("*.json")) if p.is_dir() else [p])]
+    if not files:
+        return pd.DataFrame(), []
+    episodes, records = merge(files)
+    commits = {(r.level, r.agent, r.training_seed, r.policy_seed): r.commit for r in records}
+    episodes = episodes[episodes["policy_seed"] == 0].drop(columns=["scenes"])
+    return episodes.assign(
+        commit=[
+            commits[key]
+            for key in zip(
+                episodes["level"],
+                episodes["agent"],
+                episodes["training_seed"],
+                episodes["policy_seed"],
+                strict=True,
+            )
+        ]
+    ), records
+
+
+def check_seed_zero(
+    swept: pd.DataFrame, heldout: pd.DataFrame, records: list[ResultRecord], loaded: dict
+) -> None:
+    """Refuse a sweep whose training-seed-0 episodes of a learned agent differ from that
+    agent's held-out record (another checkpoint, or other steps on a scene), naming it.
+    ``loaded``: (level, agent) -> the checkpoint hashes the sweep's seed-0 run loaded."""
+    sha = {(r.level, r.agent): r.checkpoint_sha256 for r in records if r.training_seed == 0}
+    zero = swept[swept["training_seed"] == 0]
+    for (level, agent), mine in zero.groupby(["level", "agent"], sort=False):
+        theirs = heldout[(heldout["level"] == level) & (heldout["agent"] == agent)]
+        if theirs.empty:
+            raise UserError(
+                f"{agent} on {level}: no held-out record of training seed 0 to check the "
+                "sweep's seed 0 against; run analysis.heldout first"
+            )
+        if loaded.get((level, agent)) != sha.get((level, agent)):
+            raise UserError(
+                f"{agent} on {level}, training seed 0: the sweep loaded checkpoint "
+                f"{loaded.get((level, agent))}, its held-out record {sha.get((level, agent))}"
+            )
+        ours = mine.set_index("scene_seed")["steps"].astype(int)
+        recorded = theirs.set_index("scene_seed")["steps"].astype(int)
+        shared = ours.index.intersection(recorded.index)
+        differ = [int(s) for s in shared if ours[s] != recorded[s]]
+        missing = sorted(set(ours.index) - set(shared))
+        if differ or missing:
+            raise UserError(
+                f"{agent} on {level}, training seed 0: the sweep's episodes differ from its "
+                f"held-out record on {len(differ) + len(missing)} scene(s) (e.g. "
+                f"{(differ or missing)[:3]}): the record was made by other code; rerun "
+                "analysis.heldout first"
+            )
+
+
+def _seed_averaged(episodes: pd.DataFrame) -> pd.DataFrame:
+    """Each agent's steps per scene averaged over its training seeds (the scenes every seed
+    ran), as rows for ``paired_against``."""
+    rows = []
+    for agent in table_order(episodes["agent"]):
+        steps, _, scenes = steps_matrix(episodes[episodes["agent"] == agent])
+        rows.append(pd.DataFrame({"agent": agent, "scene_seed": scenes, "steps": steps.mean(0)}))
+    return pd.concat(rows, ignore_index=True)
+
+
+def seed_tables(episodes: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """(summary, paired against aif) of the episodes (policy seed 0; one level or more)."""
+    summaries, pairs = [], []
+    for level in [lv for lv in LEVELS if lv in set(episodes["level"])]:
+        mine = episodes[episodes["level"] == level].sort_values(RUN + ["scene_seed"])
+        summary = across_seeds(mine)
+        scenes = sorted(set(mine["scene_seed"]))
+        bayes = float(limit_expected_steps(Limit.of_level(level), scenes).mean())
+        regret = mine.groupby(["agent", "training_seed"])["expected_regret"].mean()
+        summary["regret"] = summary["mean_of_means"] - bayes
+        summary["expected_regret"] = [
+            float(regret.loc[agent].mean()) if agent != "oracle" else float("nan")
+            for agent in summary["agent"]
+        ]
+        paired = paired_against(_seed_averaged(mine), "aif")
+        better = improvement_table(mine).set_index("agent")["p_reference_better"]
+        paired["p_aif_better"] = paired["agent"].map(better)
+        means = {
+            agent: steps_matrix(mine[mine["agent"] == agent])[0].mean(axis=1)
+            for agent in set(mine["agent"])
+        }
+        tests = [seed_level_test(means["aif"], means[agent]) for agent in paired["agent"]]
+        paired["seed_p"] = [t.p for t in tests]
+        paired["seed_holm_p"] = holm(paired["seed_p"].to_numpy(dtype=float))
+        paired["seed_tost_p"] = [t.tost_p for t in tests]
+        summaries.append(summary)
+        pairs.append(paired.assign(level=level))
+    summary = pd.concat(summaries, ignore_index=True)
+    paired = pd.concat(pairs, ignore_index=True)
+    paired = paired[["level", *[c for c in paired if c != "level"]]]
+    return summary, paired
+
+
+def level_table(summary: pd.DataFrame, paired: pd.DataFrame, level: str, commits: str) -> str:
+    """One level's across-seed table as Markdown, with its caption."""
+    rows = summary[summary["level"] == level]
+    against = paired[paired["level"] == level].set_index("agent")
+
+    def ci(low: float, high: float) -> str:
+        return "" if pd.isna(low) else f"[{low:.2f}, {high:.2f}]"
+
+    lines = [
+        "| agent | training seeds | mean steps | 95% CI across seeds | 95% CI across scenes "
+        "| per-seed means | IQM [95% CI] | expected regret | Δ vs aif | scenes: p (Holm) "
+        "| scenes: TOST p | seeds: p (Holm) | seeds: TOST p | P(aif better) |",
+        "|---|---:|---:|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows.itertuples():
+        a = against.loc[r.agent] if r.agent in against.index else None
+        lines.append(
+            f"| {r.agent} | {r.n_seeds} | {r.mean_of_means:.2f} | "
+            f"{ci(r.seed_ci_low, r.seed_ci_high)} | {ci(r.scene_ci_low, r.scene_ci_high)} | "
+            f"{r.seed_means if r.n_seeds > 1 else ''} | "
+            f"{r.iqm:.2f} {ci(r.iqm_ci_low, r.iqm_ci_high)} | "
+            f"{'' if pd.isna(r.expected_regret) else f'{r.expected_regret:.2f}'} | "
+            + (
+                " | | | | | |"
+                if a is None
+                else f"{a.mean_diff:+.2f} | {a.holm_p:.2g} | {a.tost_p:.2g} | "
+                f"{_p(a.seed_holm_p)} | {_p(a.seed_tost_p)} | {a.p_aif_better:.2f} |"
+            )
+        )
+    n = int(rows["n_scenes"].max())
+    caption = (
+        f"Steps-to-goal on level {level}, the {n} test scenes, each with its fixed target "
+        "colour; view-bank backend; policy seed 0; failures count at the 50-step limit. "
+        "Learned agents: one row over their shipped training seeds (seed 0 is the held-out "
+        "table's default checkpoint); 'mean steps' is the mean over seeds of each seed's "
+        "mean, 'CI across seeds' a Student-t interval over those seed means (the seeds are "
+        "the independent units; blank for one seed), 'CI across scenes' a bootstrap of the "
+        "mean over scenes of the seed-averaged steps; IQM: interquartile mean of every "
+        "(seed, scene) episode with a bootstrap resampling seeds and scenes. 'expected "
+        "regret': the mean over seeds of the mean summed decision gaps Q*(b, a) - V*(b) "
+        "under bayes's programme (analysis.regret). Against aif, two families, each "
+        "Holm-corrected over every agent of this table against aif, with TOST within "
+        f"±{EQUIVALENCE_MARGIN_STEPS:g} steps: 'scenes', each agent's per-scene steps averaged "
+        "over its seeds, Wilcoxon signed-rank (it holds for these checkpoints, not for a new "
+        "training run); 'seeds', the seeds as units: Welch's t-test on the two agents' seed "
+        "means, or a one-sample t-test against an agent with one seed (blank: one seed on "
+        "both sides). A comparative claim about the method needs the seeds column; "
+        "'P(aif better)': the probability that aif needs fewer steps on a scene (ties "
+        "half) over every pair of the two agents' seeds (Agarwal et al. 2021). Made by "
+        f"analysis.training_seeds on {time.strftime('%Y-%m-%d')}; episodes run at {commits}, "
+        f"{platform.machine()}."
+    )
+    return "\n".join(lines) + "\n\n" + caption + "\n"
+
+
+def _p(value: float) -> str:
+    return "" if pd.isna(value) else f"{value:.2g}"
+
+
+def _commits(episodes: pd.DataFrame, level: str) -> str:
+    """The commits that ran one level's episodes, with the runs of each."""
+    mine = episodes[episodes["level"] == level]
+    ran = mine.groupby("commit").apply(
+        lambda g: sorted(
+            {f"{a}/{int(s)}" for a, s in zip(g["agent"], g["training_seed"], strict=True)}
+        )
+    )
+    most = mine["commit"].value_counts().index[0]
+    others = "; ".join(f"{c} ({', '.join(ran[c])})" for c in ran.index if c != most)
+    return f"commit {most}" + (f" (and {others})" if others else "")
+
+
+def load_seed_sweeps(
+    folders: list[Path],
+) -> tuple[pd.DataFrame, dict[tuple[str, str, int], dict[str, Any]]]:
+    """The learned agents' checked episodes of the sweeps (policy seed 0, every training
+    seed), and each run's provenance by (level, agent, training seed)."""
+    swept = load_sweeps(folders, every_training_seed=True)
+    seed = pd.to_numeric(swept["training_seed"], errors="coerce")
+    learned = np.array([get_agent(str(a)).learned for a in swept["agent"]], dtype=bool)
+    swept = swept[(swept["policy_seed"] == 0).to_numpy() & learned & seed.notna().to_numpy()]
+    swept = swept.assign(training_seed=seed[swept.index].astype(int))
+    provenance: dict[tuple[str, str, int], dict[str, Any]] = {}
+    for folder in sorted(set(swept["sweep"])):
+        runs = json.loads((Path(folder) / "provenance.json").read_text())
+        for key, value in runs.items():
+            level, agent, training_seed = key.split("/")
+            if training_seed != "None":
+                provenance[(level, agent, int(training_seed))] = value
+    return swept, provenance
+
+
+def write_seed_records(
+    swept: pd.DataFrame,
+    provenance: dict[tuple[str, str, int], dict[str, Any]],
+    kept: list[ResultRecord],
+    folder: Path,
+) -> None:
+    """One record per (level, agent, training seed other than 0): a kept record as it was,
+    each of the sweeps' runs new, with its commit (the ``commit`` column)."""
+    for record in kept:
+        write_record(record, folder)
+    test = set(parse_seeds("test"))
+    for (level, agent, seed), mine in swept.groupby(RUN, sort=False):
+        ran = set(mine["scene_seed"])
+        entry = provenance[(str(level), str(agent), int(seed))]
+        record = make_record(
+            get_agent(str(agent)),
+            str(level),
+            mine,
+            "test" if ran == test else f"{min(ran)}-{max(ran)} ({len(ran)} scenes)",
+            entry["scenes"],
+            policy_seed=0,
+            training_seed=int(seed),
+            commit=str(mine["commit"].iloc[0]),
+            checkpoint_sha256=entry["checkpoint_sha256"],
+        )
+        write_record(record, folder)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sweeps", type=Path, nargs="*", default=[], help="sweep folders")
+    parser.add_argument(
+        "--records",
+        type=Path,
+        nargs="*",
+        default=[],
+        help="result records of training seeds other than 0 (files or folders) to rebuild "
+        "from; a sweep's (level, agent, training seed) replaces its record",
+    )
+    parser.add_argument(
+        "--heldout-records",
+        type=Path,
+        default=HELDOUT_RECORDS,
+        help="the held-out records (training seed 0, every agent)",
+    )
+    parser.add_argument("--out", type=Path, default=OUT, help="where the tables go")
+    parser.add_argument(
+        "--commit", default=None, help="the commit that ran the sweeps (default: this checkout)"
+    )
+    args = parser.parse_args(argv)
+    for folder in args.sweeps:
+        if not (folder / "shards").is_dir():
+            raise SystemExit(f"{folder} is not a sweep folder (no shards/): run analysis.sweep")
+    if not args.sweeps and not args.records:
+        raise SystemExit("give --sweeps, --records or both")
+    heldout, heldout_records = _records([args.heldout_records])
+    if heldout.empty:
+        raise SystemExit(f"no result records in {args.heldout_records}: run analysis.heldout")
+    heldout = heldout[heldout["training_seed"] == 0]
+    recorded, records = _records(args.records)
+    records = [r for r in records if r.training_seed != 0 and r.policy_seed == 0]
+    if len(recorded):
+        recorded = recorded[recorded["training_seed"] != 0]
+    frames = [heldout]
+    if args.sweeps:
+        swept, provenance = load_seed_sweeps(args.sweeps)
+        loaded = {(lv, a): v["checkpoint_sha256"] for (lv, a, s), v in provenance.items() if s == 0}
+        check_seed_zero(swept, heldout, heldout_records, loaded)
+        swept = swept[swept["training_seed"] != 0].copy()
+        swept["expected_regret"] = expected_regret_column(swept, free_cores())
+        swept["commit"] = args.commit or git_commit()
+        runs = set(zip(swept["level"], swept["agent"], swept["training_seed"], strict=True))
+        for record in records:
+            if (record.level, record.agent, record.training_seed) in runs:
+                print(
+                    f"{record.agent} on {record.level} (training seed "
+                    f"{record.training_seed}): the sweep's episodes replace its record"
+                )
+        records = [r for r in records if (r.level, r.agent, r.training_seed) not in runs]
+        if len(recorded):
+            keys = zip(recorded["level"], recorded["agent"], recorded["training_seed"], strict=True)
+            recorded = recorded[[key not in runs for key in keys]]
+        frames.append(swept)
+    else:
+        swept, provenance = pd.DataFrame(columns=RUN), {}
+    if len(recorded):
+        frames.append(recorded)
+    columns = [*RUN, "scene_seed", "steps", "expected_regret", "commit"]
+    episodes = pd.concat([f[columns] for f in frames], ignore_index=True)
+    episodes["training_seed"] = episodes["training_seed"].astype(int)
+    several = episodes.groupby("level")["training_seed"].nunique()
+    levels = [lv for lv in LEVELS if lv in several.index and several[lv] > 1]
+    if not levels:
+        raise SystemExit("no learned agent here has more than one training seed")
+    episodes = episodes[episodes["level"].isin(levels)]
+    summary, paired = seed_tables(episodes)
+    args.out.mkdir(parents=True, exist_ok=True)
+    for level in levels:
+        table = level_table(summary, paired, level, _commits(episodes, level))
+        atomic_write_text(args.out / f"seeds_{level}.md", table)
+    atomic_write(args.out / "seeds_summary.csv", lambda p: summary.to_csv(p, index=False))
+    atomic_write(args.out / "seeds_paired.csv", lambda p: paired.to_csv(p, index=False))
+    write_seed_records(swept, provenance, records, args.out / "records")
+    print(f"{len(episodes)} episodes on {levels}: tables in {args.out}")
+
+
+if __name__ == "__main__":
+    main()

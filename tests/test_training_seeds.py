@@ -1,0 +1,73 @@
+"""The across-training-seed tables are a function of the shipped records, and a sweep's
+training seed 0 is held to the held-out record it extends."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from analysis.agents import get_agent
+from analysis.records import make_record, read_record, write_record
+from analysis.training_seeds import check_seed_zero, main
+from envs.errors import UserError
+from tests.conftest import REPO_ROOT
+
+SEEDS = REPO_ROOT / "docs/results/seeds"
+HELDOUT = REPO_ROOT / "docs/results/records"
+
+
+def test_the_shipped_seed_tables_rebuild_from_the_shipped_records(tmp_path: Path) -> None:
+    main(["--records", str(SEEDS / "records"), "--out", str(tmp_path)])
+    for name in ("seeds_summary.csv", "seeds_paired.csv"):
+        assert (tmp_path / name).read_bytes() == (SEEDS / name).read_bytes(), name
+    shipped = sorted(p.name for p in (SEEDS / "records").glob("*.json"))
+    assert shipped and sorted(p.name for p in (tmp_path / "records").glob("*.json")) == shipped
+    for name in shipped:
+        assert (tmp_path / "records" / name).read_bytes() == (
+            SEEDS / "records" / name
+        ).read_bytes(), name
+    levels = {name.split("__")[0] for name in shipped}
+    assert sorted(p.name for p in tmp_path.glob("seeds_*.md")) == sorted(
+        f"seeds_{level}.md" for level in levels
+    )
+
+
+def _seed_zero(level: str, agent: str):
+    record = read_record(HELDOUT / f"{level}__{agent}.json")
+    swept = record.frame().assign(training_seed=0)
+    heldout = record.frame().assign(training_seed=0)
+    return record, swept, heldout
+
+
+def test_a_sweeps_seed_zero_must_be_the_heldout_records_episodes() -> None:
+    record, swept, heldout = _seed_zero("zoom", "aif")
+    loaded = {("zoom", "aif"): record.checkpoint_sha256}
+    check_seed_zero(swept, heldout, [record], loaded)  # the same episodes: accepted
+    changed = swept.copy()
+    changed.loc[changed.index[7], "steps"] += 1
+    with pytest.raises(UserError, match="differ from its held-out record on 1 scene"):
+        check_seed_zero(changed, heldout, [record], loaded)
+    other = {("zoom", "aif"): {**record.checkpoint_sha256, "safetensors": "0" * 16}}
+    with pytest.raises(UserError, match="loaded checkpoint"):
+        check_seed_zero(swept, heldout, [record], other)
+    with pytest.raises(UserError, match="no held-out record"):
+        check_seed_zero(swept, heldout.iloc[0:0], [record], loaded)
+
+
+def test_a_records_training_seed_names_its_file(tmp_path: Path) -> None:
+    record = read_record(HELDOUT / "zoom__aif.json")
+    frame = record.frame()
+    again = make_record(
+        get_agent("aif"),
+        "zoom",
+        frame,
+        record.scenes,
+        record.scene_source,
+        policy_seed=1,
+        training_seed=3,
+        commit=record.commit,
+    )
+    path = write_record(again, tmp_path)
+    assert path.name == "zoom__aif__train3__policy1.json"
+    assert read_record(path).training_seed == 3
