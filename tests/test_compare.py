@@ -234,7 +234,7 @@ def test_a_subset_of_a_split_reads_the_splits_bank(small_bank, tmp_path, monkeyp
     monkeypatch.chdir(tmp_path)
     (tmp_path / "data" / "banks").mkdir(parents=True)
     shutil.copy(path, tmp_path / "data" / "banks" / "dev.npz")  # the paper level's dev bank
-    timeless = ["agent", "scene_seed", "target", "steps", "success", "poses", "goal_index"]
+    timeless = [c for c in EPISODE_COLUMNS if c not in ("decision_s", "row_sha256")]
 
     def run(out: str, seeds: str, bank=None) -> pd.DataFrame:
         args = CompareArgs(
