@@ -328,56 +328,64 @@ def across_seeds(episodes: pd.DataFrame, seed: int = 0) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=SEED_COLUMNS)
 
 
-class SeedTest(NamedTuple):
-    """A comparison of two agents whose units are training runs (``seed_level_test``)."""
+class TwoWayTest(NamedTuple):
+    """A comparison of two agents over new training runs and new scenes
+    (``two_way_difference``)."""
 
     mean_diff: float
-    """Mean of ``other``'s seed means minus mean of ``reference``'s."""
+    """``other``'s mean steps minus ``reference``'s (means over seeds and scenes)."""
+    ci_low: float
+    ci_high: float
+    """95% percentile bootstrap interval of the difference."""
     p: float
-    """Two-sided t-test p that the difference is 0 (NaN: too few seeds to test)."""
+    """Two-sided bootstrap p that the difference is 0."""
     tost_p: float
-    """Two one-sided t-tests that it lies within ±margin (small: equivalent)."""
+    """Bootstrap p that it lies within ±margin: the larger of P(diff <= -margin) and
+    P(diff >= +margin) under resampling (small: equivalent)."""
 
 
-def seed_level_test(
-    reference: np.ndarray, other: np.ndarray, margin: float = EQUIVALENCE_MARGIN_STEPS
-) -> SeedTest:
-    """Test ``other``'s mean steps against ``reference``'s with the training seeds as the
-    units: each array holds one agent's seed means (over the same scenes).
+def two_way_difference(
+    reference: np.ndarray,
+    other: np.ndarray,
+    margin: float = EQUIVALENCE_MARGIN_STEPS,
+    seed: int = 0,
+    resamples: int = 10_000,
+) -> TwoWayTest:
+    """Test ``other``'s mean steps against ``reference``'s with both sources of chance:
+    the training seeds and the scenes. Each array is one agent's (training seeds x scenes)
+    steps over the same scenes, in the same column order (one row: no training).
 
-    With two or more seeds each: Welch's t-test. With one seed on one side (an agent
-    without training, whose mean over these scenes is then a fixed number, or a learned
-    agent with one checkpoint): a one-sample t-test of the other side's seed means against
-    it. One seed on both sides: nothing to test (NaN). A scene-level paired test, which
-    treats the seeds drawn as fixed, says nothing about a new training run; this one does.
+    Each resample draws the scenes with replacement, the same for both agents (they ran the
+    same scenes: the comparison stays paired), and each agent's seeds with replacement,
+    independently (their trainings are independent). A scene-level paired test holds the
+    seeds drawn fixed and says nothing of a new training run; a t-test on seed means holds
+    the scenes fixed and says nothing of new scenes; this one covers both.
     """
     x, y = np.asarray(reference, dtype=float), np.asarray(other, dtype=float)
-    diff = float(y.mean() - x.mean())
-    if len(x) < 2 and len(y) < 2:
-        return SeedTest(diff, float("nan"), float("nan"))
-    if len(x) < 2 or len(y) < 2:
-        many, one, sign = (y, x[0], 1.0) if len(x) < 2 else (x, y[0], -1.0)
-        d = sign * (many - one)  # other minus reference, one value per seed of the many
-        return SeedTest(
-            diff,
-            float(stats.ttest_1samp(d, 0.0).pvalue) if np.ptp(d) else _exact(d),
-            tost_p(d, margin),
-        )
-    vx, vy = x.var(ddof=1) / len(x), y.var(ddof=1) / len(y)
-    se = float(np.sqrt(vx + vy))
-    if se == 0:
-        return SeedTest(diff, 0.0 if diff else 1.0, 0.0 if abs(diff) < margin else 1.0)
-    # Welch-Satterthwaite degrees of freedom
-    dof = (vx + vy) ** 2 / (vx**2 / (len(x) - 1) + vy**2 / (len(y) - 1))
-    p = float(2 * stats.t.sf(abs(diff) / se, dof))
-    lower = stats.t.sf((diff + margin) / se, dof)
-    upper = stats.t.cdf((diff - margin) / se, dof)
-    return SeedTest(diff, p, float(max(lower, upper)))
-
-
-def _exact(d: np.ndarray) -> float:
-    """A t-test's p where every value is the same: 1 at 0, else 0 (no spread to test)."""
-    return 1.0 if d[0] == 0 else 0.0
+    if x.shape[1] != y.shape[1]:
+        raise ValueError(f"scene counts differ: {x.shape[1]} and {y.shape[1]}")
+    rng = np.random.default_rng(seed)
+    n = x.shape[1]
+    diffs = np.empty(resamples)
+    for b in range(resamples):
+        cols = rng.integers(0, n, n)
+        rows_x = rng.integers(0, len(x), len(x))
+        rows_y = rng.integers(0, len(y), len(y))
+        diffs[b] = y[np.ix_(rows_y, cols)].mean() - x[np.ix_(rows_x, cols)].mean()
+    # the +1s: a bootstrap p is never 0 (Davison and Hinkley 1997, eq. 4.11)
+    below = (1 + np.count_nonzero(diffs <= 0)) / (resamples + 1)
+    above = (1 + np.count_nonzero(diffs >= 0)) / (resamples + 1)
+    equivalent = max(
+        (1 + np.count_nonzero(diffs <= -margin)) / (resamples + 1),
+        (1 + np.count_nonzero(diffs >= margin)) / (resamples + 1),
+    )
+    return TwoWayTest(
+        mean_diff=float(y.mean() - x.mean()),
+        ci_low=float(np.quantile(diffs, 0.025)),
+        ci_high=float(np.quantile(diffs, 0.975)),
+        p=float(min(1.0, 2 * min(below, above))),
+        tost_p=float(min(1.0, equivalent)),
+    )
 
 
 def probability_of_improvement(x: np.ndarray, y: np.ndarray) -> float:

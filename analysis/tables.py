@@ -166,7 +166,8 @@ SEEDS = HELDOUT / "seeds"
 def seeds_table() -> str:
     """The learned agents shipped with several training seeds: per level, the mean over
     seeds of each seed's mean steps on the 300 test scenes with its t-interval across
-    seeds, and against ``aif`` the seed-level Holm p (``docs/results/seeds/``, made by
+    seeds, and against ``aif`` the Holm p of a bootstrap over seeds and scenes
+    (``docs/results/seeds/``, made by
     ``analysis.training_seeds``); where a level has one seed, its held-out row stands."""
     import pandas as pd
 
@@ -195,8 +196,8 @@ def seeds_table() -> str:
                 f"{r.mean_of_means:.2f} [{r.seed_ci_low:.2f}, {r.seed_ci_high:.2f}] ({r.n_seeds})"
             )
             v = versus.get((level, agent))
-            if v is not None and not pd.isna(v.seed_holm_p):
-                text += f" p {v.seed_holm_p:.2g}"
+            if v is not None:
+                text += f" p {v.two_way_holm_p:.2g}"
             cells.append(text)
         rows.append(f"| `{agent}` | " + " | ".join(cells) + " |")
     return "\n".join(rows)

@@ -48,8 +48,8 @@ from analysis.stats import (
     holm,
     improvement_table,
     paired_against,
-    seed_level_test,
     steps_matrix,
+    two_way_difference,
 )
 from envs.errors import UserError
 from envs.io import atomic_write, atomic_write_text
@@ -146,16 +146,23 @@ def seed_tables(episodes: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
             for agent in summary["agent"]
         ]
         paired = paired_against(_seed_averaged(mine), "aif")
+        reference = mine[mine["agent"] == "aif"]
         better = improvement_table(mine).set_index("agent")["p_reference_better"]
         paired["p_aif_better"] = paired["agent"].map(better)
-        means = {
-            agent: steps_matrix(mine[mine["agent"] == agent])[0].mean(axis=1)
-            for agent in set(mine["agent"])
-        }
-        tests = [seed_level_test(means["aif"], means[agent]) for agent in paired["agent"]]
-        paired["seed_p"] = [t.p for t in tests]
-        paired["seed_holm_p"] = holm(paired["seed_p"].to_numpy(dtype=float))
-        paired["seed_tost_p"] = [t.tost_p for t in tests]
+        tests = []
+        for agent in paired["agent"]:
+            other = mine[mine["agent"] == agent]
+            shared = sorted(set(steps_matrix(reference)[2]) & set(steps_matrix(other)[2]))
+            tests.append(
+                two_way_difference(
+                    steps_matrix(reference, shared)[0], steps_matrix(other, shared)[0]
+                )
+            )
+        paired["two_way_ci_low"] = [t.ci_low for t in tests]
+        paired["two_way_ci_high"] = [t.ci_high for t in tests]
+        paired["two_way_p"] = [t.p for t in tests]
+        paired["two_way_holm_p"] = holm(paired["two_way_p"].to_numpy(dtype=float))
+        paired["two_way_tost_p"] = [t.tost_p for t in tests]
         summaries.append(summary)
         pairs.append(paired.assign(level=level))
     summary = pd.concat(summaries, ignore_index=True)
@@ -174,9 +181,9 @@ def level_table(summary: pd.DataFrame, paired: pd.DataFrame, level: str, commits
 
     lines = [
         "| agent | training seeds | mean steps | 95% CI across seeds | 95% CI across scenes "
-        "| per-seed means | IQM [95% CI] | expected regret | Δ vs aif | scenes: p (Holm) "
-        "| scenes: TOST p | seeds: p (Holm) | seeds: TOST p | P(aif better) |",
-        "|---|---:|---:|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|",
+        "| per-seed means | IQM [95% CI] | expected regret | Δ vs aif [95% CI] "
+        "| p (Holm) | TOST p | these checkpoints: p (Holm) | P(aif better) |",
+        "|---|---:|---:|---|---|---|---|---:|---|---:|---:|---:|---:|",
     ]
     for r in rows.itertuples():
         a = against.loc[r.agent] if r.agent in against.index else None
@@ -189,8 +196,9 @@ def level_table(summary: pd.DataFrame, paired: pd.DataFrame, level: str, commits
             + (
                 " | | | | | |"
                 if a is None
-                else f"{a.mean_diff:+.2f} | {a.holm_p:.2g} | {a.tost_p:.2g} | "
-                f"{_p(a.seed_holm_p)} | {_p(a.seed_tost_p)} | {a.p_aif_better:.2f} |"
+                else f"{a.mean_diff:+.2f} {ci(a.two_way_ci_low, a.two_way_ci_high)} | "
+                f"{a.two_way_holm_p:.2g} | {a.two_way_tost_p:.2g} | {a.holm_p:.2g} | "
+                f"{a.p_aif_better:.2f} |"
             )
         )
     n = int(rows["n_scenes"].max())
@@ -204,23 +212,20 @@ def level_table(summary: pd.DataFrame, paired: pd.DataFrame, level: str, commits
         "mean over scenes of the seed-averaged steps; IQM: interquartile mean of every "
         "(seed, scene) episode with a bootstrap resampling seeds and scenes. 'expected "
         "regret': the mean over seeds of the mean summed decision gaps Q*(b, a) - V*(b) "
-        "under bayes's programme (analysis.regret). Against aif, two families, each "
-        "Holm-corrected over every agent of this table against aif, with TOST within "
-        f"±{EQUIVALENCE_MARGIN_STEPS:g} steps: 'scenes', each agent's per-scene steps averaged "
-        "over its seeds, Wilcoxon signed-rank (it holds for these checkpoints, not for a new "
-        "training run); 'seeds', the seeds as units: Welch's t-test on the two agents' seed "
-        "means, or a one-sample t-test against an agent with one seed (blank: one seed on "
-        "both sides). A comparative claim about the method needs the seeds column; "
+        "under bayes's programme (analysis.regret). Against aif: 'Δ' with its 95% "
+        "interval, 'p (Holm)' and 'TOST p' (within "
+        f"±{EQUIVALENCE_MARGIN_STEPS:g} steps) from a bootstrap resampling the scenes (the "
+        "same for both agents) and each agent's training seeds (10,000 resamples), so they "
+        "cover a new training run and new scenes; Holm over every agent of this table "
+        "against aif (a p of 2/10,001 before Holm's factor is the bootstrap's floor: no "
+        "resample crossed 0). 'these checkpoints': Wilcoxon signed-rank on each agent's per-scene "
+        "steps averaged over its seeds, Holm-corrected; it holds the seeds drawn fixed. "
         "'P(aif better)': the probability that aif needs fewer steps on a scene (ties "
         "half) over every pair of the two agents' seeds (Agarwal et al. 2021). Made by "
         f"analysis.training_seeds on {time.strftime('%Y-%m-%d')}; episodes run at {commits}, "
         f"{platform.machine()}."
     )
     return "\n".join(lines) + "\n\n" + caption + "\n"
-
-
-def _p(value: float) -> str:
-    return "" if pd.isna(value) else f"{value:.2g}"
 
 
 def _commits(episodes: pd.DataFrame, level: str) -> str:

@@ -11,9 +11,9 @@ from analysis.stats import (
     holm,
     markdown_table,
     paired_against,
-    seed_level_test,
     summarise,
     tost_p,
+    two_way_difference,
 )
 
 
@@ -59,29 +59,42 @@ def test_the_table_carries_holm_and_tost_columns() -> None:
     assert grid_line.rstrip().endswith(f"| {paired.loc['grid', 'holm_p']:.2g} | 1 |")
 
 
-def test_the_seed_level_test_is_welchs_t_test_with_the_seeds_as_units() -> None:
-    aif = np.array([2.39, 2.46, 3.59, 2.41, 2.50])
-    ppo = np.array([4.61, 4.40, 4.90, 4.75])
-    test = seed_level_test(aif, ppo, margin=0.5)
-    assert test.mean_diff == pytest.approx(ppo.mean() - aif.mean())
-    welch = stats.ttest_ind(ppo, aif, equal_var=False)
-    assert test.p == pytest.approx(welch.pvalue)
-    # TOST: the larger of the two one-sided Welch tests against -0.5 and +0.5
-    lower = stats.ttest_ind(ppo + 0.5, aif, equal_var=False, alternative="greater").pvalue
-    upper = stats.ttest_ind(ppo - 0.5, aif, equal_var=False, alternative="less").pvalue
-    assert test.tost_p == pytest.approx(max(lower, upper))
+def test_the_two_way_difference_of_equal_agents_is_nothing() -> None:
+    steps = np.random.default_rng(1).integers(1, 9, size=(5, 300)).astype(float)
+    test = two_way_difference(steps, steps.copy(), resamples=2_000)
+    assert test.mean_diff == 0 and test.ci_low <= 0 <= test.ci_high
+    assert test.p > 0.5  # each agent's seeds are drawn on their own: a resample may differ
+    assert test.tost_p < 0.05  # equivalent within ±0.5
 
 
-def test_against_an_agent_with_one_seed_the_seed_level_test_is_one_sample() -> None:
-    aif = np.array([2.39, 2.46, 3.59])
-    heuristic = np.array([2.96])
-    test = seed_level_test(aif, heuristic)
-    assert test.mean_diff == pytest.approx(2.96 - aif.mean())
-    assert test.p == pytest.approx(stats.ttest_1samp(aif, 2.96).pvalue)
-    assert test.tost_p == pytest.approx(tost_p(2.96 - aif))
-    # the sign follows "other minus reference" whichever side has one seed
-    flipped = seed_level_test(heuristic, aif)
-    assert flipped.mean_diff == pytest.approx(-test.mean_diff)
-    assert flipped.p == pytest.approx(test.p)
-    one_each = seed_level_test(np.array([3.0]), np.array([4.0]))
-    assert one_each.mean_diff == 1.0 and np.isnan(one_each.p) and np.isnan(one_each.tost_p)
+def test_the_two_way_difference_is_paired_over_scenes() -> None:
+    """One step more on every scene, with no seed spread, is certain whatever the scenes'
+    own spread: the resampled scenes are the same for both agents."""
+    steps = np.random.default_rng(2).integers(1, 30, size=(1, 300)).astype(float)
+    test = two_way_difference(steps, steps + 1, margin=0.5, resamples=2_000)
+    assert [test.mean_diff, test.ci_low, test.ci_high] == pytest.approx([1, 1, 1])
+    assert test.p == pytest.approx(2 / 2_001) and test.tost_p == 1.0
+    flipped = two_way_difference(steps + 1, steps, margin=0.5, resamples=2_000)
+    assert flipped.mean_diff == pytest.approx(-1) and flipped.p == test.p
+    again = two_way_difference(steps, steps + 1, margin=0.5, resamples=2_000)
+    assert again == test  # seeded
+
+
+def test_the_two_way_difference_counts_the_spread_of_training_seeds() -> None:
+    """Seed means 2.4 2.5 3.6 against a fixed 2.96 (zoom's aif against heuristic-template):
+    every scene-level test on the seed-averaged steps would find 0.12 steps, but a new
+    training run can land on either side, and the bootstrap over seeds says so."""
+    rng = np.random.default_rng(3)
+    scenes = rng.normal(0.0, 0.05, size=300)
+    aif = np.array([[2.39], [2.46], [3.59]]) + scenes
+    heuristic = np.full((1, 300), 2.96) + scenes
+    test = two_way_difference(aif, heuristic, resamples=2_000)
+    assert test.mean_diff == pytest.approx(heuristic.mean() - aif.mean())
+    assert test.ci_low < 0 < test.ci_high and test.p > 0.2
+    fixed_seeds = stats.wilcoxon(heuristic[0] - aif.mean(axis=0)).pvalue
+    assert fixed_seeds < 1e-6  # what holding the seeds fixed would have claimed
+
+
+def test_the_two_way_difference_refuses_other_scenes() -> None:
+    with pytest.raises(ValueError, match="scene counts differ"):
+        two_way_difference(np.ones((2, 3)), np.ones((2, 4)))
