@@ -69,8 +69,7 @@ train-seeds:
 seeds-test:
 	$(SETUP) && $(PY) -m analysis.sweep --levels paper $(LEVELS) --agents aif ppo \
 		--training-seeds 0-4 --scene-seeds test --out results/sweeps/seeds
-	$(PY) -m analysis.training_seeds --sweeps results/sweeps/seeds \
-		--records docs/results/seeds/records
+	$(PY) -m analysis.training_seeds --sweeps results/sweeps/seeds
 	$(PY) -m analysis.tables
 
 ## Every agent on every level's 300 test scenes (view banks, default checkpoints), then the

@@ -335,56 +335,62 @@ class TwoWayTest(NamedTuple):
     mean_diff: float
     """``other``'s mean steps minus ``reference``'s (means over seeds and scenes)."""
     ci_low: float
+    """Lower end of the difference's 95% t-interval."""
     ci_high: float
-    """95% percentile bootstrap interval of the difference."""
+    """Upper end of the difference's 95% t-interval."""
     p: float
-    """Two-sided bootstrap p that the difference is 0."""
+    """Two-sided t-test p that the difference is 0."""
     tost_p: float
-    """Bootstrap p that it lies within ±margin: the larger of P(diff <= -margin) and
-    P(diff >= +margin) under resampling (small: equivalent)."""
+    """Two one-sided t-tests that it lies within ±margin: the larger p (small: equivalent)."""
+    dof: float
+    """Welch-Satterthwaite degrees of freedom of the t reference."""
 
 
 def two_way_difference(
-    reference: np.ndarray,
-    other: np.ndarray,
-    margin: float = EQUIVALENCE_MARGIN_STEPS,
-    seed: int = 0,
-    resamples: int = 10_000,
+    reference: np.ndarray, other: np.ndarray, margin: float = EQUIVALENCE_MARGIN_STEPS
 ) -> TwoWayTest:
     """Test ``other``'s mean steps against ``reference``'s with both sources of chance:
     the training seeds and the scenes. Each array is one agent's (training seeds x scenes)
-    steps over the same scenes, in the same column order (one row: no training).
+    steps over the same scenes, in the same column order (one row: one seed, or no training).
 
-    Each resample draws the scenes with replacement, the same for both agents (they ran the
-    same scenes: the comparison stays paired), and each agent's seeds with replacement,
-    independently (their trainings are independent). A scene-level paired test holds the
-    seeds drawn fixed and says nothing of a new training run; a t-test on seed means holds
-    the scenes fixed and says nothing of new scenes; this one covers both.
+    The difference's variance is the sum of three parts, each with its own degrees of
+    freedom, joined by Welch-Satterthwaite: each agent's seed means' variance over its seed
+    count (a new training run; an agent with one row adds none: exact for an agent without
+    training, *unknown* for a learned agent with one checkpoint, which the caller must say),
+    and the variance of the per-scene paired differences of the seed-averaged steps over the
+    scene count (new scenes). The seed parts hold part of the scenes' residual noise too,
+    so the sum errs on the wide side. With 3 seeds the reference is a t with about 2
+    degrees of freedom, as wide as the seeds' own interval: a percentile bootstrap over 3-5
+    seeds is not (it rejected a true null 12-18% of the time at 0.05 in a simulation).
+    A scene-level paired test holds the seeds drawn fixed; a t-test on the seed means holds
+    the scenes fixed; this one covers both.
     """
     x, y = np.asarray(reference, dtype=float), np.asarray(other, dtype=float)
     if x.shape[1] != y.shape[1]:
         raise ValueError(f"scene counts differ: {x.shape[1]} and {y.shape[1]}")
-    rng = np.random.default_rng(seed)
-    n = x.shape[1]
-    diffs = np.empty(resamples)
-    for b in range(resamples):
-        cols = rng.integers(0, n, n)
-        rows_x = rng.integers(0, len(x), len(x))
-        rows_y = rng.integers(0, len(y), len(y))
-        diffs[b] = y[np.ix_(rows_y, cols)].mean() - x[np.ix_(rows_x, cols)].mean()
-    # the +1s: a bootstrap p is never 0 (Davison and Hinkley 1997, eq. 4.11)
-    below = (1 + np.count_nonzero(diffs <= 0)) / (resamples + 1)
-    above = (1 + np.count_nonzero(diffs >= 0)) / (resamples + 1)
-    equivalent = max(
-        (1 + np.count_nonzero(diffs <= -margin)) / (resamples + 1),
-        (1 + np.count_nonzero(diffs >= margin)) / (resamples + 1),
-    )
+    diff = float(y.mean() - x.mean())
+    per_scene = y.mean(axis=0) - x.mean(axis=0)
+    parts = [  # (variance of the mean, degrees of freedom)
+        (float(m.var(ddof=1)) / len(m), len(m) - 1)
+        for m in (x.mean(axis=1), y.mean(axis=1), per_scene)
+        if len(m) > 1
+    ]
+    var = sum(v for v, _ in parts)
+    if var == 0:  # nothing varies: the difference is exact
+        exact = TwoWayTest(diff, diff, diff, 0.0 if diff else 1.0, 0.0, float("inf"))
+        return exact._replace(tost_p=0.0 if abs(diff) < margin else 1.0)
+    dof = var**2 / sum(v**2 / d for v, d in parts if v > 0)
+    se = float(np.sqrt(var))
+    half = float(stats.t.ppf(0.975, dof)) * se
+    lower = stats.t.sf((diff + margin) / se, dof)  # H0: diff <= -margin
+    upper = stats.t.cdf((diff - margin) / se, dof)  # H0: diff >= +margin
     return TwoWayTest(
-        mean_diff=float(y.mean() - x.mean()),
-        ci_low=float(np.quantile(diffs, 0.025)),
-        ci_high=float(np.quantile(diffs, 0.975)),
-        p=float(min(1.0, 2 * min(below, above))),
-        tost_p=float(min(1.0, equivalent)),
+        mean_diff=diff,
+        ci_low=diff - half,
+        ci_high=diff + half,
+        p=float(2 * stats.t.sf(abs(diff) / se, dof)),
+        tost_p=float(max(lower, upper)),
+        dof=float(dof),
     )
 
 

@@ -1,7 +1,7 @@
 """Sweeps on Ray: levels x agents x training seeds x scenes, from one machine to a cluster.
 
     python -m analysis.sweep --levels paper --agents aif ppo heuristic bayes \\
-        --training-seeds 0-4 --scene-seeds test --out results/sweeps/paper_test
+        --training-seeds 0-4 --scene-seeds test --out results/sweeps/seeds
     python -m analysis.sweep --address auto ...      # on an existing Ray cluster
     python -m analysis.sweep train --levels paper --agents aif ppo --training-seeds 1-4
 

@@ -166,12 +166,14 @@ SEEDS = HELDOUT / "seeds"
 def seeds_table() -> str:
     """The learned agents shipped with several training seeds: per level, the mean over
     seeds of each seed's mean steps on the 300 test scenes with its t-interval across
-    seeds, and against ``aif`` the Holm p of a bootstrap over seeds and scenes
+    seeds, and against ``aif`` the Holm p of a t-test over seeds and scenes (only where
+    ``aif`` has ``FULL_SEEDS``)
     (``docs/results/seeds/``, made by
     ``analysis.training_seeds``); where a level has one seed, its held-out row stands."""
     import pandas as pd
 
     from analysis.agents import get_agent, table_order
+    from analysis.training_seeds import FULL_SEEDS
     from envs.levels import LEVELS
 
     summary = pd.read_csv(SEEDS / "seeds_summary.csv")
@@ -196,8 +198,9 @@ def seeds_table() -> str:
                 f"{r.mean_of_means:.2f} [{r.seed_ci_low:.2f}, {r.seed_ci_high:.2f}] ({r.n_seeds})"
             )
             v = versus.get((level, agent))
-            if v is not None:
-                text += f" p {v.two_way_holm_p:.2g}"
+            aif = cell.get((level, "aif"))
+            if v is not None and aif is not None and aif.n_seeds >= FULL_SEEDS:
+                text += f" p {v.two_way_holm_p:.2g}"  # fewer aif seeds: preliminary
             cells.append(text)
         rows.append(f"| `{agent}` | " + " | ".join(cells) + " |")
     return "\n".join(rows)

@@ -1,36 +1,39 @@
 """The learned agents across training seeds on the 300 `test` scenes, as tables.
 
-    python -m analysis.training_seeds --sweeps results/sweeps/lookalike_seeds
+    python -m analysis.training_seeds --sweeps results/sweeps/seeds
 
-reads finished ``analysis.sweep`` runs of the test split that ran learned agents under
-several training seeds (every row checked: ``analysis.sweep.load_done``), joins them with
-the held-out result records (``docs/results/records``: every agent of the level, training
-seed 0, policy seed 0) and writes, under ``--out`` (default ``docs/results/seeds``):
+reads finished ``analysis.sweep`` runs of the test split (view banks) that ran learned agents
+under training seed 0 and others (every row checked: ``analysis.sweep.load_done``), joins
+them with the held-out result records (``docs/results/records``: every agent of the level,
+training seed 0, policy seed 0) and with the records of other seeds already shipped
+(``<out>/records``), and writes, under ``--out`` (default ``docs/results/seeds``):
 
 - ``records/<level>__<agent>__train<k>.json``: one result record per learned agent, level
   and training seed k other than 0 (seed 0's is the held-out record);
 - ``seeds_summary.csv``: per level and agent, the mean over training seeds of each seed's
   mean steps, a Student-t interval across seeds (the seeds are the independent units), a
-  bootstrap interval across scenes, the IQM with its seeds-and-scenes interval, and the
-  mean expected regret (``analysis.stats.across_seeds``);
-- ``seeds_paired.csv``: per level, each agent against ``aif`` on the per-scene steps
-  averaged over each agent's training seeds (Wilcoxon, Holm over the level's table, TOST
-  at ``EQUIVALENCE_MARGIN_STEPS``), with P(aif better) over every pair of seeds;
+  bootstrap interval across scenes, the IQM with its seeds-and-scenes interval
+  (``analysis.stats.across_seeds``), the regret and the mean expected regret;
+- ``seeds_paired.csv``: per level, each agent against ``aif``: ``mean_diff``, and
+  ``two_way_*``, a t-test over new training runs and new scenes
+  (``analysis.stats.two_way_difference``: its interval, p, Holm over the level's table,
+  TOST at ``EQUIVALENCE_MARGIN_STEPS``); ``wilcoxon_p``/``holm_p``/``tost_p``, the
+  scene-level tests on per-scene steps averaged over each agent's seeds (these checkpoints
+  only); ``p_aif_better`` over every pair of seeds;
 - ``seeds_<level>.md``: each level's table with its caption.
 
-A sweep's training-seed-0 episodes must be the held-out record's, scene for scene, with the
-same checkpoint: otherwise the two tables would be of other code or models, and the run is
-refused (rerun ``analysis.heldout`` from a sweep of this code first).
-
-``--records docs/results/seeds/records`` rebuilds the tables from the shipped records alone;
-a sweep's (level, agent, training seed) replaces that record, said on the console.
+Refused, naming the run: a swept (level, agent) without its training seed 0, whose episodes
+must be the held-out record's, scene for scene, with the same checkpoint (otherwise the two
+tables would be of other code or models: rerun ``analysis.heldout`` first); a swept run on
+other scenes than its held-out record; a sweep of another backend than the view bank. A
+sweep's (level, agent, training seed) replaces that seed's shipped record, said on the
+console. ``--records DIR`` rebuilds from other records than ``<out>/records``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import platform
 import time
 from pathlib import Path
 from typing import Any
@@ -58,11 +61,20 @@ from envs.runs import git_commit
 from envs.splits import parse_seeds
 from envs.threads import free_cores
 
-__all__ = ["check_seed_zero", "level_table", "seed_tables"]
+__all__ = [
+    "check_seed_zero",
+    "level_table",
+    "load_seed_sweeps",
+    "seed_tables",
+    "write_seed_records",
+]
 
 HELDOUT_RECORDS = Path("docs/results/records")
 OUT = Path("docs/results/seeds")
-ALPHA = 0.05
+FULL_SEEDS = 5
+"""Training seeds of ``aif`` on a level below which its comparisons are preliminary: with 3,
+Welch-Satterthwaite's t rejects a true null about 8% of the time at 0.05 (a simulation:
+``analysis.stats.two_way_difference``)."""
 RUN = ["level", "agent", "training_seed"]
 
 
@@ -109,15 +121,30 @@ def check_seed_zero(
             )
         ours = mine.set_index("scene_seed")["steps"].astype(int)
         recorded = theirs.set_index("scene_seed")["steps"].astype(int)
-        shared = ours.index.intersection(recorded.index)
-        differ = [int(s) for s in shared if ours[s] != recorded[s]]
-        missing = sorted(set(ours.index) - set(shared))
-        if differ or missing:
+        if set(ours.index) != set(recorded.index):
+            raise UserError(
+                f"{agent} on {level}, training seed 0: the sweep ran {len(ours)} scenes, its "
+                f"held-out record {len(recorded)}: sweep the record's scenes (--scene-seeds "
+                "test)"
+            )
+        differ = [int(s) for s in ours.index if ours[s] != recorded[s]]
+        if differ:
             raise UserError(
                 f"{agent} on {level}, training seed 0: the sweep's episodes differ from its "
-                f"held-out record on {len(differ) + len(missing)} scene(s) (e.g. "
-                f"{(differ or missing)[:3]}): the record was made by other code; rerun "
-                "analysis.heldout first"
+                f"held-out record on {len(differ)} scene(s) (e.g. {differ[:3]}): the record "
+                "was made by other code; rerun analysis.heldout first"
+            )
+    for (level, agent), mine in swept.groupby(["level", "agent"], sort=False):
+        if 0 not in set(mine["training_seed"]):
+            raise UserError(
+                f"{agent} on {level}: the sweep lacks training seed 0, whose episodes are "
+                "checked against the held-out record: sweep --training-seeds 0-4"
+            )
+        scenes = mine.groupby("training_seed")["scene_seed"].apply(frozenset)
+        if scenes.nunique() != 1:
+            raise UserError(
+                f"{agent} on {level}: the sweep's training seeds ran different scenes "
+                f"({dict(scenes.map(len))} scenes per seed)"
             )
 
 
@@ -214,16 +241,19 @@ def level_table(summary: pd.DataFrame, paired: pd.DataFrame, level: str, commits
         "regret': the mean over seeds of the mean summed decision gaps Q*(b, a) - V*(b) "
         "under bayes's programme (analysis.regret). Against aif: 'Δ' with its 95% "
         "interval, 'p (Holm)' and 'TOST p' (within "
-        f"±{EQUIVALENCE_MARGIN_STEPS:g} steps) from a bootstrap resampling the scenes (the "
-        "same for both agents) and each agent's training seeds (10,000 resamples), so they "
-        "cover a new training run and new scenes; Holm over every agent of this table "
-        "against aif (a p of 2/10,001 before Holm's factor is the bootstrap's floor: no "
-        "resample crossed 0). 'these checkpoints': Wilcoxon signed-rank on each agent's per-scene "
-        "steps averaged over its seeds, Holm-corrected; it holds the seeds drawn fixed. "
+        f"±{EQUIVALENCE_MARGIN_STEPS:g} steps) from a t-test whose variance adds each "
+        "agent's seed means' variance (a new training run) and the per-scene paired "
+        "differences' (new scenes), Welch-Satterthwaite degrees of freedom "
+        "(analysis.stats.two_way_difference); a learned agent with one seed adds no "
+        "training spread, which is unknown for it; Holm over every agent of this table "
+        f"against aif. With fewer than {FULL_SEEDS} seeds of aif these are preliminary "
+        "(at 3 the test rejects a true null about 8% of the time at 0.05). 'these "
+        "checkpoints': Wilcoxon signed-rank on each agent's per-scene steps averaged over "
+        "its seeds, Holm-corrected; it holds the seeds drawn fixed. "
         "'P(aif better)': the probability that aif needs fewer steps on a scene (ties "
         "half) over every pair of the two agents' seeds (Agarwal et al. 2021). Made by "
-        f"analysis.training_seeds on {time.strftime('%Y-%m-%d')}; episodes run at {commits}, "
-        f"{platform.machine()}."
+        f"analysis.training_seeds on {time.strftime('%Y-%m-%d')} from result records "
+        f"(each names its machine); episodes run at {commits}."
     )
     return "\n".join(lines) + "\n\n" + caption + "\n"
 
@@ -249,13 +279,22 @@ def load_seed_sweeps(
     swept = load_sweeps(folders, every_training_seed=True)
     seed = pd.to_numeric(swept["training_seed"], errors="coerce")
     learned = np.array([get_agent(str(a)).learned for a in swept["agent"]], dtype=bool)
-    swept = swept[(swept["policy_seed"] == 0).to_numpy() & learned & seed.notna().to_numpy()]
+    keep = (swept["policy_seed"] == 0).to_numpy() & learned & seed.notna().to_numpy()
+    left = sorted(set(swept.loc[~keep, "agent"]))
+    if left:
+        print(f"left out (no training, or a policy seed other than 0): {', '.join(left)}")
+    swept = swept[keep]
     swept = swept.assign(training_seed=seed[swept.index].astype(int))
     provenance: dict[tuple[str, str, int], dict[str, Any]] = {}
     for folder in sorted(set(swept["sweep"])):
         runs = json.loads((Path(folder) / "provenance.json").read_text())
         for key, value in runs.items():
             level, agent, training_seed = key.split("/")
+            if value.get("backend") != "bank":
+                raise UserError(
+                    f"{folder}: {key} ran on the {value.get('backend')!r} backend; the "
+                    "tables are of the view-bank backend (analysis.sweep --backend bank)"
+                )
             if training_seed != "None":
                 provenance[(level, agent, int(training_seed))] = value
     return swept, provenance
@@ -290,6 +329,7 @@ def write_seed_records(
 
 
 def main(argv: list[str] | None = None) -> None:
+    """Build the across-seed tables from sweeps and records (the module's docstring)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sweeps", type=Path, nargs="*", default=[], help="sweep folders")
     parser.add_argument(
@@ -297,8 +337,8 @@ def main(argv: list[str] | None = None) -> None:
         type=Path,
         nargs="*",
         default=[],
-        help="result records of training seeds other than 0 (files or folders) to rebuild "
-        "from; a sweep's (level, agent, training seed) replaces its record",
+        help="result records of training seeds other than 0 (files or folders; default: "
+        "<out>/records); a sweep's (level, agent, training seed) replaces its record",
     )
     parser.add_argument(
         "--heldout-records",
@@ -314,8 +354,10 @@ def main(argv: list[str] | None = None) -> None:
     for folder in args.sweeps:
         if not (folder / "shards").is_dir():
             raise SystemExit(f"{folder} is not a sweep folder (no shards/): run analysis.sweep")
+    if not args.records and (args.out / "records").is_dir():
+        args.records = [args.out / "records"]  # the shipped seeds stay in the tables
     if not args.sweeps and not args.records:
-        raise SystemExit("give --sweeps, --records or both")
+        raise SystemExit(f"give --sweeps or --records (no records in {args.out / 'records'})")
     heldout, heldout_records = _records([args.heldout_records])
     if heldout.empty:
         raise SystemExit(f"no result records in {args.heldout_records}: run analysis.heldout")
@@ -330,6 +372,8 @@ def main(argv: list[str] | None = None) -> None:
         loaded = {(lv, a): v["checkpoint_sha256"] for (lv, a, s), v in provenance.items() if s == 0}
         check_seed_zero(swept, heldout, heldout_records, loaded)
         swept = swept[swept["training_seed"] != 0].copy()
+        if swept.empty:
+            raise SystemExit("the sweeps hold no learned agent's training seed other than 0")
         swept["expected_regret"] = expected_regret_column(swept, free_cores())
         swept["commit"] = args.commit or git_commit()
         runs = set(zip(swept["level"], swept["agent"], swept["training_seed"], strict=True))

@@ -59,38 +59,51 @@ def test_the_table_carries_holm_and_tost_columns() -> None:
     assert grid_line.rstrip().endswith(f"| {paired.loc['grid', 'holm_p']:.2g} | 1 |")
 
 
-def test_the_two_way_difference_of_equal_agents_is_nothing() -> None:
-    steps = np.random.default_rng(1).integers(1, 9, size=(5, 300)).astype(float)
-    test = two_way_difference(steps, steps.copy(), resamples=2_000)
-    assert test.mean_diff == 0 and test.ci_low <= 0 <= test.ci_high
-    assert test.p > 0.5  # each agent's seeds are drawn on their own: a resample may differ
-    assert test.tost_p < 0.05  # equivalent within ±0.5
+def test_the_two_way_difference_reduces_to_the_classic_tests() -> None:
+    """Without seeds it is the paired t-test over scenes; without scene-to-scene variation
+    it is Welch's t-test on the seed means, or a one-sample t-test against an agent with
+    one row (Welch-Satterthwaite joins the parts in between)."""
+    rng = np.random.default_rng(2)
+    ref, other = rng.normal(3, 1, size=(1, 300)), rng.normal(3.2, 1, size=(1, 300))
+    test = two_way_difference(ref, other)
+    paired = stats.ttest_rel(other[0], ref[0])
+    assert test.p == pytest.approx(paired.pvalue) and test.dof == pytest.approx(299)
+    assert test.tost_p == pytest.approx(tost_p(other[0] - ref[0]))
+    aif_seeds = np.array([2.39, 2.46, 3.59, 2.41, 2.50])
+    ppo_seeds = np.array([4.61, 4.40, 4.90, 4.75])
+    flat = two_way_difference(
+        np.repeat(aif_seeds[:, None], 300, axis=1), np.repeat(ppo_seeds[:, None], 300, axis=1)
+    )
+    welch = stats.ttest_ind(ppo_seeds, aif_seeds, equal_var=False)
+    assert flat.p == pytest.approx(welch.pvalue)
+    assert flat.mean_diff == pytest.approx(ppo_seeds.mean() - aif_seeds.mean())
+    one = two_way_difference(np.repeat(aif_seeds[:, None], 300, axis=1), np.full((1, 300), 2.96))
+    assert one.p == pytest.approx(stats.ttest_1samp(aif_seeds, 2.96).pvalue)
+    assert one.dof == pytest.approx(4)
+    low, high = stats.t.interval(0.95, 4, loc=2.96 - aif_seeds.mean(), scale=stats.sem(aif_seeds))
+    assert [one.ci_low, one.ci_high] == pytest.approx([low, high])
 
 
-def test_the_two_way_difference_is_paired_over_scenes() -> None:
-    """One step more on every scene, with no seed spread, is certain whatever the scenes'
-    own spread: the resampled scenes are the same for both agents."""
+def test_the_two_way_difference_of_a_constant_shift_is_exact() -> None:
     steps = np.random.default_rng(2).integers(1, 30, size=(1, 300)).astype(float)
-    test = two_way_difference(steps, steps + 1, margin=0.5, resamples=2_000)
+    test = two_way_difference(steps, steps + 1, margin=0.5)
     assert [test.mean_diff, test.ci_low, test.ci_high] == pytest.approx([1, 1, 1])
-    assert test.p == pytest.approx(2 / 2_001) and test.tost_p == 1.0
-    flipped = two_way_difference(steps + 1, steps, margin=0.5, resamples=2_000)
-    assert flipped.mean_diff == pytest.approx(-1) and flipped.p == test.p
-    again = two_way_difference(steps, steps + 1, margin=0.5, resamples=2_000)
-    assert again == test  # seeded
+    assert test.p == 0.0 and test.tost_p == 1.0
+    same = two_way_difference(steps, steps.copy())
+    assert same.mean_diff == 0 and same.p == 1.0 and same.tost_p == 0.0
 
 
 def test_the_two_way_difference_counts_the_spread_of_training_seeds() -> None:
     """Seed means 2.4 2.5 3.6 against a fixed 2.96 (zoom's aif against heuristic-template):
-    every scene-level test on the seed-averaged steps would find 0.12 steps, but a new
-    training run can land on either side, and the bootstrap over seeds says so."""
+    a scene-level test on the seed-averaged steps finds 0.15 steps for certain, but a new
+    training run can land on either side, and the test over seeds and scenes says so."""
     rng = np.random.default_rng(3)
     scenes = rng.normal(0.0, 0.05, size=300)
     aif = np.array([[2.39], [2.46], [3.59]]) + scenes
     heuristic = np.full((1, 300), 2.96) + scenes
-    test = two_way_difference(aif, heuristic, resamples=2_000)
+    test = two_way_difference(aif, heuristic)
     assert test.mean_diff == pytest.approx(heuristic.mean() - aif.mean())
-    assert test.ci_low < 0 < test.ci_high and test.p > 0.2
+    assert test.ci_low < 0 < test.ci_high and test.p > 0.2 and test.dof == pytest.approx(2)
     fixed_seeds = stats.wilcoxon(heuristic[0] - aif.mean(axis=0)).pvalue
     assert fixed_seeds < 1e-6  # what holding the seeds fixed would have claimed
 

@@ -389,3 +389,60 @@ def test_heldout_reports_an_agent_over_the_policy_seeds_of_its_sweeps(banks, tmp
         "paper__random__policy1.json",
     ]
     assert "Across policy seeds" in (tables / "heldout_paper.md").read_text()
+
+
+def test_training_seeds_tables_a_sweeps_seeds_against_its_heldout_record(
+    banks, tmp_path, capsys
+) -> None:
+    """A real sweep of ppo over training seeds 0-1 (and grid, without training): its seed 0
+    made the held-out record, seed 1 becomes its own record and joins the across-seed
+    tables; a sweep without seed 0 is refused, and so is a seed 0 that the record lacks."""
+    from analysis.heldout import main as heldout
+    from analysis.records import read_record
+    from analysis.training_seeds import main as training_seeds
+    from envs.errors import UserError
+
+    def run(out: Path, seeds: str) -> pd.DataFrame:
+        args = SweepArgs(
+            agents=["ppo", "grid"],
+            training_seeds=seeds,
+            scene_seeds=SCENES,
+            out=out,
+            banks=banks,
+            engine="local",
+            progress_bar=False,
+        )
+        sweep(args, [])
+        return pd.read_csv(out / "episodes.csv")
+
+    episodes = run(tmp_path / "both", SEEDS)
+    heldout(["--sweeps", str(tmp_path / "both"), "--out", str(tmp_path / "heldout")])
+    out = tmp_path / "seeds"
+    common = ["--heldout-records", str(tmp_path / "heldout" / "records"), "--out", str(out)]
+    training_seeds(["--sweeps", str(tmp_path / "both"), *common])
+    assert "left out (no training, or a policy seed other than 0): grid" in capsys.readouterr().out
+    assert sorted(p.name for p in (out / "records").glob("*.json")) == ["paper__ppo__train1.json"]
+    record = read_record(out / "records" / "paper__ppo__train1.json")
+    seed1 = episodes[(episodes["agent"] == "ppo") & (episodes["training_seed"] == 1)]
+    assert record.training_seed == 1
+    assert record.episodes["steps"] == seed1.sort_values("scene_seed")["steps"].tolist()
+    summary = pd.read_csv(out / "seeds_summary.csv").set_index("agent")
+    ppo = episodes[episodes["agent"] == "ppo"].groupby("training_seed")["steps"].mean()
+    assert summary.loc["ppo", "n_seeds"] == 2 and summary.loc["grid", "n_seeds"] == 1
+    assert summary.loc["ppo", "seed_means"] == " ".join(f"{m:.3f}" for m in ppo)
+    # rebuilt from its own records (the default <out>/records): the same tables
+    before = (out / "seeds_summary.csv").read_bytes()
+    training_seeds(common)
+    assert (out / "seeds_summary.csv").read_bytes() == before
+    run(tmp_path / "one", "1")
+    with pytest.raises(UserError, match="lacks training seed 0"):
+        training_seeds(["--sweeps", str(tmp_path / "one"), *common])
+    lying = tmp_path / "heldout" / "records" / "paper__ppo.json"
+    text = lying.read_text()
+    steps = read_record(lying).episodes["steps"]
+    lying.write_text(
+        text.replace(f'"steps": {steps}'.replace("'", '"'), f'"steps": {[s + 1 for s in steps]}')
+    )
+    assert read_record(lying).episodes["steps"] != steps
+    with pytest.raises(UserError, match="differ from its held-out record on 4 scene"):
+        training_seeds(["--sweeps", str(tmp_path / "both"), *common])
