@@ -36,7 +36,7 @@ import pandas as pd
 from tqdm import tqdm
 
 from analysis.agents import agents_for, failure_reason, get_agent, table_order
-from analysis.records import ResultRecord, make_record, merge, write_record
+from analysis.records import ResultRecord, make_record, merge, record_files, write_record
 from analysis.regret import Limit, expected_regrets
 from analysis.stats import EQUIVALENCE_MARGIN_STEPS, markdown_table, paired_against, summarise
 from envs.io import atomic_write, atomic_write_text
@@ -258,7 +258,7 @@ def with_records(
     A (level, agent, policy seed) the sweeps ran replaces that record, printed; records of
     other training seeds than 0 are left out, as ``load_sweeps`` leaves them out.
     """
-    files = [f for p in record_paths for f in (sorted(p.glob("*.json")) if p.is_dir() else [p])]
+    files = record_files(record_paths)
     recorded, records = merge(files)
     ran: set[tuple[str, str, int]] = set()
     if episodes is not None:

@@ -33,7 +33,15 @@ from envs.io import atomic_write_text
 from envs.levels import LEVELS, get_level
 from envs.runs import git_commit, suite_version
 
-__all__ = ["RECORD_SCHEMA", "RecordError", "ResultRecord", "make_record", "merge", "read_record"]
+__all__ = [
+    "RECORD_SCHEMA",
+    "RecordError",
+    "ResultRecord",
+    "make_record",
+    "merge",
+    "read_record",
+    "record_files",
+]
 
 RECORD_SCHEMA = 1
 EPISODE_KEYS = (
@@ -183,6 +191,11 @@ def read_record(path: Path) -> ResultRecord:
     if len(set(lengths.values())) != 1 or not lengths["scene_seed"]:
         raise RecordError(f"{path}: episode columns of unequal or zero length {lengths}")
     return record
+
+
+def record_files(paths: Iterable[Path]) -> list[Path]:
+    """The record files among ``paths``: a file as given, a folder's ``*.json`` sorted."""
+    return [f for p in paths for f in (sorted(p.glob("*.json")) if p.is_dir() else [p])]
 
 
 def merge(paths: Iterable[Path]) -> tuple[pd.DataFrame, list[ResultRecord]]:

@@ -43,7 +43,7 @@ import pandas as pd
 
 from analysis.agents import get_agent, table_order
 from analysis.heldout import expected_regret_column, load_sweeps
-from analysis.records import ResultRecord, make_record, merge, write_record
+from analysis.records import ResultRecord, make_record, merge, record_files, write_record
 from analysis.regret import Limit, limit_expected_steps
 from analysis.stats import (
     EQUIVALENCE_MARGIN_STEPS,
@@ -79,7 +79,7 @@ RUN = ["level", "agent", "training_seed"]
 
 
 def _records(paths: list[Path]) -> tuple[pd.DataFrame, list[ResultRecord]]:
-    files = [f for p in paths for f in (sorted(p.glob("*.json")) if p.is_dir() else [p])]
+    files = record_files(paths)
     if not files:
         return pd.DataFrame(), []
     episodes, records = merge(files)
