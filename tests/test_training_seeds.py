@@ -18,7 +18,16 @@ HELDOUT = REPO_ROOT / "docs/results/records"
 
 
 def test_the_shipped_seed_tables_rebuild_from_the_shipped_records(tmp_path: Path) -> None:
-    main(["--records", str(SEEDS / "records"), "--out", str(tmp_path)])
+    main(
+        [
+            "--records",
+            str(SEEDS / "records"),
+            "--heldout-records",
+            str(HELDOUT),
+            "--out",
+            str(tmp_path),
+        ]
+    )
     for name in ("seeds_summary.csv", "seeds_paired.csv"):
         assert (tmp_path / name).read_bytes() == (SEEDS / name).read_bytes(), name
     shipped = sorted(p.name for p in (SEEDS / "records").glob("*.json"))
