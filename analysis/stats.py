@@ -343,7 +343,7 @@ class TwoWayTest(NamedTuple):
     tost_p: float
     """Two one-sided t-tests that it lies within ±margin: the larger p (small: equivalent)."""
     dof: float
-    """Welch-Satterthwaite degrees of freedom of the t reference."""
+    """Degrees of freedom of the t reference (the smallest of the parts that vary)."""
 
 
 def two_way_difference(
@@ -353,17 +353,19 @@ def two_way_difference(
     the training seeds and the scenes. Each array is one agent's (training seeds x scenes)
     steps over the same scenes, in the same column order (one row: one seed, or no training).
 
-    The difference's variance is the sum of three parts, each with its own degrees of
-    freedom, joined by Welch-Satterthwaite: each agent's seed means' variance over its seed
-    count (a new training run; an agent with one row adds none: exact for an agent without
-    training, *unknown* for a learned agent with one checkpoint, which the caller must say),
-    and the variance of the per-scene paired differences of the seed-averaged steps over the
-    scene count (new scenes). The seed parts hold part of the scenes' residual noise too,
-    so the sum errs on the wide side. With 3 seeds the reference is a t with about 2
-    degrees of freedom, as wide as the seeds' own interval: a percentile bootstrap over 3-5
-    seeds is not (it rejected a true null 12-18% of the time at 0.05 in a simulation).
-    A scene-level paired test holds the seeds drawn fixed; a t-test on the seed means holds
-    the scenes fixed; this one covers both.
+    The difference's variance is the sum of three parts: each agent's seed means' variance
+    over its seed count (a new training run; an agent with one row adds none: exact for an
+    agent without training, *unknown* for a learned agent with one checkpoint, which the
+    caller must say), and the variance of the per-scene paired differences of the
+    seed-averaged steps over the scene count (new scenes). The t reference takes the
+    smallest degrees of freedom among the parts that vary, not Welch-Satterthwaite's: with
+    3-5 seeds Satterthwaite's rises exactly when the seed variance comes out small, and its
+    test rejected a true null 7.5% (3 seeds) and 5.7% (5) of the time at 0.05; this one
+    stays under 5% (``benchmarks/seed_test_null.py``), at the price of power where the
+    scenes' part dominates. Without seeds it is the paired t-test over scenes; without
+    scene-to-scene variation, a t-test on the seed means. A scene-level paired test holds
+    the seeds drawn fixed, a t-test on seed means the scenes; this one covers both.
+    NaN where nothing can be estimated (one row each and one scene).
     """
     x, y = np.asarray(reference, dtype=float), np.asarray(other, dtype=float)
     if x.shape[1] != y.shape[1]:
@@ -375,11 +377,14 @@ def two_way_difference(
         for m in (x.mean(axis=1), y.mean(axis=1), per_scene)
         if len(m) > 1
     ]
+    if not parts:
+        nan = float("nan")
+        return TwoWayTest(diff, nan, nan, nan, nan, nan)
     var = sum(v for v, _ in parts)
     if var == 0:  # nothing varies: the difference is exact
         exact = TwoWayTest(diff, diff, diff, 0.0 if diff else 1.0, 0.0, float("inf"))
         return exact._replace(tost_p=0.0 if abs(diff) < margin else 1.0)
-    dof = var**2 / sum(v**2 / d for v, d in parts if v > 0)
+    dof = float(min(d for v, d in parts if v > 0))
     se = float(np.sqrt(var))
     half = float(stats.t.ppf(0.975, dof)) * se
     lower = stats.t.sf((diff + margin) / se, dof)  # H0: diff <= -margin
@@ -390,7 +395,7 @@ def two_way_difference(
         ci_high=diff + half,
         p=float(2 * stats.t.sf(abs(diff) / se, dof)),
         tost_p=float(max(lower, upper)),
-        dof=float(dof),
+        dof=dof,
     )
 
 

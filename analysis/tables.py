@@ -167,7 +167,7 @@ def seeds_table() -> str:
     """The learned agents shipped with several training seeds: per level, the mean over
     seeds of each seed's mean steps on the 300 test scenes with its t-interval across
     seeds, and against ``aif`` the Holm p of a t-test over seeds and scenes (only where
-    ``aif`` has ``FULL_SEEDS``)
+    both have ``FULL_SEEDS``)
     (``docs/results/seeds/``, made by
     ``analysis.training_seeds``); where a level has one seed, its held-out row stands."""
     import pandas as pd
@@ -199,8 +199,8 @@ def seeds_table() -> str:
             )
             v = versus.get((level, agent))
             aif = cell.get((level, "aif"))
-            if v is not None and aif is not None and aif.n_seeds >= FULL_SEEDS:
-                text += f" p {v.two_way_holm_p:.2g}"  # fewer aif seeds: preliminary
+            if v is not None and aif is not None and min(aif.n_seeds, r.n_seeds) >= FULL_SEEDS:
+                text += f" p {v.two_way_holm_p:.2g}"  # fewer seeds: no claim
             cells.append(text)
         rows.append(f"| `{agent}` | " + " | ".join(cells) + " |")
     return "\n".join(rows)

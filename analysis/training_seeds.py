@@ -62,6 +62,7 @@ from envs.splits import parse_seeds
 from envs.threads import free_cores
 
 __all__ = [
+    "check_scene_sets",
     "check_seed_zero",
     "level_table",
     "load_seed_sweeps",
@@ -72,9 +73,9 @@ __all__ = [
 HELDOUT_RECORDS = Path("docs/results/records")
 OUT = Path("docs/results/seeds")
 FULL_SEEDS = 5
-"""Training seeds of ``aif`` on a level below which its comparisons are preliminary: with 3,
-Welch-Satterthwaite's t rejects a true null about 8% of the time at 0.05 (a simulation:
-``analysis.stats.two_way_difference``)."""
+"""Training seeds both learned agents need before a comparison of them is a claim: the
+design's count. With fewer, the t reference has 2-3 degrees of freedom and the test
+little power (``analysis.stats.two_way_difference``, ``benchmarks/seed_test_null.py``)."""
 RUN = ["level", "agent", "training_seed"]
 
 
@@ -145,6 +146,20 @@ def check_seed_zero(
             raise UserError(
                 f"{agent} on {level}: the sweep's training seeds ran different scenes "
                 f"({dict(scenes.map(len))} scenes per seed)"
+            )
+
+
+def check_scene_sets(episodes: pd.DataFrame) -> None:
+    """Refuse a level whose runs (agent, training seed) ran different scenes: every row of
+    its table must be over the same scenes (the held-out record's)."""
+    for level, mine in episodes.groupby("level", sort=False):
+        sets = mine.groupby(["agent", "training_seed"])["scene_seed"].apply(frozenset)
+        if sets.nunique() > 1:
+            common = max(set(sets), key=lambda ran: int((sets == ran).sum()))
+            odd = [f"{a}/{k} ({len(ran)} scenes)" for (a, k), ran in sets.items() if ran != common]
+            raise UserError(
+                f"{level}: {', '.join(odd[:3])} ran other scenes than the level's "
+                f"{len(common)}: sweep the held-out record's scenes (--scene-seeds test)"
             )
 
 
@@ -240,14 +255,14 @@ def level_table(summary: pd.DataFrame, paired: pd.DataFrame, level: str, commits
         "(seed, scene) episode with a bootstrap resampling seeds and scenes. 'expected "
         "regret': the mean over seeds of the mean summed decision gaps Q*(b, a) - V*(b) "
         "under bayes's programme (analysis.regret). Against aif: 'Δ' with its 95% "
-        "interval, 'p (Holm)' and 'TOST p' (within "
+        "interval (not adjusted), 'p (Holm)' and 'TOST p' (within "
         f"±{EQUIVALENCE_MARGIN_STEPS:g} steps) from a t-test whose variance adds each "
         "agent's seed means' variance (a new training run) and the per-scene paired "
-        "differences' (new scenes), Welch-Satterthwaite degrees of freedom "
-        "(analysis.stats.two_way_difference); a learned agent with one seed adds no "
-        "training spread, which is unknown for it; Holm over every agent of this table "
-        f"against aif. With fewer than {FULL_SEEDS} seeds of aif these are preliminary "
-        "(at 3 the test rejects a true null about 8% of the time at 0.05). 'these "
+        "differences' (new scenes), on the smallest degrees of freedom of those parts "
+        "(analysis.stats.two_way_difference: under 5% false rejections in simulation); a "
+        "learned agent with one seed adds no training spread, which is unknown for it; "
+        "Holm over every agent of this table against aif. A claim needs "
+        f"{FULL_SEEDS} seeds of each learned agent compared. 'these "
         "checkpoints': Wilcoxon signed-rank on each agent's per-scene steps averaged over "
         "its seeds, Holm-corrected; it holds the seeds drawn fixed. "
         "'P(aif better)': the probability that aif needs fewer steps on a scene (ties "
@@ -400,14 +415,16 @@ def main(argv: list[str] | None = None) -> None:
     if not levels:
         raise SystemExit("no learned agent here has more than one training seed")
     episodes = episodes[episodes["level"].isin(levels)]
+    check_scene_sets(episodes)
     summary, paired = seed_tables(episodes)
     args.out.mkdir(parents=True, exist_ok=True)
+    # the records first: the tables are a function of them, never ahead of them
+    write_seed_records(swept, provenance, records, args.out / "records")
     for level in levels:
         table = level_table(summary, paired, level, _commits(episodes, level))
         atomic_write_text(args.out / f"seeds_{level}.md", table)
     atomic_write(args.out / "seeds_summary.csv", lambda p: summary.to_csv(p, index=False))
     atomic_write(args.out / "seeds_paired.csv", lambda p: paired.to_csv(p, index=False))
-    write_seed_records(swept, provenance, records, args.out / "records")
     print(f"{len(episodes)} episodes on {levels}: tables in {args.out}")
 
 

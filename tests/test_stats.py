@@ -61,13 +61,13 @@ def test_the_table_carries_holm_and_tost_columns() -> None:
 
 def test_the_two_way_difference_reduces_to_the_classic_tests() -> None:
     """Without seeds it is the paired t-test over scenes; without scene-to-scene variation
-    it is Welch's t-test on the seed means, or a one-sample t-test against an agent with
-    one row (Welch-Satterthwaite joins the parts in between)."""
+    a t-test on the seed means: one-sample against an agent with one row, Welch's statistic
+    with the smaller sample's degrees of freedom between two seeded agents."""
     rng = np.random.default_rng(2)
     ref, other = rng.normal(3, 1, size=(1, 300)), rng.normal(3.2, 1, size=(1, 300))
     test = two_way_difference(ref, other)
     paired = stats.ttest_rel(other[0], ref[0])
-    assert test.p == pytest.approx(paired.pvalue) and test.dof == pytest.approx(299)
+    assert test.p == pytest.approx(paired.pvalue) and test.dof == 299
     assert test.tost_p == pytest.approx(tost_p(other[0] - ref[0]))
     aif_seeds = np.array([2.39, 2.46, 3.59, 2.41, 2.50])
     ppo_seeds = np.array([4.61, 4.40, 4.90, 4.75])
@@ -75,13 +75,34 @@ def test_the_two_way_difference_reduces_to_the_classic_tests() -> None:
         np.repeat(aif_seeds[:, None], 300, axis=1), np.repeat(ppo_seeds[:, None], 300, axis=1)
     )
     welch = stats.ttest_ind(ppo_seeds, aif_seeds, equal_var=False)
-    assert flat.p == pytest.approx(welch.pvalue)
+    assert flat.dof == 3  # min(5, 4) - 1: conservative, not Satterthwaite's
+    assert flat.p == pytest.approx(2 * stats.t.sf(abs(welch.statistic), 3))
     assert flat.mean_diff == pytest.approx(ppo_seeds.mean() - aif_seeds.mean())
     one = two_way_difference(np.repeat(aif_seeds[:, None], 300, axis=1), np.full((1, 300), 2.96))
     assert one.p == pytest.approx(stats.ttest_1samp(aif_seeds, 2.96).pvalue)
-    assert one.dof == pytest.approx(4)
+    assert one.dof == 4
     low, high = stats.t.interval(0.95, 4, loc=2.96 - aif_seeds.mean(), scale=stats.sem(aif_seeds))
     assert [one.ci_low, one.ci_high] == pytest.approx([low, high])
+    # TOST with seeds: the larger one-sided p against ±0.5 on the same t reference
+    se = stats.sem(aif_seeds)
+    d = 2.96 - aif_seeds.mean()
+    expected = max(stats.t.sf((d + 0.5) / se, 4), stats.t.cdf((d - 0.5) / se, 4))
+    assert one.tost_p == pytest.approx(expected)
+    nothing = two_way_difference(np.array([[3.0]]), np.array([[4.0]]))
+    assert nothing.mean_diff == 1 and np.isnan(nothing.p) and np.isnan(nothing.ci_low)
+
+
+def test_the_two_way_difference_keeps_its_size_under_a_true_null() -> None:
+    """A small fixed-seed run of benchmarks/seed_test_null.py's simulation: 3 seeds of SD
+    0.5 against an agent without training of the same expected steps."""
+    rng = np.random.default_rng(0)
+    rejected = 0
+    for _ in range(300):
+        scenes = rng.normal(3.0, 1.5, 300)
+        learned = scenes + rng.normal(0, 0.5, (3, 1)) + rng.normal(0, 1, (3, 300))
+        fixed = scenes[None, :] + rng.normal(0, 1, (1, 300))
+        rejected += two_way_difference(learned, fixed).p < 0.05
+    assert rejected / 300 <= 0.06
 
 
 def test_the_two_way_difference_of_a_constant_shift_is_exact() -> None:

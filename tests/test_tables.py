@@ -112,10 +112,11 @@ def test_the_seeds_table_shows_each_learned_agents_seeds_and_nothing_else() -> N
     assert shown == {(r.agent, r.level) for r in several.itertuples()}
     paired = pd.read_csv(SEEDS / "seeds_paired.csv").set_index(["level", "agent"])
     aif_seeds = summary[summary["agent"] == "aif"].set_index("level")["n_seeds"]
+    n_seeds = summary.set_index(["level", "agent"])["n_seeds"]
     for agent, level in shown:
         if agent == "aif":
             assert " p " not in cells[(agent, level)]
-        elif aif_seeds[level] >= 5:  # a claim's p only where aif has five seeds
+        elif min(aif_seeds[level], n_seeds[(level, agent)]) >= 5:  # both: five seeds
             p = paired.loc[(level, agent), "two_way_holm_p"]
             assert cells[(agent, level)].endswith(f" p {p:.2g}")
         else:

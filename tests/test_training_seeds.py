@@ -80,3 +80,18 @@ def test_a_records_training_seed_names_its_file(tmp_path: Path) -> None:
     path = write_record(again, tmp_path)
     assert path.name == "zoom__aif__train3__policy1.json"
     assert read_record(path).training_seed == 3
+
+
+def test_a_level_whose_runs_ran_other_scenes_is_refused() -> None:
+    import pandas as pd
+
+    from analysis.training_seeds import check_scene_sets
+
+    rows = [
+        dict(level="paper", agent=a, training_seed=k, scene_seed=s)
+        for a, k, scenes in (("aif", 0, (1, 2, 3)), ("aif", 1, (1, 2, 3)), ("ppo", 1, (1, 2)))
+        for s in scenes
+    ]
+    check_scene_sets(pd.DataFrame(rows[:6]))  # the same scenes: accepted
+    with pytest.raises(UserError, match=r"ppo/1 \(2 scenes\) ran other scenes than the level's 3"):
+        check_scene_sets(pd.DataFrame(rows))
