@@ -45,7 +45,14 @@ from envs.runs import git_commit
 from envs.splits import parse_seeds
 from envs.threads import free_cores
 
-__all__ = ["known_failures", "level_tables", "load_sweeps", "policy_seed_spread", "with_records"]
+__all__ = [
+    "known_failures",
+    "level_tables",
+    "load_sweeps",
+    "policy_seed_spread",
+    "sweep_record",
+    "with_records",
+]
 
 OUT = Path("docs/results")
 
@@ -298,7 +305,6 @@ def write_records(
     """One result record per (level, agent, policy seed): a kept record as it was, the
     others with their sweep's commit (the ``commit`` column) and scene source."""
     provenances: dict[str, dict[str, Any]] = {}
-    test = set(parse_seeds("test"))
     groups = episodes.groupby(["level", "agent", "policy_seed"], sort=False)
     for (level, agent, policy_seed), mine in groups:
         run = (str(level), str(agent), int(policy_seed))
@@ -308,22 +314,31 @@ def write_records(
         sweep = str(mine["sweep"].iloc[0])
         if sweep not in provenances:  # one read per sweep folder
             provenances[sweep] = json.loads((Path(sweep) / "provenance.json").read_text())
-        provenance = provenances[sweep]
-        ran = set(mine["scene_seed"])
-        scenes = "test" if ran == test else f"{min(ran)}-{max(ran)} ({len(ran)} scenes)"
         key = _run_key(level, agent, mine["training_seed"].iloc[0])
-        record = make_record(
-            get_agent(str(agent)),
-            str(level),
-            mine,
-            scenes,
-            provenance[key]["scenes"],
-            int(policy_seed),
-            training_seed=0,
-            commit=str(mine["commit"].iloc[0]),
-            checkpoint_sha256=provenance[key]["checkpoint_sha256"],
-        )
-        write_record(record, folder)
+        entry = provenances[sweep][key]
+        write_record(sweep_record(mine, entry, int(policy_seed), training_seed=0), folder)
+
+
+def sweep_record(
+    mine: pd.DataFrame, entry: dict[str, Any], policy_seed: int, training_seed: int
+) -> ResultRecord:
+    """The result record of one sweep run's episodes (one level and agent, a ``commit``
+    column), ``entry`` its ``provenance.json`` entry: the scenes named ``test`` where they
+    are the test split, else by their range and count."""
+    ran = set(mine["scene_seed"])
+    test = set(parse_seeds("test"))
+    scenes = "test" if ran == test else f"{min(ran)}-{max(ran)} ({len(ran)} scenes)"
+    return make_record(
+        get_agent(str(mine["agent"].iloc[0])),
+        str(mine["level"].iloc[0]),
+        mine,
+        scenes,
+        entry["scenes"],
+        policy_seed,
+        training_seed=training_seed,
+        commit=str(mine["commit"].iloc[0]),
+        checkpoint_sha256=entry["checkpoint_sha256"],
+    )
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -42,8 +42,8 @@ import numpy as np
 import pandas as pd
 
 from analysis.agents import get_agent, table_order
-from analysis.heldout import expected_regret_column, load_sweeps
-from analysis.records import ResultRecord, make_record, merge, record_files, write_record
+from analysis.heldout import expected_regret_column, load_sweeps, sweep_record
+from analysis.records import ResultRecord, merge, record_files, write_record
 from analysis.regret import Limit, limit_expected_steps
 from analysis.stats import (
     EQUIVALENCE_MARGIN_STEPS,
@@ -58,7 +58,6 @@ from envs.errors import UserError
 from envs.io import atomic_write, atomic_write_text
 from envs.levels import LEVELS
 from envs.runs import git_commit
-from envs.splits import parse_seeds
 from envs.threads import free_cores
 
 __all__ = [
@@ -325,22 +324,9 @@ def write_seed_records(
     each of the sweeps' runs new, with its commit (the ``commit`` column)."""
     for record in kept:
         write_record(record, folder)
-    test = set(parse_seeds("test"))
     for (level, agent, seed), mine in swept.groupby(RUN, sort=False):
-        ran = set(mine["scene_seed"])
         entry = provenance[(str(level), str(agent), int(seed))]
-        record = make_record(
-            get_agent(str(agent)),
-            str(level),
-            mine,
-            "test" if ran == test else f"{min(ran)}-{max(ran)} ({len(ran)} scenes)",
-            entry["scenes"],
-            policy_seed=0,
-            training_seed=int(seed),
-            commit=str(mine["commit"].iloc[0]),
-            checkpoint_sha256=entry["checkpoint_sha256"],
-        )
-        write_record(record, folder)
+        write_record(sweep_record(mine, entry, policy_seed=0, training_seed=int(seed)), folder)
 
 
 def main(argv: list[str] | None = None) -> None:
