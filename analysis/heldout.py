@@ -39,6 +39,7 @@ from analysis.agents import agents_for, failure_reason, get_agent, table_order
 from analysis.records import ResultRecord, make_record, merge, record_files, write_record
 from analysis.regret import Limit, expected_regrets
 from analysis.stats import EQUIVALENCE_MARGIN_STEPS, markdown_table, paired_against, summarise
+from envs.errors import UserError
 from envs.io import atomic_write, atomic_write_text
 from envs.levels import LEVELS
 from envs.runs import git_commit
@@ -50,6 +51,7 @@ __all__ = [
     "level_tables",
     "load_sweeps",
     "policy_seed_spread",
+    "sweep_commits",
     "sweep_record",
     "with_records",
 ]
@@ -66,7 +68,8 @@ def _run_key(level: Any, agent: Any, training_seed: Any) -> str:
 def load_sweeps(folders: list[Path], every_training_seed: bool = False) -> pd.DataFrame:
     """The checked episodes of the sweeps' shards, default checkpoints only (training seed
     0; agents without training have none) unless ``every_training_seed``, each with its
-    sweep's ``policy_seed`` and its ``sweep`` folder. An episode (level, agent, training
+    sweep's ``policy_seed``, its ``sweep`` folder and ``ran_commit`` (the commits that ran
+    its run, from the sweep's ``commits.json``; None for a sweep made before it). An episode (level, agent, training
     seed, policy seed, scene) in two folders is refused."""
     from analysis.sweep import load_done
 
@@ -74,6 +77,8 @@ def load_sweeps(folders: list[Path], every_training_seed: bool = False) -> pd.Da
     for folder in folders:
         frame = load_done(folder)
         provenance = json.loads((folder / "provenance.json").read_text())
+        commits = folder / "commits.json"
+        ran = json.loads(commits.read_text()) if commits.exists() else {}
         keys = [
             _run_key(*row)
             for row in zip(frame["level"], frame["agent"], frame["training_seed"], strict=True)
@@ -82,6 +87,7 @@ def load_sweeps(folders: list[Path], every_training_seed: bool = False) -> pd.Da
             frame.assign(
                 policy_seed=[int(provenance[key]["policy_seed"]) for key in keys],
                 sweep=str(folder),
+                ran_commit=[" + ".join(ran[key]) if ran.get(key) else None for key in keys],
             )
         )
     episodes = pd.concat(frames, ignore_index=True)
@@ -105,6 +111,25 @@ def load_sweeps(folders: list[Path], every_training_seed: bool = False) -> pd.Da
             f"{row.policy_seed}, scene {row.scene_seed}, is in two sweep folders"
         )
     return episodes
+
+
+def sweep_commits(
+    episodes: pd.DataFrame, given: dict[str, str] | None = None, default: str | None = None
+) -> list[str]:
+    """Each episode's commit: the one its sweep recorded (``ran_commit``); for a sweep
+    that recorded none, the one ``given`` for its folder, else ``default``, else this
+    checkout's. A given commit that contradicts a recorded one is refused."""
+    given = given or {}
+    out = []
+    for folder, ran in zip(episodes["sweep"], episodes["ran_commit"], strict=True):
+        named = given.get(str(Path(folder)))
+        if ran is not None and not pd.isna(ran):
+            if named is not None and named != ran:
+                raise UserError(f"{folder} recorded that commit {ran} ran it, not {named}")
+            out.append(str(ran))
+        else:
+            out.append(named or default or git_commit())
+    return out
 
 
 def policy_seed_spread(episodes: pd.DataFrame) -> pd.DataFrame:
@@ -354,7 +379,10 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument("--out", type=Path, default=OUT, help="where the tables go")
     parser.add_argument(
-        "--commit", default=None, help="the commit that ran the sweeps (default: this checkout)"
+        "--commit",
+        default=None,
+        help="the commit that ran sweeps that recorded none in their commits.json (older "
+        "sweeps; default: this checkout)",
     )
     parser.add_argument(
         "--sweep-commit",
@@ -362,7 +390,8 @@ def main(argv: list[str] | None = None) -> None:
         action="append",
         default=[],
         metavar=("FOLDER", "COMMIT"),
-        help="the commit that ran one sweep, where it differs from --commit (repeatable)",
+        help="the commit that ran one sweep that recorded none, where it differs from "
+        "--commit (repeatable)",
     )
     args = parser.parse_args(argv)
     for folder in args.sweeps:
@@ -377,8 +406,7 @@ def main(argv: list[str] | None = None) -> None:
         unknown = set(ran_at) - {str(folder) for folder in args.sweeps}
         if unknown:
             raise SystemExit(f"--sweep-commit names folders not in --sweeps: {sorted(unknown)}")
-        default = args.commit or git_commit()
-        episodes["commit"] = [ran_at.get(str(Path(f)), default) for f in episodes["sweep"]]
+        episodes["commit"] = sweep_commits(episodes, ran_at, args.commit)
     kept: dict[tuple[str, str, int], ResultRecord] = {}
     if args.records:
         episodes, kept = with_records(episodes, args.records)

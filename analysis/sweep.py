@@ -12,7 +12,8 @@ sweep's episodes equal a comparison's. Agents without training ignore the traini
 Each finished shard is written at once to ``<out>/shards/`` (atomic), so a killed sweep
 resumes where it stopped: what is done is skipped, nothing is counted twice, and
 ``provenance.json`` (checkpoints, agent settings, task, code; per level, agent and seed)
-refuses a resume that would mix conditions. ``--engine local`` runs the same shards in
+refuses a resume that would mix conditions; ``commits.json`` names the commits whose code
+ran each run's shards. ``--engine local`` runs the same shards in
 this process without Ray (for debugging, and as the reference of the overhead benchmark).
 
 Writes into ``--out``: ``episodes.csv`` (``analysis.compare``'s columns plus ``level`` and
@@ -58,7 +59,7 @@ from analysis.stats import across_seeds, improvement_table, summarise
 from envs.io import atomic_write, atomic_write_json, atomic_write_text
 from envs.levels import bank_path, get_level
 from envs.policy import check_policy_seed, episode_seed, run_episode
-from envs.runs import command_line, exclusive_folder, parse_args, run_cli
+from envs.runs import command_line, exclusive_folder, git_commit, parse_args, run_cli
 from envs.splits import TRAINING_SPLITS, parse_seeds, refuse_splits, target_for, unique_in_order
 from envs.threads import configure_threads
 
@@ -321,6 +322,20 @@ def merge_provenance(out: Path, current: dict[str, Any]) -> dict[str, Any]:
     return {**saved, **current}
 
 
+def record_commits(out: Path, shards: list[Shard], commit: str) -> dict[str, list[str]]:
+    """Add ``commit`` to ``out/commits.json`` for each run with shards to run now: per run
+    key (as in ``provenance.json``), every commit whose code ran some of its shards, in
+    order. Kept apart from the provenance, which a resume must match: a commit that leaves
+    the policy code alone may finish a sweep, and the records still name both."""
+    path = out / "commits.json"
+    commits: dict[str, list[str]] = json.loads(path.read_text()) if path.exists() else {}
+    for key in dict.fromkeys(f"{s.level}/{s.agent}/{s.training_seed}" for s in shards):
+        if commit not in commits.setdefault(key, []):
+            commits[key].append(commit)
+    atomic_write_json(path, commits)
+    return commits
+
+
 SWEEP_KEY = ("level", "agent", "training_seed", "scene_seed")
 
 
@@ -548,6 +563,7 @@ def sweep(args: SweepArgs, argv: list[str] | None = None) -> str:
             f"{len(runs)} runs x {len(scenes)} scenes: {len(shards)} shards to run",
             file=sys.stderr,
         )
+        record_commits(args.out, shards, git_commit())
         execute(shards, settings, args, args.out)
         atomic_write_text(args.out / "command.txt", command_line("analysis.sweep", argv) + "\n")
         return gather(args.out, load_done(args.out), runs, scenes)

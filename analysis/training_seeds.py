@@ -42,7 +42,7 @@ import numpy as np
 import pandas as pd
 
 from analysis.agents import get_agent, table_order
-from analysis.heldout import expected_regret_column, load_sweeps, sweep_record
+from analysis.heldout import expected_regret_column, load_sweeps, sweep_commits, sweep_record
 from analysis.records import ResultRecord, merge, record_files, write_record
 from analysis.regret import Limit, limit_expected_steps
 from analysis.stats import (
@@ -57,7 +57,6 @@ from analysis.stats import (
 from envs.errors import UserError
 from envs.io import atomic_write, atomic_write_text
 from envs.levels import LEVELS
-from envs.runs import git_commit
 from envs.threads import free_cores
 
 __all__ = [
@@ -349,7 +348,10 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument("--out", type=Path, default=OUT, help="where the tables go")
     parser.add_argument(
-        "--commit", default=None, help="the commit that ran the sweeps (default: this checkout)"
+        "--commit",
+        default=None,
+        help="the commit that ran sweeps that recorded none in their commits.json (older "
+        "sweeps; default: this checkout)",
     )
     args = parser.parse_args(argv)
     for folder in args.sweeps:
@@ -376,7 +378,7 @@ def main(argv: list[str] | None = None) -> None:
         if swept.empty:
             raise SystemExit("the sweeps hold no learned agent's training seed other than 0")
         swept["expected_regret"] = expected_regret_column(swept, free_cores())
-        swept["commit"] = args.commit or git_commit()
+        swept["commit"] = sweep_commits(swept, default=args.commit)
         runs = set(zip(swept["level"], swept["agent"], swept["training_seed"], strict=True))
         for record in records:
             if (record.level, record.agent, record.training_seed) in runs:

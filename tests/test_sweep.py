@@ -3,6 +3,7 @@ provenance; the across-seed statistics on analytic cases."""
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import socket
@@ -230,7 +231,18 @@ def test_resume_reruns_only_what_is_missing(ray_sweep, tmp_path) -> None:
     lost.unlink()
     kept = {p: p.stat().st_mtime_ns for p in (out / "shards").glob("*.csv")}
     resumed = SweepArgs(**{**vars(args), "out": out, "engine": "local", "shard_size": 3})
-    sweep(resumed, [])
+    before_commits = json.loads((out / "commits.json").read_text())
+    with pytest.MonkeyPatch.context() as patch:  # the resume runs at another commit
+        patch.setattr("analysis.sweep.git_commit", lambda: "0ther0commit")
+        sweep(resumed, [])
+    commits = json.loads((out / "commits.json").read_text())
+    assert commits["paper/heuristic/None"] == [
+        *before_commits["paper/heuristic/None"],
+        "0ther0commit",
+    ]
+    assert {k: v for k, v in commits.items() if k != "paper/heuristic/None"} == {
+        k: v for k, v in before_commits.items() if k != "paper/heuristic/None"
+    }
     after = pd.read_csv(out / "episodes.csv")
     # wall time per decision: the one field a rerun changes (and so the row's checksum)
     timing = ["decision_s", "row_sha256"]
@@ -253,6 +265,17 @@ def test_resume_with_other_conditions_is_refused(ray_sweep, tmp_path) -> None:
     assert set(pd.read_csv(out / "episodes.csv")["agent"]) == {"random"}
     with pytest.raises(ValueError, match="analysis.compare"):
         plan(SweepArgs(agents=["zoo"], scene_seeds=SCENES))
+
+
+def test_a_sweeps_recorded_commit_wins_and_a_contradicting_one_is_refused() -> None:
+    from analysis.heldout import sweep_commits
+    from envs.errors import UserError
+
+    episodes = pd.DataFrame({"sweep": ["a", "b", "b"], "ran_commit": ["abc", None, None]})
+    assert sweep_commits(episodes, {"b": "def"}) == ["abc", "def", "def"]
+    assert sweep_commits(episodes, default="123") == ["abc", "123", "123"]
+    with pytest.raises(UserError, match="recorded that commit abc ran it, not def"):
+        sweep_commits(episodes, {"a": "def"})
 
 
 def test_plan_refuses_bad_input(banks) -> None:
@@ -416,6 +439,14 @@ def test_training_seeds_tables_a_sweeps_seeds_against_its_heldout_record(
         return pd.read_csv(out / "episodes.csv")
 
     episodes = run(tmp_path / "both", SEEDS)
+    from envs.runs import git_commit
+
+    commits_path = tmp_path / "both" / "commits.json"
+    commits = json.loads(commits_path.read_text())
+    assert commits == {k: [git_commit()] for k in ("paper/ppo/0", "paper/ppo/1", "paper/grid/None")}
+    # the records name the commit the sweep recorded, not the checkout that tabulates it
+    commits["paper/ppo/1"] = ["feedface0000"]
+    commits_path.write_text(json.dumps(commits))
     heldout(["--sweeps", str(tmp_path / "both"), "--out", str(tmp_path / "heldout")])
     out = tmp_path / "seeds"
     common = ["--heldout-records", str(tmp_path / "heldout" / "records"), "--out", str(out)]
@@ -425,6 +456,7 @@ def test_training_seeds_tables_a_sweeps_seeds_against_its_heldout_record(
     record = read_record(out / "records" / "paper__ppo__train1.json")
     seed1 = episodes[(episodes["agent"] == "ppo") & (episodes["training_seed"] == 1)]
     assert record.training_seed == 1
+    assert record.commit == "feedface0000"
     assert record.episodes["steps"] == seed1.sort_values("scene_seed")["steps"].tolist()
     summary = pd.read_csv(out / "seeds_summary.csv").set_index("agent")
     ppo = episodes[episodes["agent"] == "ppo"].groupby("training_seed")["steps"].mean()
