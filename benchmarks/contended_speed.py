@@ -1,11 +1,13 @@
 """Benchmark: ``aif``'s decision time on a quiet machine and beside one CPU-bound process.
 
-    python benchmarks/contended_speed.py [--levels paper large zoom] [--scenes 10]
+    python benchmarks/contended_speed.py [--levels paper large zoom] [--scenes 10] [--neighbour-nice 10]
 
 In one run, per level, on the first ``--scenes`` dev scenes of its view bank: the mean and
 largest decision time with torch threads fixed at 2 (the old default) and chosen by
 ``envs.threads.free_cores`` (the suite's way), each quiet and then with one busy-looping
-process at nice 10 beside it. Prints each condition's ratio to the quiet fixed-2 time.
+process beside it (at nice 10 by default: it yields to the agent's threads; ``--neighbour-nice
+0`` makes it an equal, as another user's job would be). Prints each condition's ratio to
+the quiet fixed-2 time.
 Run it on an otherwise idle machine: the "quiet" rows assume nothing else is running.
 """
 
@@ -47,12 +49,20 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--levels", nargs="+", default=["paper", "lookalike", "large", "zoom"])
     parser.add_argument("--scenes", type=int, default=10, help="first N dev scenes")
+    parser.add_argument(
+        "--neighbour-nice", type=int, default=10, help="niceness of the busy process (0-19)"
+    )
     args = parser.parse_args()
     os.environ.pop("OMP_NUM_THREADS", None)  # measure the suite's own choice
     retain_freed_memory()  # as every command does (envs.threads.configure_threads)
+    if not 0 <= args.neighbour_nice <= 19:
+        parser.error(f"--neighbour-nice must be 0-19, got {args.neighbour_nice}")
     seeds = parse_seeds("dev")[: args.scenes]
     assert AGENTS["aif"].aif is not None
-    print(f"{platform.machine()}, {os.cpu_count()} cores; aif on {len(seeds)} dev scenes per level")
+    print(
+        f"{platform.machine()}, {os.cpu_count()} cores; aif on {len(seeds)} dev scenes per "
+        f"level; busy neighbour at nice {args.neighbour_nice}"
+    )
     print(
         f"{'level':>10} {'threads':>14} {'neighbour':>10} {'mean_s':>8} {'max_s':>7} {'ratio':>6}"
     )
@@ -63,7 +73,11 @@ def main() -> None:
             spinner = None
             if neighbour:
                 spinner = subprocess.Popen(
-                    [sys.executable, "-c", "import os; os.nice(10)\nwhile True: pass"]
+                    [
+                        sys.executable,
+                        "-c",
+                        f"import os; os.nice({args.neighbour_nice})\nwhile True: pass",
+                    ]
                 )
                 time.sleep(0.5)
             try:
