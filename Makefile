@@ -97,10 +97,11 @@ format:
 typecheck:
 	$(PY) -m mypy envs aif baselines analysis
 
-## The README's generated tables (the agent table from analysis/agents.py); tests/test_tables.py
-## fails while they are out of date.
+## The README's generated tables (the agent table from analysis/agents.py) and the shipped
+## checkpoints' training table (docs/results/checkpoints.md); tests fail while they are out of date.
 tables:
 	$(PY) -m analysis.tables
+	$(PY) -m analysis.checkpoints
 
 bench:
 	$(SETUP) && $(PY) benchmarks/render_speed.py

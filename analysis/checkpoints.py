@@ -1,0 +1,173 @@
+"""The shipped checkpoints' training records in one table, read from their JSON files.
+
+    python -m analysis.checkpoints            # writes docs/results/checkpoints.{csv,md}
+    python -m analysis.checkpoints --check    # changes nothing; exit 1 if they are stale
+
+One row per shipped checkpoint of the registry's learned agents, per level and training
+seed (agents sharing a checkpoint, as ``aif`` and ``aif-no-memory`` do, share its row):
+what its training recorded beside it, so that a seed's numbers are read, not copied by
+hand. Generative models (``aif.train``) give their dev SSE (one image's summed squared
+error at 64 x 64, after 3 context views; the GECO tolerance beside it), the map latent's
+variance after 3 dev views (``dev_latent_var_k3``: a ``zoom`` model stuck near 0.59 never
+learned to read a high view, docs/scale.md) and their training time; PPO policies
+(``baselines.ppo``) their mean steps on the 40 dev scenes as their training evaluated them
+(greedy actions; ``ppo-lstm`` runs sampled in the comparisons) and their training time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import pandas as pd
+
+from analysis.agents import AGENTS
+from envs.io import atomic_write_text
+from envs.levels import LEVELS
+
+REPO = Path(__file__).resolve().parent.parent
+OUT = REPO / "docs" / "results"
+
+
+class CheckpointRow(NamedTuple):
+    """What one shipped checkpoint's JSON records of its training."""
+
+    checkpoint: str
+    """Its path in the repository (a model stem, or a PPO zip)."""
+    agents: str
+    """The registry's agents that load it, space-separated."""
+    level: str
+    training_seed: int
+    budget: int
+    """GECO iterations (models) or environment steps (PPO)."""
+    train_time_s: float
+    """Training wall time recorded beside it (upper bounds where other jobs shared the cores)."""
+    dev_sse: float | None
+    """Models: mean dev SSE after 3 context views at 64 x 64."""
+    tolerance_sse: float | None
+    """Models: the GECO tolerance on that SSE."""
+    dev_latent_var_k3: float | None
+    """Models: the map latent's mean variance after 3 dev views."""
+    dev_mean_steps: float | None
+    """PPO policies: mean steps on the dev scenes, greedy, as their training evaluated them."""
+
+
+def _json_of(path: Path) -> Path:
+    """The JSON written beside a checkpoint: ``stem.json`` for a model, ``x.json`` for ``x.zip``."""
+    return path.with_suffix(".json") if path.suffix == ".zip" else Path(f"{path}.json")
+
+
+def read_row(path: Path, agents: list[str], level: str, seed: int) -> CheckpointRow:
+    """One checkpoint's row from its JSON; a JSON with neither a model's ``metrics`` nor a
+    policy's ``dev_eval`` is refused, naming it."""
+    meta: dict[str, Any] = json.loads(_json_of(path).read_text())
+    common = dict(
+        checkpoint=path.relative_to(REPO).as_posix() if path.is_relative_to(REPO) else str(path),
+        agents=" ".join(agents),
+        level=level,
+        training_seed=seed,
+    )
+    if "metrics" in meta:
+        m = meta["metrics"]
+        return CheckpointRow(
+            **common,  # type: ignore[arg-type]
+            budget=int(m["iterations"]),
+            train_time_s=float(m["train_time_s"]),
+            dev_sse=float(m["dev_sse"]),
+            tolerance_sse=float(m["tolerance_sse"]),
+            dev_latent_var_k3=float(m["dev_latent_var_k3"]) if "dev_latent_var_k3" in m else None,
+            dev_mean_steps=None,
+        )
+    if "dev_eval" in meta:
+        return CheckpointRow(
+            **common,  # type: ignore[arg-type]
+            budget=int(meta["timesteps"]),
+            train_time_s=float(meta["training_wall_s"]),
+            dev_sse=None,
+            tolerance_sse=None,
+            dev_latent_var_k3=None,
+            dev_mean_steps=float(meta["dev_eval"]["ppo"]["mean_steps"]),  # the trained policy
+        )
+    raise ValueError(f"{_json_of(path)}: records neither a model's metrics nor a policy's dev_eval")
+
+
+def checkpoint_rows() -> pd.DataFrame:
+    """Every shipped checkpoint of every learned agent, level and training seed."""
+    users: dict[tuple[Path, str, int], list[str]] = {}
+    for spec in AGENTS.values():
+        if not spec.learned:
+            continue
+        for level in spec.levels:
+            for seed in spec.training_seeds(level):
+                path = spec.checkpoint_for(level, seed)
+                assert path is not None  # a learned agent has one
+                users.setdefault((path, level, seed), []).append(spec.name)
+    rows = [read_row(path, names, level, seed) for (path, level, seed), names in users.items()]
+    table = pd.DataFrame(rows, columns=CheckpointRow._fields)
+    table["level"] = pd.Categorical(table["level"], categories=list(LEVELS), ordered=True)
+    table = table.sort_values(["level", "agents", "training_seed"], kind="stable")
+    table["level"] = table["level"].astype(str)
+    return table.reset_index(drop=True)
+
+
+def _number(value: Any, digits: int) -> str:
+    return "" if value is None or pd.isna(value) else f"{value:,.{digits}f}"
+
+
+def markdown(table: pd.DataFrame) -> str:
+    """The table as Markdown, with its caption."""
+    lines = [
+        "| level | checkpoint | agents | seed | budget | training (s) | dev SSE (tolerance) "
+        "| latent var, 3 views | dev mean steps |",
+        "|---|---|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in table.itertuples():
+        sse = "" if pd.isna(r.dev_sse) else f"{r.dev_sse:.1f} ({r.tolerance_sse:.0f})"
+        lines.append(
+            f"| {r.level} | `{r.checkpoint}` | {r.agents} | {r.training_seed} | {r.budget:,} "
+            f"| {_number(r.train_time_s, 0)} | {sse} | {_number(r.dev_latent_var_k3, 3)} "
+            f"| {_number(r.dev_mean_steps, 2)} |"
+        )
+    caption = (
+        "What each shipped checkpoint's JSON records of its training (made by python -m "
+        "analysis.checkpoints from the files beside each checkpoint; their commands are in "
+        "`<checkpoint>_command.txt`, their logs in `<checkpoint>_train_log.csv`). Budget: GECO "
+        "iterations (models) or environment steps (PPO). Training time: wall seconds on the "
+        "machine that trained it, an upper bound where other jobs shared its cores. Dev SSE: a "
+        "model's mean summed squared error per image at 64 x 64 after 3 context views on the "
+        "dev scenes, with its GECO tolerance. Latent var: the model latent's mean variance after "
+        "3 dev views. Dev mean steps: the PPO policy's greedy actions on the 40 dev scenes, as its "
+        "training evaluated it (ppo-lstm runs sampled in the comparisons). Seed 0 is the "
+        "default checkpoint; seeds 1-4 live under `seeds/`."
+    )
+    return "\n".join(lines) + "\n\n" + caption + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=OUT, help="folder of the two files")
+    parser.add_argument(
+        "--check", action="store_true", help="change nothing; exit 1 if the files are out of date"
+    )
+    args = parser.parse_args(argv)
+    table = checkpoint_rows()
+    files = {
+        args.out / "checkpoints.csv": table.to_csv(index=False, float_format="%.6g"),
+        args.out / "checkpoints.md": markdown(table),
+    }
+    stale = [p for p, text in files.items() if not p.exists() or p.read_text() != text]
+    if args.check:
+        for path in stale:
+            print(f"{path}: out of date; run python -m analysis.checkpoints")
+        return 1 if stale else 0
+    for path in stale:
+        atomic_write_text(path, files[path])
+        print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
