@@ -6,8 +6,9 @@
 One row per shipped checkpoint of the registry's learned agents, per level and training
 seed (agents sharing a checkpoint, as ``aif`` and ``aif-no-memory`` do, share its row):
 what its training recorded beside it, so that a seed's numbers are read, not copied by
-hand. Generative models (``aif.train``) give their dev SSE (one image's summed squared
-error at 64 x 64, after 3 context views; the GECO tolerance beside it), the map latent's
+hand. Generative models (``aif.train``) give their dev SSE (an unseen view's summed
+squared error at 64 x 64, predicted from 3-10 context views; the GECO tolerance beside it),
+the latent's
 variance after 3 dev views (``dev_latent_var_k3``: a ``zoom`` model stuck near 0.59 never
 learned to read a high view, docs/scale.md) and their training time; PPO policies
 (``baselines.ppo``) their mean steps on the 40 dev scenes as their training evaluated them
@@ -46,11 +47,11 @@ class CheckpointRow(NamedTuple):
     train_time_s: float
     """Training wall time recorded beside it (upper bounds where other jobs shared the cores)."""
     dev_sse: float | None
-    """Models: mean dev SSE after 3 context views at 64 x 64."""
+    """Models: mean dev SSE of an unseen view at 64 x 64, over contexts of 3-10 views."""
     tolerance_sse: float | None
     """Models: the GECO tolerance on that SSE."""
     dev_latent_var_k3: float | None
-    """Models: the map latent's mean variance after 3 dev views."""
+    """Models: the latent's mean variance after 3 dev views."""
     dev_mean_steps: float | None
     """PPO policies: mean steps on the dev scenes, greedy, as their training evaluated them."""
 
@@ -137,8 +138,8 @@ def markdown(table: pd.DataFrame) -> str:
         "`<checkpoint>_command.txt`, their logs in `<checkpoint>_train_log.csv`). Budget: GECO "
         "iterations (models) or environment steps (PPO). Training time: wall seconds on the "
         "machine that trained it, an upper bound where other jobs shared its cores. Dev SSE: a "
-        "model's mean summed squared error per image at 64 x 64 after 3 context views on the "
-        "dev scenes, with its GECO tolerance. Latent var: the model latent's mean variance after "
+        "model's mean summed squared error of an unseen view at 64 x 64, predicted from 3-10 "
+        "context views of a dev scene, with its GECO tolerance. Latent var: the model latent's mean variance after "
         "3 dev views. Dev mean steps: the PPO policy's greedy actions on the 40 dev scenes, as its "
         "training evaluated it (ppo-lstm runs sampled in the comparisons). Seed 0 is the "
         "default checkpoint; seeds 1-4 live under `seeds/`."
