@@ -8,9 +8,8 @@ seed (agents sharing a checkpoint, as ``aif`` and ``aif-no-memory`` do, share it
 what its training recorded beside it, so that a seed's numbers are read, not copied by
 hand. Generative models (``aif.train``) give their dev SSE (an unseen view's summed
 squared error at 64 x 64, predicted from 3-10 context views; the GECO tolerance beside it),
-the latent's
-variance after 3 dev views (``dev_latent_var_k3``: a ``zoom`` model stuck near 0.59 never
-learned to read a high view, docs/scale.md) and their training time; PPO policies
+the latent's variance after 3 dev views (``dev_latent_var_k3``: a ``zoom`` model stuck near
+0.59 never learned to read a high view, docs/scale.md) and their training time; PPO policies
 (``baselines.ppo``) their mean steps on the 40 dev scenes as their training evaluated them
 (greedy actions; ``ppo-lstm`` runs sampled in the comparisons) and their training time.
 """
