@@ -120,15 +120,20 @@ def sweep_commits(
     that recorded none, the one ``given`` for its folder, else ``default``, else this
     checkout's. A given commit that contradicts a recorded one is refused."""
     given = given or {}
+    unrecorded = episodes["ran_commit"].isna()
+    if unrecorded.any() and default is None:  # one git call, not one per episode
+        default = git_commit()
     out = []
-    for folder, ran in zip(episodes["sweep"], episodes["ran_commit"], strict=True):
+    for folder, ran, bare in zip(
+        episodes["sweep"], episodes["ran_commit"], unrecorded, strict=True
+    ):
         named = given.get(str(Path(folder)))
-        if ran is not None and not pd.isna(ran):
+        if not bare:
             if named is not None and named != ran:
                 raise UserError(f"{folder} recorded that commit {ran} ran it, not {named}")
             out.append(str(ran))
         else:
-            out.append(named or default or git_commit())
+            out.append(named or str(default))
     return out
 
 
