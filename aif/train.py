@@ -39,6 +39,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -95,6 +96,8 @@ LOG_FIELDS = [
     "loss",
     "kl",
     "sse",
+    "kl_window_max",
+    "grad_norm_window_max",
     "lagrange",
     "constraint_ma",
     "dev_sse",
@@ -186,8 +189,9 @@ def train_step(
         )
     state.optimizer.zero_grad(set_to_none=True)
     loss.backward()
-    if cfg.max_grad_norm is not None:
-        torch.nn.utils.clip_grad_norm_(state.model.parameters(), cfg.max_grad_norm)
+    # the norm before clipping: an infinite limit measures it and leaves every gradient as is
+    limit = cfg.max_grad_norm if cfg.max_grad_norm is not None else float("inf")
+    grad_norm = torch.nn.utils.clip_grad_norm_(state.model.parameters(), limit)
     state.optimizer.step()
     if not warm:  # the multiplier only tracks the paper's objective
         state.geco = geco_update(
@@ -200,7 +204,32 @@ def train_step(
             cfg.geco_ma_decay,
         )
     state.iteration = it + 1
-    return dict(loss=loss.item(), kl=kl.mean().item(), sse=sse.mean().item())
+    return dict(
+        loss=loss.item(), kl=kl.mean().item(), sse=sse.mean().item(), grad_norm=grad_norm.item()
+    )
+
+
+class WindowMax:
+    """The largest batch KL and gradient norm since the last log row.
+
+    A divergence shows as one huge batch KL that the next rows no longer show (zoom's seed 2:
+    1.1e7 at iteration 9,000, between two rows); the log keeps these maxima so it records it.
+    A row is written exactly where the training checkpoint is saved, so a resumed run starts
+    a window where the uninterrupted run did and logs the same maxima.
+    """
+
+    def __init__(self) -> None:
+        self.kl = self.grad_norm = -math.inf
+
+    def update(self, losses: dict[str, float]) -> None:
+        self.kl = max(self.kl, losses["kl"])
+        self.grad_norm = max(self.grad_norm, losses["grad_norm"])
+
+    def take(self) -> dict[str, float]:
+        """The maxima of the window now ending, for its log row; starts the next window."""
+        out = dict(kl_window_max=self.kl, grad_norm_window_max=self.grad_norm)
+        self.kl = self.grad_norm = -math.inf
+        return out
 
 
 def record_dev_error(
@@ -209,9 +238,11 @@ def record_dev_error(
     run_dir: Path,
     tol: float,
     losses: dict[str, float],
+    window: dict[str, float],
     writer: Any,
 ) -> dict[str, float]:
-    """Dev error, one CSV row and the training checkpoint at ``state.iteration``."""
+    """Dev error, one CSV row (with ``window``'s maxima since the last) and the training
+    checkpoint at ``state.iteration``."""
     check_finite_weights(state)
     dev = dev_error(state.model, banks.dev)
     if state.time_to_tolerance_s is None and dev["dev_sse"] <= tol:
@@ -223,7 +254,10 @@ def record_dev_error(
         elapsed_s=round(state.elapsed_s, 2),
         lagrange=state.geco.lagrange,
         constraint_ma=state.geco.constraint_ma,
-        **losses,
+        loss=losses["loss"],
+        kl=losses["kl"],
+        sse=losses["sse"],
+        **window,
         **dev,
     )
     with open(run_dir / "train_log.csv", "a", newline="") as fh:
@@ -249,10 +283,12 @@ def run_loop(
         desc=cfg.model.architecture,
     )
     t0 = time.perf_counter() - state.elapsed_s
+    window = WindowMax()
     state.model.train()
     try:
         while state.iteration < cfg.iterations:
             losses = train_step(cfg, state, banks.train, poses, tol)
+            window.update(losses)
             step = state.iteration
             bar.update(1)
             if step % 50 == 0:
@@ -266,7 +302,7 @@ def run_loop(
                 writer.add_scalar("train/lagrange", state.geco.lagrange, step)
             if step % cfg.eval_every == 0 or step == cfg.iterations:
                 state.elapsed_s = time.perf_counter() - t0
-                dev = record_dev_error(state, banks, run_dir, tol, losses, writer)
+                dev = record_dev_error(state, banks, run_dir, tol, losses, window.take(), writer)
     finally:  # also when training diverged: its error then starts a line of its own
         bar.close()
         writer.close()

@@ -6,6 +6,7 @@ warm-up off so that the GECO update, and its restoration on resume, do run.
 
 from __future__ import annotations
 
+import csv
 import dataclasses
 import json
 import shlex
@@ -102,6 +103,42 @@ def test_training_resumes_to_the_same_state(straight, tmp_path, monkeypatch) -> 
     assert resumed["final_lagrange"] == metrics["final_lagrange"]
     with open(run_dir / "train_log.csv") as fh:
         assert [row.split(",")[0] for row in fh.read().split()[1:]] == ["5", "10"]
+
+
+def _log_rows(run_dir: Path) -> list[dict[str, str]]:
+    """The run's log rows without their wall times."""
+    with open(run_dir / "train_log.csv", newline="") as fh:
+        return [{k: v for k, v in r.items() if k != "elapsed_s"} for r in csv.DictReader(fh)]
+
+
+def test_the_log_keeps_each_window_s_largest_batch_kl_and_gradient_norm(
+    straight, tmp_path, monkeypatch
+) -> None:
+    """Each row holds the maxima over the steps since the last row, which a resumed run
+    logs as the uninterrupted one did (a divergence between rows stays in the log)."""
+    cfg, straight_dir, _ = straight
+    seen: list[dict[str, float]] = []
+
+    def recorded(cfg, state, *args):  # type: ignore[no-untyped-def]
+        seen.append(train_step(cfg, state, *args))
+        return seen[-1]
+
+    monkeypatch.setattr(train_module, "train_step", recorded)
+    _run(cfg, tmp_path / "again")
+    rows = _log_rows(tmp_path / "again")
+    assert [int(r["iteration"]) for r in rows] == [5, 10]
+    for row, window in zip(rows, (seen[:5], seen[5:]), strict=True):
+        assert float(row["kl_window_max"]) == max(w["kl"] for w in window)
+        assert float(row["grad_norm_window_max"]) == max(w["grad_norm"] for w in window) > 0
+    assert float(rows[0]["kl_window_max"]) > float(rows[0]["kl"])  # not the row's last batch
+    assert rows == _log_rows(straight_dir) != []  # the same seed logs the same maxima
+    monkeypatch.undo()
+    resumed = _interrupted(cfg, tmp_path)
+    _run(cfg, resumed)
+    keep = ("kl_window_max", "grad_norm_window_max")
+    assert [{k: r[k] for k in keep} for r in _log_rows(resumed)] == [
+        {k: r[k] for k in keep} for r in rows
+    ]
 
 
 def _restored(cfg: TrainConfig, run_dir: Path) -> TrainingState:
