@@ -20,7 +20,10 @@ training seed 0, policy seed 0) and with the records of other seeds already ship
   TOST at ``EQUIVALENCE_MARGIN_STEPS``); ``wilcoxon_p``/``holm_p``/``tost_p``, the
   scene-level tests on per-scene steps averaged over each agent's seeds (these checkpoints
   only); ``p_aif_better`` over every pair of seeds;
-- ``seeds_<level>.md``: each level's table with its caption.
+- ``seeds_<level>.md``: each level's table with its caption;
+- ``seeds_per_seed.csv`` and ``seeds_per_seed.md``: each learned agent with several seeds,
+  seed by seed: mean steps, failures, expected regret and, on levels with high poses, the
+  share of episodes that open from a high pose (where one seed parts from the others).
 
 Refused, naming the run: a swept (level, agent) without its training seed 0, whose episodes
 must be the held-out record's, scene for scene, with the same checkpoint (otherwise the two
@@ -64,6 +67,8 @@ __all__ = [
     "check_seed_zero",
     "level_table",
     "load_seed_sweeps",
+    "per_seed_markdown",
+    "per_seed_table",
     "seed_tables",
     "write_seed_records",
 ]
@@ -271,6 +276,74 @@ def level_table(summary: pd.DataFrame, paired: pd.DataFrame, level: str, commits
     return "\n".join(lines) + "\n\n" + caption + "\n"
 
 
+def per_seed_table(episodes: pd.DataFrame) -> pd.DataFrame:
+    """Each learned agent with several training seeds, one row per (level, agent, seed):
+    scenes, mean steps, failures (episodes at the step limit without the goal), mean
+    expected regret and, on a level with high poses, the share of episodes whose first
+    pose is high (NaN elsewhere)."""
+    rows = []
+    for (level, agent, seed), mine in episodes.groupby(RUN, sort=False):
+        if not get_agent(str(agent)).learned:
+            continue
+        config = LEVELS[str(level)].config
+        first = [int(str(p).split()[0]) for p in mine["poses"]]
+        rows.append(
+            dict(
+                level=level,
+                agent=agent,
+                training_seed=int(seed),
+                n_scenes=len(mine),
+                mean_steps=float(mine["steps"].mean()),
+                failures=int((~mine["success"].astype(bool)).sum()),
+                expected_regret=float(mine["expected_regret"].mean()),
+                opening_high=(
+                    float(np.mean([config.is_high(p) for p in first]))
+                    if config.high_grid
+                    else float("nan")
+                ),
+            )
+        )
+    table = pd.DataFrame(rows)
+    several = table.groupby(["level", "agent"])["training_seed"].transform("nunique") > 1
+    table = table[several]
+    order = {a: i for i, a in enumerate(table_order(table["agent"]))}
+    table = table.assign(
+        _level=table["level"].map({lv: i for i, lv in enumerate(LEVELS)}),
+        _agent=table["agent"].map(order),
+    )
+    return (
+        table.sort_values(["_level", "_agent", "training_seed"])
+        .drop(columns=["_level", "_agent"])
+        .reset_index(drop=True)
+    )
+
+
+def per_seed_markdown(table: pd.DataFrame) -> str:
+    """``per_seed_table`` as Markdown, with its caption."""
+    lines = [
+        "| level | agent | training seed | scenes | mean steps | failures | expected regret "
+        "| opening high |",
+        "|---|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in table.itertuples():
+        high = "" if pd.isna(r.opening_high) else f"{r.opening_high:.0%}"
+        lines.append(
+            f"| {r.level} | {r.agent} | {r.training_seed} | {r.n_scenes} | "
+            f"{r.mean_steps:.2f} | {r.failures} | {r.expected_regret:.2f} | {high} |"
+        )
+    caption = (
+        "Each learned agent with several shipped training seeds, seed by seed, on each "
+        "level's test scenes (view bank, policy seed 0; seed 0 is the default checkpoint). "
+        "Failures: episodes that ended at the 50-step limit without the goal. Expected "
+        "regret: the mean summed decision gaps Q*(b, a) - V*(b) under bayes's programme "
+        "(analysis.regret). Opening high: the share of episodes whose first pose is a high "
+        "one (levels with high poses only). Made by analysis.training_seeds on "
+        f"{time.strftime('%Y-%m-%d')} from result records; the across-seed statistics are "
+        "in seeds_<level>.md."
+    )
+    return "\n".join(lines) + "\n\n" + caption + "\n"
+
+
 def _commits(episodes: pd.DataFrame, level: str) -> str:
     """The commits that ran one level's episodes, with the runs of each."""
     mine = episodes[episodes["level"] == level]
@@ -395,7 +468,7 @@ def main(argv: list[str] | None = None) -> None:
         swept, provenance = pd.DataFrame(columns=RUN), {}
     if len(recorded):
         frames.append(recorded)
-    columns = [*RUN, "scene_seed", "steps", "expected_regret", "commit"]
+    columns = [*RUN, "scene_seed", "steps", "success", "poses", "expected_regret", "commit"]
     episodes = pd.concat([f[columns] for f in frames], ignore_index=True)
     episodes["training_seed"] = episodes["training_seed"].astype(int)
     several = episodes.groupby("level")["training_seed"].nunique()
@@ -413,6 +486,9 @@ def main(argv: list[str] | None = None) -> None:
         atomic_write_text(args.out / f"seeds_{level}.md", table)
     atomic_write(args.out / "seeds_summary.csv", lambda p: summary.to_csv(p, index=False))
     atomic_write(args.out / "seeds_paired.csv", lambda p: paired.to_csv(p, index=False))
+    per_seed = per_seed_table(episodes)
+    atomic_write(args.out / "seeds_per_seed.csv", lambda p: per_seed.to_csv(p, index=False))
+    atomic_write_text(args.out / "seeds_per_seed.md", per_seed_markdown(per_seed))
     print(f"{len(episodes)} episodes on {levels}: tables in {args.out}")
 
 
