@@ -58,10 +58,10 @@ train-levels: banks-levels
 	$(PY) -m analysis.sweep train --levels lookalike large zoom --agents aif ppo ppo-mask \
 		--training-seeds 0 --retrain --ship
 
-## The multi-seed checkpoints: training seeds 1-4 of aif's map model and ppo on every level
-## (seed 0 is the default; shipped seeds are skipped), as Ray tasks, one CPU each.
+## The multi-seed checkpoints: training seeds 1-4 of aif's map model, ppo and ppo-lstm on every
+## level (seed 0 is the default; shipped seeds are skipped), as Ray tasks, one CPU each.
 train-seeds:
-	$(SETUP) && $(PY) -m analysis.sweep train --levels paper $(LEVELS) --agents aif ppo \
+	$(SETUP) && $(PY) -m analysis.sweep train --levels paper $(LEVELS) --agents aif ppo ppo-lstm \
 		--training-seeds 1-4 --ship
 
 ## The learned agents over their shipped training seeds on every level's 300 test scenes
