@@ -167,6 +167,13 @@ def check_finite_weights(state: TrainingState) -> None:
         )
 
 
+def gradient_norm(model: torch.nn.Module) -> torch.Tensor:
+    """The global 2-norm of the model's gradients, as ``clip_grad_norm_`` measures it, with
+    no gradient changed (that function rescales even under an infinite limit)."""
+    norms = [torch.linalg.vector_norm(p.grad) for p in model.parameters() if p.grad is not None]
+    return torch.linalg.vector_norm(torch.stack(norms)) if norms else torch.zeros(())
+
+
 def train_step(
     cfg: TrainConfig, state: TrainingState, bank: Any, poses: torch.Tensor, tol: float
 ) -> dict[str, float]:
@@ -189,9 +196,9 @@ def train_step(
         )
     state.optimizer.zero_grad(set_to_none=True)
     loss.backward()
-    # the norm before clipping: an infinite limit measures it and leaves every gradient as is
-    limit = cfg.max_grad_norm if cfg.max_grad_norm is not None else float("inf")
-    grad_norm = torch.nn.utils.clip_grad_norm_(state.model.parameters(), limit)
+    grad_norm = gradient_norm(state.model)  # before clipping: what a divergence shows
+    if cfg.max_grad_norm is not None:
+        torch.nn.utils.clip_grad_norm_(state.model.parameters(), cfg.max_grad_norm)
     state.optimizer.step()
     if not warm:  # the multiplier only tracks the paper's objective
         state.geco = geco_update(
@@ -214,8 +221,9 @@ class WindowMax:
 
     A divergence shows as one huge batch KL that the next rows no longer show (zoom's seed 2:
     1.1e7 at iteration 9,000, between two rows); the log keeps these maxima so it records it.
-    A row is written exactly where the training checkpoint is saved, so a resumed run starts
-    a window where the uninterrupted run did and logs the same maxima.
+    A row is written exactly where the training checkpoint is saved, so a run resumed from
+    a row on the ``eval_every`` grid starts a window where the uninterrupted run did and logs
+    the same maxima (a ``--stop-at`` off that grid adds a row, and a window boundary).
     """
 
     def __init__(self) -> None:

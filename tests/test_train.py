@@ -22,7 +22,15 @@ import torch
 import aif.train as train_module
 from aif.checkpoint import CheckpointError, load_model
 from aif.model import ModelConfig
-from aif.train import main, normalised_model_config, start_state, train, train_step
+from aif.train import (
+    WindowMax,
+    gradient_norm,
+    main,
+    normalised_model_config,
+    start_state,
+    train,
+    train_step,
+)
 from aif.train_config import TrainConfig, config_from_json, config_to_json
 from aif.train_state import CHECKPOINT_NAME, TrainingState, read_checkpoint
 from envs.runs import run_cli
@@ -109,6 +117,24 @@ def _log_rows(run_dir: Path) -> list[dict[str, str]]:
     """The run's log rows without their wall times."""
     with open(run_dir / "train_log.csv", newline="") as fh:
         return [{k: v for k, v in r.items() if k != "elapsed_s"} for r in csv.DictReader(fh)]
+
+
+def test_a_window_s_maxima_start_again_after_each_row() -> None:
+    window = WindowMax()
+    for kl, norm in ((5.0, 1.0), (2.0, 7.0)):
+        window.update(dict(kl=kl, grad_norm=norm))
+    assert window.take() == dict(kl_window_max=5.0, grad_norm_window_max=7.0)
+    window.update(dict(kl=1.0, grad_norm=0.5))
+    assert window.take() == dict(kl_window_max=1.0, grad_norm_window_max=0.5)
+
+
+def test_the_measured_gradient_norm_is_clip_grad_norm_s_and_changes_no_gradient() -> None:
+    model = torch.nn.Linear(3, 2)
+    model(torch.ones(4, 3)).pow(2).sum().backward()
+    grads = [p.grad.clone() for p in model.parameters()]
+    norm = gradient_norm(model)
+    assert all(torch.equal(p.grad, g) for p, g in zip(model.parameters(), grads, strict=True))
+    torch.testing.assert_close(norm, torch.nn.utils.clip_grad_norm_(model.parameters(), 1e9))
 
 
 def test_the_log_keeps_each_window_s_largest_batch_kl_and_gradient_norm(
