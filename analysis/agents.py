@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import inspect
+import re
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from enum import Enum
@@ -218,13 +219,25 @@ class AgentSpec:
         return folder / "seeds" / name
 
     def training_seeds(self, level: str) -> list[int]:
-        """The training seeds whose checkpoints are shipped on ``level`` ([0, ...])."""
+        """The training seeds whose checkpoints are shipped on ``level`` ([0, ...], sorted).
+
+        Every ``seeds/<name>_seed<k>`` counts, gaps included: seeds trained out of order
+        (seed 3 shipped before seed 2) are listed as soon as they land."""
         if not self.runs_on(level):
             return []
-        seeds = [0]
-        while _exists(self.checkpoint_for(level, len(seeds))):
-            seeds.append(len(seeds))
-        return seeds
+        if self.checkpoint is None:  # nothing trained: its one "seed" is the agent itself
+            return [0]
+        seed_one = self.checkpoint_for(level, 1)
+        assert seed_one is not None
+        folder = seed_one.parent  # seeds/ beside the level's seed 0
+        # <name>_seed<k> with any one extension (.zip, .json, .pt); _exists checks each
+        pattern = re.compile(rf"{re.escape(self.checkpoint.stem)}_seed([1-9][0-9]*)(\.[a-z]+)?")
+        found = (
+            {int(m.group(1)) for f in folder.iterdir() if (m := pattern.fullmatch(f.name))}
+            if folder.is_dir()
+            else set()
+        )
+        return [0, *sorted(s for s in found if _exists(self.checkpoint_for(level, s)))]
 
 
 def _exists(path: Path | None) -> bool:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -35,6 +36,23 @@ def test_every_shipped_seed_has_its_json_values_in_one_row() -> None:
     zip_json = AGENTS["ppo"].checkpoint_for("lookalike", 1).with_suffix(".json")  # type: ignore[union-attr]
     dev = json.loads(zip_json.read_text())["dev_eval"]["ppo"]["mean_steps"]
     assert ppo[ppo["training_seed"] == 1]["dev_mean_steps"].item() == pytest.approx(dev)
+
+
+def test_seeds_shipped_out_of_order_are_listed_gaps_and_all(tmp_path: Path) -> None:
+    # a copy of ppo's spec whose checkpoints live in tmp_path: seed 3 lands before seed 2
+    spec = dataclasses.replace(AGENTS["ppo"], checkpoint=tmp_path / "ppo_default.zip")
+    (tmp_path / "ppo_default.zip").write_bytes(b"")
+    seeds = tmp_path / "seeds"
+    assert spec.training_seeds("paper") == [0]  # no seeds/ folder yet
+    seeds.mkdir()
+    for name in ("ppo_default_seed3.zip", "ppo_default_seed1.json", "ppo_default_seed12.zip"):
+        (seeds / name).write_bytes(b"")
+    # files beside a seed, another agent's seed and a half-written one do not count
+    for name in ("ppo_default_seed5_command.txt", "ppo_lstm_default_seed6.zip", "x_seed7.zip"):
+        (seeds / name).write_bytes(b"")
+    (seeds / "ppo_default_seed8.zip.tmp").write_bytes(b"")
+    assert spec.training_seeds("paper") == [0, 1, 3, 12]
+    assert spec.training_seeds("lookalike") == []  # no seed 0 there: it does not run
 
 
 def test_a_json_recording_no_training_is_refused(tmp_path: Path) -> None:
