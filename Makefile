@@ -98,10 +98,12 @@ typecheck:
 	$(PY) -m mypy envs aif baselines analysis
 
 ## The README's generated tables (the agent table from analysis/agents.py) and the shipped
-## checkpoints' training table (docs/results/checkpoints.md); tests fail while they are out of date.
+## checkpoints' training table (docs/results/checkpoints.md) and the expected regret by phase
+## (docs/results/seeds/regret_phases.md); tests fail while they are out of date.
 tables:
 	$(PY) -m analysis.tables
 	$(PY) -m analysis.checkpoints
+	$(PY) -m analysis.regret_phases --no-progress
 
 bench:
 	$(SETUP) && $(PY) benchmarks/render_speed.py

@@ -1,0 +1,224 @@
+"""Where an agent's expected regret comes from, phase by phase, over its training seeds.
+
+    python -m analysis.regret_phases                       # aif, ppo, heuristic-template
+    python -m analysis.regret_phases --agents aif --levels zoom
+
+Reads the shipped result records of the 300 ``test`` scenes (``docs/results/records``:
+training seed 0; ``docs/results/seeds/records``: seeds 1-4) and splits each episode's
+decision gaps ``Q*(b, a) - V*(b)`` (``analysis.regret``: ``b`` the perfect-perception
+belief after the views so far) by what the belief knew when the decision was made:
+
+- ``opening``: the first decision (nothing seen yet);
+- ``search``: the later decisions before any view showed the target;
+- ``reach``: the decisions after a view showed it (one step to its pose is optimal, so
+  every gap here is a detour).
+
+Each episode's three parts must sum to the expected regret its record holds (refused
+otherwise: the record is not of these scenes or this scoring). Per (level, agent, training
+seed): the mean of each part over the episodes, and the share of episodes that detour once
+the target is in view. Writes ``regret_phases.csv`` (one row per seed) and
+``regret_phases.md`` (mean over seeds, with the seeds' range, beside issue #25's goal: 0.10
+steps on ``paper``, a tenth of ``bayes``'s expected steps on the other levels) under
+``--out`` (default ``docs/results/seeds``). ``--check`` changes nothing and exits 1 if the
+files are out of date. Deterministic: no random draws.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+import pandas as pd
+from tqdm import tqdm
+
+from analysis.records import merge, record_files
+from analysis.regret import Limit, limit_expected_steps
+from baselines.bayes import decision_gaps, replay_beliefs, scene_facts
+from envs.io import atomic_write_text
+from envs.levels import LEVELS
+from envs.scene import sample_scene
+
+__all__ = ["PhaseGaps", "phase_gaps", "phase_table", "regret_goal"]
+
+HELDOUT_RECORDS = Path("docs/results/records")
+SEED_RECORDS = Path("docs/results/seeds/records")
+OUT = Path("docs/results/seeds")
+DEFAULT_AGENTS = ("aif", "ppo", "heuristic-template")
+PAPER_GOAL_STEPS = 0.10
+"""Issue #25's expected-regret goal on ``paper``, in steps."""
+GOAL_SHARE_OF_LIMIT = 0.10
+"""... and on the other levels, as a share of ``bayes``'s expected steps there."""
+SUM_TOLERANCE = 1e-9
+
+
+class PhaseGaps(NamedTuple):
+    """One episode's decision gaps summed by phase, in expected steps."""
+
+    opening: float
+    search: float
+    reach: float
+
+    @property
+    def total(self) -> float:
+        return self.opening + self.search + self.reach
+
+
+def phase_gaps(limit: Limit, scene_seed: int, target: int, poses: list[int]) -> PhaseGaps:
+    """The gaps of an episode that looked from ``poses`` on scene ``scene_seed`` (target
+    colour ``target``), summed over its opening, its search and its reach."""
+    config = limit.config
+    facts = scene_facts(sample_scene(int(scene_seed), config), config, int(target))
+    planner = limit.planner(int(target))
+    gaps = decision_gaps(planner, facts, poses, config)
+    beliefs = replay_beliefs(planner, facts, poses, config)[:-1]  # what each decision knew
+    opening = gaps[0] if gaps else 0.0
+    search = sum(g for g, b in zip(gaps[1:], beliefs[1:], strict=True) if not b.located)
+    reach = sum(g for g, b in zip(gaps[1:], beliefs[1:], strict=True) if b.located)
+    return PhaseGaps(float(opening), float(search), float(reach))
+
+
+def regret_goal(level: str, scene_seeds: list[int]) -> float:
+    """Issue #25's expected-regret goal on ``level`` over ``scene_seeds``, in steps."""
+    if level == "paper":
+        return PAPER_GOAL_STEPS
+    bayes = limit_expected_steps(Limit.of_level(level), scene_seeds)
+    return GOAL_SHARE_OF_LIMIT * float(np.mean(bayes))
+
+
+def episodes_of(levels: list[str], agents: list[str], folders: list[Path]) -> pd.DataFrame:
+    """The policy-seed-0 episodes of ``agents`` on ``levels`` in the records of ``folders``."""
+    files = [
+        f
+        for f in record_files(folders)
+        if f.stem.split("__")[0] in levels and f.stem.split("__")[1] in agents
+    ]
+    if not files:
+        raise SystemExit(
+            f"no result records of {agents} on {levels} in {[str(f) for f in folders]}"
+        )
+    episodes, _ = merge(files)
+    return episodes[episodes["policy_seed"] == 0].reset_index(drop=True)
+
+
+def phase_table(episodes: pd.DataFrame, progress: bool = True) -> pd.DataFrame:
+    """One row per (level, agent, training seed): its episodes' mean gap per phase, their
+    total, the share of episodes that detour once the target is in view, and the steps."""
+    rows = []
+    groups = episodes.groupby(["level", "agent", "training_seed"], sort=False)
+    for (level, agent, seed), group in tqdm(groups, desc="regret phases", disable=not progress):
+        limit = Limit.of_level(str(level))
+        parts = []
+        for ep in group.itertuples():
+            gaps = phase_gaps(
+                limit, ep.scene_seed, ep.target, [int(p) for p in str(ep.poses).split()]
+            )
+            if abs(gaps.total - ep.expected_regret) > SUM_TOLERANCE:
+                raise SystemExit(
+                    f"{level} {agent} training seed {seed} scene {ep.scene_seed}: its phases sum "
+                    f"to {gaps.total:.6f}, its record holds {ep.expected_regret:.6f}; the record "
+                    "was scored otherwise: rebuild it with analysis.heldout"
+                )
+            parts.append(gaps)
+        table = np.array([[g.opening, g.search, g.reach] for g in parts])
+        rows.append(
+            dict(
+                level=level,
+                agent=agent,
+                training_seed=int(seed),
+                episodes=len(parts),
+                mean_steps=float(group["steps"].mean()),
+                opening=table[:, 0].mean(),
+                search=table[:, 1].mean(),
+                reach=table[:, 2].mean(),
+                expected_regret=table.sum(axis=1).mean(),
+                detour_share=float((table[:, 2] > SUM_TOLERANCE).mean()),
+            )
+        )
+    out = pd.DataFrame(rows)
+    out["level"] = pd.Categorical(out["level"], categories=list(LEVELS), ordered=True)
+    out = out.sort_values(["level", "agent", "training_seed"], kind="stable")
+    out["level"] = out["level"].astype(str)
+    return out.reset_index(drop=True)
+
+
+def _cell(values: pd.Series, digits: int = 2, percent: bool = False) -> str:
+    fmt = (lambda v: f"{v:.0%}") if percent else (lambda v: f"{v:.{digits}f}")
+    if len(values) == 1:
+        return fmt(values.iloc[0])
+    return f"{fmt(values.mean())} ({fmt(values.min())}-{fmt(values.max())})"
+
+
+def markdown(table: pd.DataFrame, goals: dict[str, float]) -> str:
+    """The table over seeds, with its caption."""
+    lines = [
+        "| level | agent | seeds | expected regret | goal | opening | search | reach "
+        "| episodes that detour once the target is in view |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for (level, agent), rows in table.groupby(["level", "agent"], sort=False):
+        lines.append(
+            f"| {level} | {agent} | {len(rows)} | {_cell(rows['expected_regret'])} "
+            f"| {goals[str(level)]:.2f} | {_cell(rows['opening'])} | {_cell(rows['search'])} "
+            f"| {_cell(rows['reach'])} | {_cell(rows['detour_share'], percent=True)} |"
+        )
+    lines += [
+        "",
+        "Expected regret (mean over episodes of the summed gaps Q*(b, a) - V*(b) of an "
+        "episode's decisions, b the perfect-perception belief after its views so far), split "
+        "by what the belief knew: the opening (first decision), the search (later decisions "
+        "before a view showed the target) and the reach (decisions after it: every gap there "
+        "is a detour). Each cell: the mean over training seeds of each seed's mean over the "
+        "300 test scenes, in brackets the seeds' range. Goal: issue #25's, 0.10 steps on "
+        "paper and a tenth of bayes's expected steps on the other levels. On large the gaps "
+        "are scored by a one-step lookahead with a greedy continuation (analysis.regret). "
+        "Made by python -m analysis.regret_phases from the shipped result records "
+        "(docs/results/records, docs/results/seeds/records).",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--agents", nargs="+", default=list(DEFAULT_AGENTS))
+    parser.add_argument("--levels", nargs="+", default=list(LEVELS), choices=list(LEVELS))
+    parser.add_argument(
+        "--records",
+        type=Path,
+        nargs="+",
+        default=[HELDOUT_RECORDS, SEED_RECORDS],
+        help="result-record files or folders (default: the held-out and the seeds' records)",
+    )
+    parser.add_argument("--out", type=Path, default=OUT, help="folder of the two files")
+    parser.add_argument(
+        "--check", action="store_true", help="change nothing; exit 1 if the files are out of date"
+    )
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    args = parser.parse_args(argv)
+    episodes = episodes_of(args.levels, args.agents, args.records)
+    table = phase_table(episodes, progress=not args.no_progress)
+    goals = {
+        str(level): regret_goal(str(level), sorted(set(rows["scene_seed"])))
+        for level, rows in episodes.groupby("level")
+    }
+    files = {
+        args.out / "regret_phases.csv": table.to_csv(index=False, float_format="%.6g"),
+        args.out / "regret_phases.md": markdown(table, goals),
+    }
+    stale = [p for p, text in files.items() if not p.exists() or p.read_text() != text]
+    if args.check:
+        for path in stale:
+            print(f"{path}: out of date; run python -m analysis.regret_phases")
+        return 1 if stale else 0
+    for path in stale:
+        atomic_write_text(path, files[path])
+        print(f"wrote {path}")
+    print(files[args.out / "regret_phases.md"])
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
