@@ -16,7 +16,9 @@ belief after the views so far) by what the belief knew when the decision was mad
 Each episode's three parts must sum to the expected regret its record holds (refused
 otherwise: the record is not of these scenes or this scoring). Per (level, agent, training
 seed): the mean of each part over the episodes, and the share of episodes that detour once
-the target is in view. Writes ``regret_phases.csv`` (one row per seed) and
+the target is in view, and where those detours' first step goes: onto a same-colour
+look-alike of the target, onto another object, or to an empty cell (perfect perception
+would have gone to the target). Writes ``regret_phases.csv`` (one row per seed) and
 ``regret_phases.md`` (mean over seeds, with the seeds' range, beside issue #25's goal: 0.10
 steps on ``paper``, a tenth of ``bayes``'s expected steps on the other levels) under
 ``--out`` (default ``docs/results/seeds``). ``--check`` changes nothing and exits 1 if the
@@ -27,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from enum import StrEnum
 from pathlib import Path
 from typing import NamedTuple
 
@@ -36,12 +39,12 @@ from tqdm import tqdm
 
 from analysis.records import merge, record_files
 from analysis.regret import Limit, limit_expected_steps
-from baselines.bayes import decision_gaps, replay_beliefs, scene_facts
+from baselines.bayes import decision_gaps, object_cells, replay_beliefs, scene_facts
 from envs.io import atomic_write_text
 from envs.levels import LEVELS
 from envs.scene import sample_scene
 
-__all__ = ["PhaseGaps", "phase_gaps", "phase_table", "regret_goal"]
+__all__ = ["Detour", "PhaseGaps", "phase_gaps", "phase_table", "regret_goal"]
 
 HELDOUT_RECORDS = Path("docs/results/records")
 SEED_RECORDS = Path("docs/results/seeds/records")
@@ -54,12 +57,26 @@ GOAL_SHARE_OF_LIMIT = 0.10
 SUM_TOLERANCE = 1e-9
 
 
+class Detour(StrEnum):
+    """Where an episode's first step after a view showed the target went, if not to it."""
+
+    SAME_COLOUR = "same colour"
+    """Onto the cell of one of the target's same-colour look-alikes."""
+    OTHER_OBJECT = "other object"
+    """Onto the cell of an object of another colour."""
+    EMPTY = "empty"
+    """Onto a cell without an object (or to a high pose)."""
+
+
 class PhaseGaps(NamedTuple):
     """One episode's decision gaps summed by phase, in expected steps."""
 
     opening: float
     search: float
     reach: float
+    detour: Detour | None
+    """Where the first step after the target was in view went (None: straight to it, or
+    the episode never saw it or ended there)."""
 
     @property
     def total(self) -> float:
@@ -70,14 +87,25 @@ def phase_gaps(limit: Limit, scene_seed: int, target: int, poses: list[int]) -> 
     """The gaps of an episode that looked from ``poses`` on scene ``scene_seed`` (target
     colour ``target``), summed over its opening, its search and its reach."""
     config = limit.config
-    facts = scene_facts(sample_scene(int(scene_seed), config), config, int(target))
+    scene = sample_scene(int(scene_seed), config)
+    facts = scene_facts(scene, config, int(target))
     planner = limit.planner(int(target))
     gaps = decision_gaps(planner, facts, poses, config)
     beliefs = replay_beliefs(planner, facts, poses, config)[:-1]  # what each decision knew
     opening = gaps[0] if gaps else 0.0
     search = sum(g for g, b in zip(gaps[1:], beliefs[1:], strict=True) if not b.located)
     reach = sum(g for g, b in zip(gaps[1:], beliefs[1:], strict=True) if b.located)
-    return PhaseGaps(float(opening), float(search), float(reach))
+    located = [i for i, b in enumerate(beliefs) if b.located]
+    detour = None
+    if located and poses[located[0]] != facts.goal:
+        step = poses[located[0]]
+        if step in facts.same_colour:
+            detour = Detour.SAME_COLOUR
+        elif step in set(int(c) for c in object_cells(scene, config)):
+            detour = Detour.OTHER_OBJECT
+        else:
+            detour = Detour.EMPTY
+    return PhaseGaps(float(opening), float(search), float(reach), detour)
 
 
 def regret_goal(level: str, scene_seeds: list[int]) -> float:
@@ -123,6 +151,7 @@ def phase_table(episodes: pd.DataFrame, progress: bool = True) -> pd.DataFrame:
                 )
             parts.append(gaps)
         table = np.array([[g.opening, g.search, g.reach] for g in parts])
+        detours = [g.detour for g in parts if g.detour is not None]
         rows.append(
             dict(
                 level=level,
@@ -134,7 +163,9 @@ def phase_table(episodes: pd.DataFrame, progress: bool = True) -> pd.DataFrame:
                 search=table[:, 1].mean(),
                 reach=table[:, 2].mean(),
                 expected_regret=table.sum(axis=1).mean(),
-                detour_share=float((table[:, 2] > SUM_TOLERANCE).mean()),
+                detour_share=len(detours) / len(parts),
+                detours_onto_same_colour=_share(detours, Detour.SAME_COLOUR),
+                detours_onto_other_object=_share(detours, Detour.OTHER_OBJECT),
             )
         )
     out = pd.DataFrame(rows)
@@ -142,6 +173,18 @@ def phase_table(episodes: pd.DataFrame, progress: bool = True) -> pd.DataFrame:
     out = out.sort_values(["level", "agent", "training_seed"], kind="stable")
     out["level"] = out["level"].astype(str)
     return out.reset_index(drop=True)
+
+
+def _share(detours: list[Detour], kind: Detour) -> float:
+    return sum(d == kind for d in detours) / len(detours) if detours else float("nan")
+
+
+def _pooled(rows: pd.DataFrame, column: str) -> str:
+    """A detour share pooled over the seeds' detours (a seed with few detours weighs little)."""
+    detours = rows["detour_share"] * rows["episodes"]
+    if detours.sum() == 0:
+        return "-"
+    return f"{(rows[column].fillna(0) * detours).sum() / detours.sum():.0%}"
 
 
 def _cell(values: pd.Series, digits: int = 2, percent: bool = False) -> str:
@@ -155,14 +198,17 @@ def markdown(table: pd.DataFrame, goals: dict[str, float]) -> str:
     """The table over seeds, with its caption."""
     lines = [
         "| level | agent | seeds | expected regret | goal | opening | search | reach "
-        "| episodes that detour once the target is in view |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+        "| episodes that detour once the target is in view | of those, onto a same-colour "
+        "look-alike / another object |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for (level, agent), rows in table.groupby(["level", "agent"], sort=False):
         lines.append(
             f"| {level} | {agent} | {len(rows)} | {_cell(rows['expected_regret'])} "
             f"| {goals[str(level)]:.2f} | {_cell(rows['opening'])} | {_cell(rows['search'])} "
-            f"| {_cell(rows['reach'])} | {_cell(rows['detour_share'], percent=True)} |"
+            f"| {_cell(rows['reach'])} | {_cell(rows['detour_share'], percent=True)} "
+            f"| {_pooled(rows, 'detours_onto_same_colour')} / "
+            f"{_pooled(rows, 'detours_onto_other_object')} |"
         )
     lines += [
         "",
@@ -170,7 +216,8 @@ def markdown(table: pd.DataFrame, goals: dict[str, float]) -> str:
         "episode's decisions, b the perfect-perception belief after its views so far), split "
         "by what the belief knew: the opening (first decision), the search (later decisions "
         "before a view showed the target) and the reach (decisions after it: every gap there "
-        "is a detour). Each cell: the mean over training seeds of each seed's mean over the "
+        "is a detour). Where a detour's first step went is pooled over the seeds' detours. "
+        "Each cell: the mean over training seeds of each seed's mean over the "
         "300 test scenes, in brackets the seeds' range. Goal: issue #25's, 0.10 steps on "
         "paper and a tenth of bayes's expected steps on the other levels. On large the gaps "
         "are scored by a one-step lookahead with a greedy continuation (analysis.regret). "

@@ -8,8 +8,8 @@ import pandas as pd
 import pytest
 
 from analysis.regret import Limit, episode_expected_regret
-from analysis.regret_phases import main, phase_gaps, phase_table, regret_goal
-from baselines.bayes import scene_facts
+from analysis.regret_phases import Detour, main, phase_gaps, phase_table, regret_goal
+from baselines.bayes import object_cells, scene_facts
 from envs.scene import sample_scene
 from envs.splits import target_for
 
@@ -34,11 +34,32 @@ def test_a_detour_after_the_target_is_in_view_costs_one_step_in_the_reach() -> N
     target, goal, viewer = _goal_and_a_view_of_it(limit)
     straight = phase_gaps(limit, SCENE, target, [viewer, goal])
     assert straight.reach == 0.0  # once located, its pose is one step away: optimal
+    assert straight.detour is None
     other = next(p for p in range(limit.config.num_poses) if p not in (goal, viewer))
     detour = phase_gaps(limit, SCENE, target, [viewer, other, goal])
     assert detour.reach == pytest.approx(1.0)  # one step more than the one needed
     assert detour.opening == straight.opening
     assert detour.search == 0.0  # no decision between the opening and the sighting
+
+
+def test_a_detour_is_told_by_what_stands_where_it_went() -> None:
+    limit = Limit.of_level("lookalike")
+    target, goal, viewer = _goal_and_a_view_of_it(limit)
+    scene = sample_scene(SCENE, limit.config)
+    facts = scene_facts(scene, limit.config, target)
+    objects = {int(c) for c in object_cells(scene, limit.config)}
+    lookalike = min(facts.same_colour)
+    other = min(objects - facts.same_colour - {goal})
+    empty = min(set(range(limit.config.num_cells)) - objects)
+    for step, kind in (
+        (lookalike, Detour.SAME_COLOUR),
+        (other, Detour.OTHER_OBJECT),
+        (empty, Detour.EMPTY),
+    ):
+        gaps = phase_gaps(limit, SCENE, target, [viewer, step, goal])
+        assert gaps.detour == kind and gaps.reach == pytest.approx(1.0)
+    # a detour is the first step after the sighting; later steps do not change it
+    assert phase_gaps(limit, SCENE, target, [viewer, empty, lookalike, goal]).detour == Detour.EMPTY
 
 
 @pytest.mark.parametrize("level", ["paper", "lookalike", "zoom"])
