@@ -1,10 +1,11 @@
-"""The README's tables, generated from the code: ``python -m analysis.tables`` (``make tables``).
+"""The README's tables (and docs/results.md's), generated from the code: ``python -m
+analysis.tables`` (``make tables``).
 
-Each generated table sits in README.md between a ``<!-- NAME:begin ... -->`` line and a
+Each generated table sits in its page between a ``<!-- NAME:begin ... -->`` line and a
 ``<!-- NAME:end -->`` line; ``TABLES`` maps each NAME to the function that writes its
-Markdown. Adding a table is one function and one entry there, and its two marker lines
-in the README. ``--check`` changes nothing and exits 1 where the README is out of date
-(tests/test_tables.py does the same).
+Markdown, ``PAGES`` each page to the NAMEs it holds. Adding a table is one function and one
+entry in each, and its two marker lines in the page. ``--check`` changes nothing and exits
+1 where a page is out of date (tests/test_tables.py does the same).
 """
 
 from __future__ import annotations
@@ -15,8 +16,11 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
+from envs.io import atomic_write_text
+
 REPO = Path(__file__).resolve().parent.parent
 README = REPO / "README.md"
+RESULTS_PAGE = REPO / "docs" / "results.md"
 
 
 def _cell(text: str) -> str:
@@ -164,12 +168,14 @@ SEEDS = HELDOUT / "seeds"
 
 
 def seeds_table() -> str:
-    """The learned agents shipped with several training seeds: per level, the mean over
-    seeds of each seed's mean steps on the 300 test scenes with its t-interval across
-    seeds, and against ``aif`` the Holm p of a t-test over seeds and scenes (only where
-    both have ``FULL_SEEDS``)
-    (``docs/results/seeds/``, made by
-    ``analysis.training_seeds``); where a level has one seed, its held-out row stands."""
+    """Per level, on the 300 test scenes: each learned agent shipped with several training
+    seeds, the mean over seeds of each seed's mean steps with its t-interval across seeds
+    (and the seed count), and each agent that is not trained, its mean with its bootstrap
+    interval across scenes; against ``aif``, once it has ``FULL_SEEDS`` and so has the
+    other (if trained), the Holm p of a t-test over new training runs and new scenes, and
+    "level" where its TOST says the two are within the equivalence margin
+    (``docs/results/seeds/``, made by ``analysis.training_seeds``). A learned agent with
+    one seed on a level is blank there: its held-out row stands."""
     import pandas as pd
 
     from analysis.agents import get_agent, table_order
@@ -178,29 +184,34 @@ def seeds_table() -> str:
 
     summary = pd.read_csv(SEEDS / "seeds_summary.csv")
     paired = pd.read_csv(SEEDS / "seeds_paired.csv")
-    learned = summary[[get_agent(a).learned for a in summary["agent"]]]
+    learned = {a: get_agent(a).learned for a in summary["agent"]}
     agents = [
         a
-        for a in table_order(learned["agent"])
-        if (learned[learned["agent"] == a]["n_seeds"] > 1).any()
+        for a in table_order(summary["agent"])
+        if not learned[a] or (summary[summary["agent"] == a]["n_seeds"] > 1).any()
     ]
-    cell = {(r.level, r.agent): r for r in learned.itertuples()}
+    cell = {(r.level, r.agent): r for r in summary.itertuples()}
     versus = {(r.level, r.agent): r for r in paired.itertuples()}
     rows = ["| agent | " + " | ".join(LEVELS) + " |", "|---|" + "---:|" * len(LEVELS)]
     for agent in agents:
         cells = []
         for level in LEVELS:
             r = cell.get((level, agent))
-            if r is None or r.n_seeds < 2:
+            if r is None or (learned[agent] and r.n_seeds < 2):
                 cells.append("")
                 continue
-            text = (
-                f"{r.mean_of_means:.2f} [{r.seed_ci_low:.2f}, {r.seed_ci_high:.2f}] ({r.n_seeds})"
-            )
+            if learned[agent]:
+                interval = f"[{r.seed_ci_low:.2f}, {r.seed_ci_high:.2f}] ({r.n_seeds})"
+            else:
+                interval = f"[{r.scene_ci_low:.2f}, {r.scene_ci_high:.2f}]"
+            text = f"{r.mean_of_means:.2f} {interval}"
             v = versus.get((level, agent))
             aif = cell.get((level, "aif"))
-            if v is not None and aif is not None and min(aif.n_seeds, r.n_seeds) >= FULL_SEEDS:
+            full = aif is not None and aif.n_seeds >= FULL_SEEDS
+            if v is not None and full and (not learned[agent] or r.n_seeds >= FULL_SEEDS):
                 text += f" p {v.two_way_holm_p:.2g}"  # fewer seeds: no claim
+                if v.two_way_tost_p < 0.05:
+                    text += ", level"
             cells.append(text)
         rows.append(f"| `{agent}` | " + " | ".join(cells) + " |")
     return "\n".join(rows)
@@ -212,13 +223,22 @@ TABLES: dict[str, Callable[[], str]] = {
     "heldout-claims": heldout_claims,
     "seeds": seeds_table,
 }
-"""Every generated table, by the name its README markers carry."""
+"""Every generated table, by the name its markers carry."""
+
+PAGES: dict[Path, tuple[str, ...]] = {
+    README: ("agents", "heldout", "seeds"),
+    RESULTS_PAGE: ("heldout-claims",),  # seed 0's sentences: the README leads with the seeds'
+}
+"""Each page with generated tables, and the tables it holds."""
 
 
-def render(text: str, tables: Mapping[str, Callable[[], str]] = TABLES) -> str:
-    """``text`` with every table of ``tables`` regenerated between its markers.
+def render(text: str, tables: Mapping[str, Callable[[], str]] | None = None) -> str:
+    """``text`` with every table of ``tables`` (default: the README's) regenerated between
+    its markers.
 
     Raises ValueError when a table's markers are missing, repeated or out of order."""
+    if tables is None:
+        tables = {name: TABLES[name] for name in PAGES[README]}
     for name, make in tables.items():
         begin = re.compile(rf"^<!-- {re.escape(name)}:begin\b.*-->\n", re.MULTILINE)
         end = re.compile(rf"^<!-- {re.escape(name)}:end -->$", re.MULTILINE)
@@ -234,25 +254,33 @@ def render(text: str, tables: Mapping[str, Callable[[], str]] = TABLES) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--readme", type=Path, default=README, help="the file to update")
+    parser.add_argument(
+        "--readme",
+        type=Path,
+        default=None,
+        help="update this file's README tables only (default: every page of PAGES)",
+    )
     parser.add_argument(
         "--check", action="store_true", help="change nothing; exit 1 if a table is out of date"
     )
     args = parser.parse_args(argv)
-    text = args.readme.read_text()
-    try:
-        new = render(text)
-    except ValueError as exc:
-        raise SystemExit(f"{args.readme}: {exc}") from None
-    if args.check:
-        if new != text:
-            print(f"{args.readme}: tables out of date; run python -m analysis.tables")
-            return 1
-        return 0
-    if new != text:
-        args.readme.write_text(new)
-        print(f"{args.readme}: tables updated ({', '.join(TABLES)})")
-    return 0
+    pages = {args.readme: PAGES[README]} if args.readme is not None else PAGES
+    stale = 0
+    for page, names in pages.items():
+        text = page.read_text()
+        try:
+            new = render(text, {name: TABLES[name] for name in names})
+        except ValueError as exc:
+            raise SystemExit(f"{page}: {exc}") from None
+        if new == text:
+            continue
+        stale += 1
+        if args.check:
+            print(f"{page}: tables out of date; run python -m analysis.tables")
+        else:
+            atomic_write_text(page, new)
+            print(f"{page}: tables updated ({', '.join(names)})")
+    return 1 if args.check and stale else 0
 
 
 if __name__ == "__main__":

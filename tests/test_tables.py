@@ -26,7 +26,7 @@ from analysis.agents import (
     agents_for,
     build_policy,
 )
-from analysis.tables import README, TABLES, render
+from analysis.tables import PAGES, README, TABLES, render
 from envs.config import COLOURS
 from envs.policy import Policy, episode_seed
 from envs.view_bank import ViewBankSearchEnv
@@ -47,6 +47,10 @@ def _agents(keep: Any) -> list[Any]:
 def test_readme_tables_are_generated_from_the_code() -> None:
     text = README.read_text()
     assert render(text) == text, "README.md is out of date: run make tables"
+    for page, names in PAGES.items():  # docs/results.md holds seed 0's claims
+        text = page.read_text()
+        assert render(text, {n: TABLES[n] for n in names}) == text, f"{page}: run make tables"
+    assert sorted(n for names in PAGES.values() for n in names) == sorted(TABLES)
 
 
 def test_render_writes_between_the_markers_only() -> None:
@@ -86,9 +90,12 @@ def test_the_heldout_table_marks_a_failing_cell_and_gives_the_measured_reason() 
         )
 
 
-def test_the_seeds_table_shows_each_learned_agents_seeds_and_nothing_else() -> None:
-    """Every learned agent with several training seeds on a level has that cell, from the
-    across-seed summary; single-seed cells and agents without training stay out."""
+def test_the_seeds_table_shows_seeds_and_untrained_agents_and_nothing_else() -> None:
+    """Every learned agent with several training seeds on a level has that cell (its
+    t-interval across seeds), every agent without training its one run's (its interval
+    across scenes), from the across-seed summary; single-seed learned cells stay out. The
+    p against aif's five seeds appears only where the other has five seeds or no training,
+    with "level" where its TOST holds."""
     import pandas as pd
 
     from analysis.tables import SEEDS, seeds_table
@@ -102,26 +109,36 @@ def test_the_seeds_table_shows_each_learned_agents_seeds_and_nothing_else() -> N
         for row in [line.strip("|").split("|")]
         for level, cell in zip(levels, row[1:], strict=True)
     }
-    several = summary[(summary["n_seeds"] > 1)]
-    assert len(several) and all(AGENTS[a].learned for a in several["agent"])
+    learned = summary["agent"].map(lambda a: AGENTS[a].learned).astype(bool)
+    several = summary[learned & (summary["n_seeds"] > 1)]
+    untrained = summary[~learned]
+    assert len(several) and len(untrained)
     for r in several.itertuples():
         assert cells[(r.agent, r.level)].startswith(
             f"{r.mean_of_means:.2f} [{r.seed_ci_low:.2f}, {r.seed_ci_high:.2f}] ({r.n_seeds})"
         )
+    for r in untrained.itertuples():
+        assert cells[(r.agent, r.level)].startswith(
+            f"{r.mean_of_means:.2f} [{r.scene_ci_low:.2f}, {r.scene_ci_high:.2f}]"
+        )
+        assert "(" not in cells[(r.agent, r.level)]  # no seed count: nothing was trained
     shown = {key for key, cell in cells.items() if cell}
-    assert shown == {(r.agent, r.level) for r in several.itertuples()}
+    wanted = [several, untrained]
+    assert shown == {(r.agent, r.level) for table in wanted for r in table.itertuples()}
     paired = pd.read_csv(SEEDS / "seeds_paired.csv").set_index(["level", "agent"])
     aif_seeds = summary[summary["agent"] == "aif"].set_index("level")["n_seeds"]
     n_seeds = summary.set_index(["level", "agent"])["n_seeds"]
     for agent, level in shown:
+        cell = cells[(agent, level)]
         if agent == "aif":
-            assert " p " not in cells[(agent, level)]
-        elif min(aif_seeds[level], n_seeds[(level, agent)]) >= 5:  # both: five seeds
+            assert " p " not in cell
+        elif aif_seeds[level] >= 5 and (not AGENTS[agent].learned or n_seeds[(level, agent)] >= 5):
             p = paired.loc[(level, agent), "two_way_holm_p"]
-            assert cells[(agent, level)].endswith(f" p {p:.2g}")
+            level_with = paired.loc[(level, agent), "two_way_tost_p"] < 0.05
+            assert cell.endswith(f" p {p:.2g}" + (", level" if level_with else ""))
         else:
-            assert " p " not in cells[(agent, level)]
-    assert any(cell.endswith(tuple("0123456789")) and " p " in cell for cell in cells.values())
+            assert " p " not in cell
+    assert any(c.endswith(", level") for c in cells.values())  # heuristic-template on paper
 
 
 def test_the_agent_table_shows_every_agent_and_its_told_column() -> None:
