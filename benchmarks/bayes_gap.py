@@ -5,7 +5,8 @@
 Prints each level's expected steps-to-goal under the Bayes-optimal policy with perfect
 perception (over the level's prior, target red; the other colours are symmetric), exact
 where tractable, and the depth-limited expectimax at horizons 0-3 on the paper level
-(where exact is known) and on the 7 x 7 level (where exact is out of reach in Python);
+(where exact is known) and on the 7 x 7 level (where exact is out of reach in Python), at
+horizons 0-1 on lookalike and zoom (against their exact values);
 on zoom also the earlier model, a high view showing colour only ("exact colour").
 """
 
@@ -32,6 +33,8 @@ def main() -> None:
     rows = [(name, None, True) for name in ("paper", "lookalike", "zoom")]
     rows += [("zoom", None, False)]  # the earlier model: a high view shows colour only
     rows += [("paper", h, True) for h in (0, 1, 2)] + [("large", h, True) for h in (0, 1, 2, 3)]
+    # the one-step horizon of aif's EFE, against exact where exact is known
+    rows += [(level, h, True) for level in ("lookalike", "zoom") for h in (0, 1)]
     for level, horizon, shape in rows:
         steps, seconds, states = value(level, horizon, shape)
         label = ("exact" if horizon is None else str(horizon)) + ("" if shape else " colour")
