@@ -70,17 +70,17 @@ seeds-test:
 	$(SETUP) && $(PY) -m analysis.sweep --levels paper $(LEVELS) --agents aif ppo \
 		--training-seeds 0-4 --scene-seeds test --out results/sweeps/seeds
 	$(PY) -m analysis.training_seeds --sweeps results/sweeps/seeds
-	$(PY) -m analysis.tables
+	$(MAKE) tables
 
 ## Every agent on every level's 300 test scenes (view banks, default checkpoints), then the
-## tables under docs/results/ (analysis.heldout) and the README's (analysis.tables).
+## tables under docs/results/ (analysis.heldout) and every generated table (make tables).
 HELDOUT_AGENTS := aif aif-gqn aif-no-memory aif-pymdp ppo ppo-mask ppo-lstm random grid heuristic \
 	heuristic-template bayes oracle
 heldout:
 	$(SETUP) && $(PY) -m analysis.sweep --levels paper $(LEVELS) --training-seeds 0 --scene-seeds test \
 		--agents $(HELDOUT_AGENTS) --out results/sweeps/test
 	$(PY) -m analysis.heldout --sweeps results/sweeps/test
-	$(PY) -m analysis.tables
+	$(MAKE) tables
 
 ## One static HTML page of every result record (docs/results/records, results/) -> results/report/index.html
 report:
@@ -97,8 +97,9 @@ format:
 typecheck:
 	$(PY) -m mypy envs aif baselines analysis
 
-## The README's generated tables (the agent table from analysis/agents.py) and the shipped
-## checkpoints' training table (docs/results/checkpoints.md) and the expected regret by phase
+## The generated tables: the README's and docs/results.md's (analysis.tables; the agent
+## table from analysis/agents.py), the shipped checkpoints' training table
+## (docs/results/checkpoints.md) and the expected regret by phase
 ## (docs/results/seeds/regret_phases.md); tests fail while they are out of date.
 tables:
 	$(PY) -m analysis.tables

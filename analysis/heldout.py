@@ -19,8 +19,9 @@ records (their episodes and expected regrets as recorded), and a sweep's (level,
 replaces that pair's record, said on the console: e.g. after retraining one agent, only
 its test sweep is rerun.
 
-The README's and docs' comparative sentences come from these files; ``analysis.tables``
-renders the README's compact table from ``heldout_summary.csv``.
+The docs' comparative sentences come from these files; ``analysis.tables`` renders the
+README's seed-0 table from ``heldout_summary.csv`` and docs/results.md's sentences from
+``heldout_paired.csv``.
 """
 
 from __future__ import annotations

@@ -44,7 +44,15 @@ from envs.io import atomic_write_text
 from envs.levels import LEVELS
 from envs.scene import sample_scene
 
-__all__ = ["Detour", "PhaseGaps", "phase_gaps", "phase_table", "regret_goal"]
+__all__ = [
+    "Detour",
+    "PhaseGaps",
+    "episodes_of",
+    "markdown",
+    "phase_gaps",
+    "phase_table",
+    "regret_goal",
+]
 
 HELDOUT_RECORDS = Path("docs/results/records")
 SEED_RECORDS = Path("docs/results/seeds/records")
@@ -54,7 +62,8 @@ PAPER_GOAL_STEPS = 0.10
 """Issue #25's expected-regret goal on ``paper``, in steps."""
 GOAL_SHARE_OF_LIMIT = 0.10
 """... and on the other levels, as a share of ``bayes``'s expected steps there."""
-SUM_TOLERANCE = 1e-9
+SUM_TOLERANCE_STEPS = 1e-9
+"""How far an episode's phases may sum from its recorded expected regret (rounding only)."""
 
 
 class Detour(StrEnum):
@@ -65,22 +74,28 @@ class Detour(StrEnum):
     OTHER_OBJECT = "other object"
     """Onto the cell of an object of another colour."""
     EMPTY = "empty"
-    """Onto a cell without an object (or to a high pose)."""
+    """Onto a cell without an object."""
+    HIGH_POSE = "high pose"
+    """Up to a high pose (levels with high poses)."""
 
 
 class PhaseGaps(NamedTuple):
-    """One episode's decision gaps summed by phase, in expected steps."""
+    """One episode's decision gaps summed by phase."""
 
-    opening: float
-    search: float
-    reach: float
+    opening_steps: float
+    """The first decision's gap (expected steps above the optimum)."""
+    search_steps: float
+    """The later decisions' before a view showed the target."""
+    reach_steps: float
+    """The decisions' after a view showed it (each gap a detour)."""
     detour: Detour | None
     """Where the first step after the target was in view went (None: straight to it, or
     the episode never saw it or ended there)."""
 
     @property
-    def total(self) -> float:
-        return self.opening + self.search + self.reach
+    def total_steps(self) -> float:
+        """The episode's expected regret: the three parts' sum."""
+        return self.opening_steps + self.search_steps + self.reach_steps
 
 
 def phase_gaps(limit: Limit, scene_seed: int, target: int, poses: list[int]) -> PhaseGaps:
@@ -99,7 +114,9 @@ def phase_gaps(limit: Limit, scene_seed: int, target: int, poses: list[int]) -> 
     detour = None
     if located and poses[located[0]] != facts.goal:
         step = poses[located[0]]
-        if step in facts.same_colour:
+        if step >= config.num_cells:
+            detour = Detour.HIGH_POSE
+        elif step in facts.same_colour:
             detour = Detour.SAME_COLOUR
         elif step in set(int(c) for c in object_cells(scene, config)):
             detour = Detour.OTHER_OBJECT
@@ -118,11 +135,9 @@ def regret_goal(level: str, scene_seeds: list[int]) -> float:
 
 def episodes_of(levels: list[str], agents: list[str], folders: list[Path]) -> pd.DataFrame:
     """The policy-seed-0 episodes of ``agents`` on ``levels`` in the records of ``folders``."""
-    files = [
-        f
-        for f in record_files(folders)
-        if f.stem.split("__")[0] in levels and f.stem.split("__")[1] in agents
-    ]
+    # record files are named <level>__<agent>[__...].json (analysis.records.write_record)
+    names = {f: f.stem.split("__") for f in record_files(folders)}
+    files = [f for f, n in names.items() if len(n) > 1 and n[0] in levels and n[1] in agents]
     if not files:
         raise SystemExit(
             f"no result records of {agents} on {levels} in {[str(f) for f in folders]}"
@@ -143,14 +158,15 @@ def phase_table(episodes: pd.DataFrame, progress: bool = True) -> pd.DataFrame:
             gaps = phase_gaps(
                 limit, ep.scene_seed, ep.target, [int(p) for p in str(ep.poses).split()]
             )
-            if abs(gaps.total - ep.expected_regret) > SUM_TOLERANCE:
+            if abs(gaps.total_steps - ep.expected_regret) > SUM_TOLERANCE_STEPS:
+                remedy = "analysis.heldout" if int(seed) == 0 else "analysis.training_seeds"
                 raise SystemExit(
                     f"{level} {agent} training seed {seed} scene {ep.scene_seed}: its phases sum "
-                    f"to {gaps.total:.6f}, its record holds {ep.expected_regret:.6f}; the record "
-                    "was scored otherwise: rebuild it with analysis.heldout"
+                    f"to {gaps.total_steps:.6f}, its record holds {ep.expected_regret:.6f}; the "
+                    f"record was scored otherwise: rebuild it with {remedy}"
                 )
             parts.append(gaps)
-        table = np.array([[g.opening, g.search, g.reach] for g in parts])
+        table = np.array([[g.opening_steps, g.search_steps, g.reach_steps] for g in parts])
         detours = [g.detour for g in parts if g.detour is not None]
         rows.append(
             dict(
@@ -159,13 +175,14 @@ def phase_table(episodes: pd.DataFrame, progress: bool = True) -> pd.DataFrame:
                 training_seed=int(seed),
                 episodes=len(parts),
                 mean_steps=float(group["steps"].mean()),
-                opening=table[:, 0].mean(),
-                search=table[:, 1].mean(),
-                reach=table[:, 2].mean(),
-                expected_regret=table.sum(axis=1).mean(),
+                opening_steps=table[:, 0].mean(),
+                search_steps=table[:, 1].mean(),
+                reach_steps=table[:, 2].mean(),
+                expected_regret_steps=table.sum(axis=1).mean(),
                 detour_share=len(detours) / len(parts),
                 detours_onto_same_colour=_share(detours, Detour.SAME_COLOUR),
                 detours_onto_other_object=_share(detours, Detour.OTHER_OBJECT),
+                detours_to_high_pose=_share(detours, Detour.HIGH_POSE),
             )
         )
     out = pd.DataFrame(rows)
@@ -199,16 +216,17 @@ def markdown(table: pd.DataFrame, goals: dict[str, float]) -> str:
     lines = [
         "| level | agent | seeds | expected regret | goal | opening | search | reach "
         "| episodes that detour once the target is in view | of those, onto a same-colour "
-        "look-alike / another object |",
+        "look-alike / another object / up to a high pose |",
         "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for (level, agent), rows in table.groupby(["level", "agent"], sort=False):
         lines.append(
-            f"| {level} | {agent} | {len(rows)} | {_cell(rows['expected_regret'])} "
-            f"| {goals[str(level)]:.2f} | {_cell(rows['opening'])} | {_cell(rows['search'])} "
-            f"| {_cell(rows['reach'])} | {_cell(rows['detour_share'], percent=True)} "
+            f"| {level} | {agent} | {len(rows)} | {_cell(rows['expected_regret_steps'])} "
+            f"| {goals[str(level)]:.2f} | {_cell(rows['opening_steps'])} | {_cell(rows['search_steps'])} "
+            f"| {_cell(rows['reach_steps'])} | {_cell(rows['detour_share'], percent=True)} "
             f"| {_pooled(rows, 'detours_onto_same_colour')} / "
-            f"{_pooled(rows, 'detours_onto_other_object')} |"
+            f"{_pooled(rows, 'detours_onto_other_object')} / "
+            f"{_pooled(rows, 'detours_to_high_pose')} |"
         )
     lines += [
         "",
@@ -229,6 +247,7 @@ def markdown(table: pd.DataFrame, goals: dict[str, float]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Write (or ``--check``) the two files of the module doc; returns the exit status."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--agents", nargs="+", default=list(DEFAULT_AGENTS))
     parser.add_argument("--levels", nargs="+", default=list(LEVELS), choices=list(LEVELS))

@@ -33,13 +33,13 @@ def test_a_detour_after_the_target_is_in_view_costs_one_step_in_the_reach() -> N
     limit = Limit.of_level("paper")
     target, goal, viewer = _goal_and_a_view_of_it(limit)
     straight = phase_gaps(limit, SCENE, target, [viewer, goal])
-    assert straight.reach == 0.0  # once located, its pose is one step away: optimal
+    assert straight.reach_steps == 0.0  # once located, its pose is one step away: optimal
     assert straight.detour is None
     other = next(p for p in range(limit.config.num_poses) if p not in (goal, viewer))
     detour = phase_gaps(limit, SCENE, target, [viewer, other, goal])
-    assert detour.reach == pytest.approx(1.0)  # one step more than the one needed
-    assert detour.opening == straight.opening
-    assert detour.search == 0.0  # no decision between the opening and the sighting
+    assert detour.reach_steps == pytest.approx(1.0)  # one step more than the one needed
+    assert detour.opening_steps == straight.opening_steps
+    assert detour.search_steps == 0.0  # no decision between the opening and the sighting
 
 
 def test_a_detour_is_told_by_what_stands_where_it_went() -> None:
@@ -57,9 +57,13 @@ def test_a_detour_is_told_by_what_stands_where_it_went() -> None:
         (empty, Detour.EMPTY),
     ):
         gaps = phase_gaps(limit, SCENE, target, [viewer, step, goal])
-        assert gaps.detour == kind and gaps.reach == pytest.approx(1.0)
+        assert gaps.detour == kind and gaps.reach_steps == pytest.approx(1.0)
     # a detour is the first step after the sighting; later steps do not change it
     assert phase_gaps(limit, SCENE, target, [viewer, empty, lookalike, goal]).detour == Detour.EMPTY
+    zoom = Limit.of_level("zoom")
+    target, goal, viewer = _goal_and_a_view_of_it(zoom)
+    high = next(p for p in range(zoom.config.num_cells, zoom.config.num_poses) if p != viewer)
+    assert phase_gaps(zoom, SCENE, target, [viewer, high, goal]).detour == Detour.HIGH_POSE
 
 
 @pytest.mark.parametrize("level", ["paper", "lookalike", "zoom"])
@@ -70,11 +74,13 @@ def test_the_phases_sum_to_the_episodes_expected_regret(level: str) -> None:
     blind = next(p for p, mask in enumerate(planner.masks) if not mask >> goal & 1)
     for poses in ([0, 5, 24, 12, 7], [12], [blind, blind, blind, goal]):
         gaps = phase_gaps(limit, SCENE, target, poses)
-        assert gaps.total == pytest.approx(episode_expected_regret(limit, SCENE, poses), abs=1e-12)
-        assert gaps.opening >= 0 and gaps.search >= 0 and gaps.reach >= 0
+        assert gaps.total_steps == pytest.approx(
+            episode_expected_regret(limit, SCENE, poses), abs=1e-12
+        )
+        assert gaps.opening_steps >= 0 and gaps.search_steps >= 0 and gaps.reach_steps >= 0
     # looking again from where the target is not: gaps while searching, none in the reach
     revisits = phase_gaps(limit, SCENE, target, [blind, blind, blind, goal])
-    assert revisits.search >= 2.0 and revisits.reach == 0.0
+    assert revisits.search_steps >= 2.0 and revisits.reach_steps == 0.0
 
 
 def test_a_record_scored_otherwise_is_refused() -> None:
@@ -92,7 +98,7 @@ def test_a_record_scored_otherwise_is_refused() -> None:
     )
     good = pd.DataFrame([row | dict(expected_regret=regret)])
     table = phase_table(good, progress=False)
-    assert table["expected_regret"].item() == pytest.approx(regret)
+    assert table["expected_regret_steps"].item() == pytest.approx(regret)
     with pytest.raises(SystemExit, match="its record holds"):
         phase_table(pd.DataFrame([row | dict(expected_regret=regret + 0.5)]), progress=False)
 

@@ -1,4 +1,4 @@
-"""The README's generated tables, and the registry's "told" facts checked against the agents.
+"""The generated tables (README.md, docs/results.md), and the registry's "told" facts checked against the agents.
 
 An agent registered as not told the preferred image (or the target index) must act the
 same when that input is blanked (or another colour's index): on real rendered views, the
