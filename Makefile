@@ -67,7 +67,7 @@ train-seeds:
 ## The learned agents over their shipped training seeds on every level's 300 test scenes
 ## (seed 0 checked against its held-out record), then docs/results/seeds/ and the README's table.
 seeds-test:
-	$(SETUP) && $(PY) -m analysis.sweep --levels paper $(LEVELS) --agents aif ppo \
+	$(SETUP) && $(PY) -m analysis.sweep --levels paper $(LEVELS) --agents aif ppo ppo-lstm \
 		--training-seeds 0-4 --scene-seeds test --out results/sweeps/seeds
 	$(PY) -m analysis.training_seeds --sweeps results/sweeps/seeds
 	$(MAKE) tables
