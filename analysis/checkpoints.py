@@ -25,7 +25,7 @@ from typing import Any, NamedTuple
 import pandas as pd
 
 from analysis.agents import AGENTS
-from envs.io import atomic_write_text
+from envs.io import write_generated
 from envs.levels import LEVELS
 
 REPO = Path(__file__).resolve().parent.parent
@@ -158,15 +158,7 @@ def main(argv: list[str] | None = None) -> int:
         args.out / "checkpoints.csv": table.to_csv(index=False, float_format="%.6g"),
         args.out / "checkpoints.md": markdown(table),
     }
-    stale = [p for p, text in files.items() if not p.exists() or p.read_text() != text]
-    if args.check:
-        for path in stale:
-            print(f"{path}: out of date; run python -m analysis.checkpoints")
-        return 1 if stale else 0
-    for path in stale:
-        atomic_write_text(path, files[path])
-        print(f"wrote {path}")
-    return 0
+    return write_generated(files, args.check, "python -m analysis.checkpoints")
 
 
 if __name__ == "__main__":

@@ -40,7 +40,7 @@ from tqdm import tqdm
 from analysis.records import merge, record_files
 from analysis.regret import Limit, limit_expected_steps
 from baselines.bayes import decision_gaps, object_cells, replay_beliefs, scene_facts
-from envs.io import atomic_write_text
+from envs.io import write_generated
 from envs.levels import LEVELS
 from envs.scene import sample_scene
 
@@ -114,7 +114,7 @@ def phase_gaps(limit: Limit, scene_seed: int, target: int, poses: list[int]) -> 
     detour = None
     if located and poses[located[0]] != facts.goal:
         step = poses[located[0]]
-        if step >= config.num_cells:
+        if config.is_high(step):
             detour = Detour.HIGH_POSE
         elif step in facts.same_colour:
             detour = Detour.SAME_COLOUR
@@ -274,16 +274,10 @@ def main(argv: list[str] | None = None) -> int:
         args.out / "regret_phases.csv": table.to_csv(index=False, float_format="%.6g"),
         args.out / "regret_phases.md": markdown(table, goals),
     }
-    stale = [p for p, text in files.items() if not p.exists() or p.read_text() != text]
-    if args.check:
-        for path in stale:
-            print(f"{path}: out of date; run python -m analysis.regret_phases")
-        return 1 if stale else 0
-    for path in stale:
-        atomic_write_text(path, files[path])
-        print(f"wrote {path}")
-    print(files[args.out / "regret_phases.md"])
-    return 0
+    status = write_generated(files, args.check, "python -m analysis.regret_phases")
+    if not args.check:
+        print(files[args.out / "regret_phases.md"])
+    return status
 
 
 if __name__ == "__main__":

@@ -43,6 +43,20 @@ def atomic_write_json(path: str | Path, data: Any) -> Path:
     return atomic_write_text(path, json.dumps(data, indent=2, sort_keys=True) + "\n")
 
 
+def write_generated(files: Mapping[Path, str], check: bool, command: str) -> int:
+    """Bring generated text files up to date: write (atomically) each of ``files`` whose
+    text differs, or with ``check`` change nothing and name the stale ones with the
+    ``command`` that makes them. Returns the exit status (1: ``check`` found one stale)."""
+    stale = [path for path, text in files.items() if not path.exists() or path.read_text() != text]
+    for path in stale:
+        if check:
+            print(f"{path}: out of date; run {command}")
+        else:
+            atomic_write_text(path, files[path])
+            print(f"wrote {path}")
+    return 1 if check and stale else 0
+
+
 def sha256_bytes(*chunks: bytes) -> str:
     digest = hashlib.sha256()
     for chunk in chunks:
