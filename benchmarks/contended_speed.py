@@ -1,8 +1,9 @@
 """Benchmark: ``aif``'s decision time on a quiet machine and beside one CPU-bound process.
 
     python benchmarks/contended_speed.py [--levels paper large zoom] [--scenes 10] [--neighbour-nice 10]
+    python benchmarks/contended_speed.py --split test --scenes 30 --neighbour-nice 0
 
-In one run, per level, on the first ``--scenes`` dev scenes of its view bank: the mean and
+In one run, per level, on the first ``--scenes`` scenes of the ``--split`` (dev) view bank: the mean and
 largest decision time with torch threads fixed at 2 (the old default) and chosen by
 ``envs.threads.free_cores`` (the suite's way), each quiet and then with one busy-looping
 process beside it (at nice 10 by default: it yields to the agent's threads; ``--neighbour-nice
@@ -33,10 +34,11 @@ from envs.threads import free_cores, retain_freed_memory
 from envs.view_bank import ViewBank, ViewBankSearchEnv
 
 
-def decision_times(level: str, seeds: list[int]) -> list[float]:
-    """Wall time of every ``aif`` decision in the episodes of ``seeds`` (seconds)."""
+def decision_times(level: str, seeds: list[int], split: str = "dev") -> list[float]:
+    """Wall time of every ``aif`` decision in the episodes of ``seeds`` (seconds), on the
+    view bank of ``split``."""
     config = get_level(level).config
-    env = ViewBankSearchEnv(ViewBank.load(bank_path(level, "dev"), expect=config))
+    env = ViewBankSearchEnv(ViewBank.load(bank_path(level, split), expect=config))
     policy: Any = build_policy("aif", env, config, BuildOptions(level=level))
     times = timed_decisions(policy)  # the same timing as benchmarks/agent_speed.py
     for seed in seeds:
@@ -48,7 +50,8 @@ def decision_times(level: str, seeds: list[int]) -> list[float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--levels", nargs="+", default=["paper", "lookalike", "large", "zoom"])
-    parser.add_argument("--scenes", type=int, default=10, help="first N dev scenes")
+    parser.add_argument("--scenes", type=int, default=10, help="first N scenes of the split")
+    parser.add_argument("--split", default="dev", help="held-out split: dev, validation, test")
     parser.add_argument(
         "--neighbour-nice", type=int, default=10, help="niceness of the busy process (0-19)"
     )
@@ -57,17 +60,19 @@ def main() -> None:
     retain_freed_memory()  # as every command does (envs.threads.configure_threads)
     if not 0 <= args.neighbour_nice <= 19:
         parser.error(f"--neighbour-nice must be 0-19, got {args.neighbour_nice}")
-    seeds = parse_seeds("dev")[: args.scenes]
+    if args.split == "train":
+        parser.error("--split train: time decisions on held-out scenes (dev, validation, test)")
+    seeds = parse_seeds(args.split)[: args.scenes]
     assert AGENTS["aif"].aif is not None
     print(
-        f"{platform.machine()}, {os.cpu_count()} cores; aif on {len(seeds)} dev scenes per "
+        f"{platform.machine()}, {os.cpu_count()} cores; aif on {len(seeds)} {args.split} scenes per "
         f"level; busy neighbour at nice {args.neighbour_nice}"
     )
     print(
         f"{'level':>10} {'threads':>14} {'neighbour':>10} {'mean_s':>8} {'max_s':>7} {'ratio':>6}"
     )
     for level in args.levels:
-        decision_times(level, seeds[:1])  # warm-up: model load, first decode
+        decision_times(level, seeds[:1], args.split)  # warm-up: model load, first decode
         reference = None
         for neighbour in (False, True):
             spinner = None
@@ -84,7 +89,7 @@ def main() -> None:
                 for label in ("fixed 2", "free cores"):
                     threads = 2 if label == "fixed 2" else free_cores()
                     torch.set_num_threads(threads)
-                    times = np.array(decision_times(level, seeds))
+                    times = np.array(decision_times(level, seeds, args.split))
                     reference = reference or float(times.mean())
                     print(
                         f"{level:>10} {f'{label} ({threads})':>14} "

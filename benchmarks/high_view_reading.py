@@ -13,7 +13,9 @@ look-alike are skipped. Then, per seed:
   imagined view, mean over its belief samples) of some look-alike's pose is at least the
   cube's pose's: its belief after the high view rates a look-alike as the likelier goal;
 * ``real``: the same with the real low views of those poses from the bank, scored by the
-  same preference: whether the preference itself can tell them apart;
+  same preference: whether the preference itself can tell them apart (a real view only
+  ever belongs to a visited pose, which `aif` never chooses again, so this one decides
+  nothing: docs/experiments.md, the marginalised preference);
 * ``G``: the share where its expected free energy of some look-alike's pose is at most the
   cube's pose's, and the mean difference of each term between the best-rated look-alike
   and the cube (look-alike minus cube, nats; the agent minimises G = -epistemic -
