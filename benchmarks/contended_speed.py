@@ -51,7 +51,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--levels", nargs="+", default=["paper", "lookalike", "large", "zoom"])
     parser.add_argument("--scenes", type=int, default=10, help="first N scenes of the split")
-    parser.add_argument("--split", default="dev", help="held-out split: dev, validation, test")
+    parser.add_argument(
+        "--split", default="dev", choices=("dev", "validation", "test"), help="held-out split"
+    )
     parser.add_argument(
         "--neighbour-nice", type=int, default=10, help="niceness of the busy process (0-19)"
     )
@@ -60,8 +62,6 @@ def main() -> None:
     retain_freed_memory()  # as every command does (envs.threads.configure_threads)
     if not 0 <= args.neighbour_nice <= 19:
         parser.error(f"--neighbour-nice must be 0-19, got {args.neighbour_nice}")
-    if args.split == "train":
-        parser.error("--split train: time decisions on held-out scenes (dev, validation, test)")
     seeds = parse_seeds(args.split)[: args.scenes]
     assert AGENTS["aif"].aif is not None
     print(
