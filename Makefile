@@ -43,14 +43,13 @@ banks:
 	$(PY) -m envs.view_bank --split test --out data/banks/test.npz
 
 ## View banks of the task levels (data/banks/<level>/): dev and validation for every level,
-## train for PPO, and the map model's training scenes (train-large; 0-999 on the 7 x 7 level).
+## train for PPO, and the map model's training scenes (train-large).
 banks-levels:
 	$(SETUP) && for l in $(LEVELS); do for s in dev validation; do \
 		$(PY) -m envs.view_bank --level $$l --split $$s || exit 1; done; done
 	for l in lookalike large; do $(PY) -m envs.view_bank --level $$l --split train || exit 1; done
-	$(PY) -m envs.view_bank --level lookalike --split train-large --chunk-size 100
-	$(PY) -m envs.view_bank --level large --split 0-999 --chunk-size 100
-	$(PY) -m envs.view_bank --level zoom --split train-large --chunk-size 100
+	for l in $(LEVELS); do $(PY) -m envs.view_bank --level $$l --split train-large \
+		--chunk-size 100 || exit 1; done
 
 ## Retrain every level's learned agents (aif's map model, PPO and MaskablePPO;
 ## analysis/recipes.toml) and ship them under <checkpoints>/<level>/, as Ray tasks.

@@ -135,14 +135,14 @@ def config_from_json(data: dict[str, Any]) -> TrainConfig:
 def spatial_preset(level: str) -> TrainConfig:
     """The shipped ``spatial_default`` map model's recipe on ``level`` (what ``aif`` and
     ``aif-no-memory`` load): 10,000 GECO steps at tolerance 35 (SSE at 64 x 64), on the
-    level's ``train-large`` bank (``large``: scenes 0-999), gradient norms clipped at 1e5.
+    level's ``train-large`` bank (all 3,000 scenes), gradient norms clipped at 1e5.
     ``zoom`` trains 20,000 steps: its high branch was still learning at 10,000 (dev SSE
     105.6 for the 10,000-step run, 69.0 after 20,000; docs/experiments.md)."""
     from envs.levels import bank_path, get_level
 
     config = get_level(level).config
     rows, cols = config.grid_rows, config.grid_cols
-    train_bank = bank_path(level, "0-999" if level == "large" else "train-large")
+    train_bank = bank_path(level, "train-large")
     if level == "paper":
         train_bank = Path("data/banks/train_large.npz")
     return TrainConfig(

@@ -350,7 +350,7 @@ def _aif(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOptions) ->
 _MAP_MODEL = Structure(
     Kind.LEARNED,
     "map model (a view reads and writes its pose's 3 x 3 cells; zoom's high views 5 x 5) "
-    "trained on the level's 3,000 train-large scenes (large: 1,000)",
+    "trained on the level's 3,000 train-large scenes",
 )
 _GQN_MODEL = Structure(
     Kind.LEARNED,
