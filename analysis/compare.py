@@ -57,7 +57,13 @@ from analysis.episodes import (
 )
 from analysis.records import make_record, write_record
 from analysis.regret import Limit, expected_regrets
-from analysis.stats import EQUIVALENCE_MARGIN_STEPS, markdown_table, paired_against, summarise
+from analysis.stats import (
+    TOST_CAPTION,
+    equivalence_margin,
+    markdown_table,
+    paired_against,
+    summarise,
+)
 from envs.config import SearchConfig
 from envs.io import atomic_write, atomic_write_text, sha256_bytes
 from envs.levels import bank_path, get_level, resolve_config, results_dir
@@ -563,14 +569,14 @@ def _compare(
     limit = Limit.of_level(args.level, args.search)
     episodes = episodes.assign(expected_regret=expected_regrets(episodes, limit))
     summary = summarise(episodes, paper_level=args.level == "paper", limit=limit)
-    paired = paired_against(episodes, "aif")
+    margin = equivalence_margin(limit, seeds)
+    paired = paired_against(episodes, "aif", margin=margin)
     caption = (
         f"Steps-to-goal on level {args.level}, {len(seeds)} scenes ({args.scene_seeds}), each with its fixed target colour; "
         f"{args.backend} backend; episodes truncate at {args.search.max_steps} steps and failures count "
         f"as {args.search.max_steps}. 95% CI: percentile bootstrap of the mean (10,000 resamples, seed 0). "
         "Paired test: Wilcoxon signed-rank on per-scene steps against aif; 'p (Holm)' corrects it over "
-        "the family of every agent of this table against aif; 'TOST p': a paired two one-sided t-test "
-        f"that the mean difference lies within ±{EQUIVALENCE_MARGIN_STEPS:g} steps (small: equivalent). 'paper' is the figure the paper "
+        f"the family of every agent of this table against aif. {TOST_CAPTION} 'paper' is the figure the paper "
         "reports (its aif = our aif-paper; it has no centred-likelihood variant). 'regret': mean steps "
         "minus bayes's expected steps (perfect perception, Bayes-optimal plan) on the same scenes' "
         "target colours; 'expected regret': the mean over episodes of the summed gaps Q*(b, a) - V*(b) "

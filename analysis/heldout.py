@@ -11,7 +11,7 @@ writes, under ``--out`` (default ``docs/results``):
   from them, and ``analysis.report`` merges them with anyone else's);
 - ``heldout_summary.csv`` and ``heldout_paired.csv``: per level, the summary (with regret
   and expected regret, ``analysis.regret``) and each agent against ``aif`` (Wilcoxon,
-  Holm over the level's table, TOST at ``EQUIVALENCE_MARGIN_STEPS``);
+  Holm over the level's table, TOST at ``equivalence_margin``);
 - ``heldout_<level>.md``: each level's table with its caption.
 
 With ``--records docs/results/records`` the tables are rebuilt from the shipped result
@@ -39,7 +39,13 @@ from tqdm import tqdm
 from analysis.agents import agents_for, failure_reason, get_agent, table_order
 from analysis.records import ResultRecord, make_record, merge, record_files, write_record
 from analysis.regret import Limit, expected_regrets
-from analysis.stats import EQUIVALENCE_MARGIN_STEPS, markdown_table, paired_against, summarise
+from analysis.stats import (
+    TOST_CAPTION,
+    equivalence_margin,
+    markdown_table,
+    paired_against,
+    summarise,
+)
 from envs.errors import UserError
 from envs.io import atomic_write, atomic_write_text
 from envs.levels import LEVELS
@@ -207,7 +213,8 @@ def level_tables(
     if "expected_regret" not in mine:
         mine = mine.assign(expected_regret=expected_regrets(mine, limit))
     summary = summarise(mine, paper_level=level == "paper", limit=limit)
-    paired = paired_against(mine, "aif")
+    margin = equivalence_margin(limit, mine["scene_seed"].astype(int).unique())
+    paired = paired_against(mine, "aif", margin=margin)
     return summary, paired, markdown_table(summary, paired, caption)
 
 
@@ -228,9 +235,7 @@ def caption(level: str, episodes: pd.DataFrame, commit: str | None = None) -> st
         "checkpoints (training seed 0), policy seed 0; failures count at the 50-step limit. "
         "95% CI: percentile bootstrap of the mean over scenes (10,000 resamples, seed 0). "
         "Against aif: Wilcoxon signed-rank on per-scene steps; 'p (Holm)' corrects it over the "
-        f"family of every agent of this table against aif; 'TOST p': paired two one-sided "
-        f"t-tests that the mean difference lies within ±{EQUIVALENCE_MARGIN_STEPS:g} steps "
-        "(small: equivalent within that margin). 'regret': mean steps minus bayes's expected "
+        f"family of every agent of this table against aif. {TOST_CAPTION} 'regret': mean steps minus bayes's expected "
         "steps on these scenes' target colours; 'expected regret': the mean over episodes of "
         "the summed decision gaps Q*(b, a) - V*(b) under bayes's programme (b: the "
         "perfect-perception belief after the episode's views; on large a one-step lookahead "

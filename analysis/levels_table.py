@@ -18,7 +18,8 @@ from pathlib import Path
 import pandas as pd
 
 from analysis.agents import table_order
-from analysis.stats import paired_against
+from analysis.regret import Limit
+from analysis.stats import equivalence_margin, paired_against
 from envs.io import atomic_write_text
 from envs.levels import LEVELS, results_dir
 
@@ -56,7 +57,8 @@ def markdown(table: pd.DataFrame, episodes: dict[str, pd.DataFrame]) -> str:
         lines.append(f"| {agent} | " + " | ".join(cells) + " |")
     tests = []
     for level, ep in episodes.items():
-        paired = paired_against(ep, "aif")
+        margin = equivalence_margin(Limit.of_level(level), ep["scene_seed"].astype(int).unique())
+        paired = paired_against(ep, "aif", margin=margin)
         for r in paired.itertuples():
             if r.agent in ("heuristic", "heuristic-template", "ppo", "bayes"):
                 tests.append(

@@ -15,21 +15,32 @@ from __future__ import annotations
 
 import argparse
 import base64
-import html
+import hashlib
 import io
+import re
 from pathlib import Path
 from typing import Any
 
+import jinja2
 import numpy as np
 import pandas as pd
+from markupsafe import Markup
 
 from analysis.agents import table_order
-from analysis.records import RecordError, ResultRecord, merge
+from analysis.records import ResultRecord, merge
 from analysis.regret import Limit
-from analysis.stats import EQUIVALENCE_MARGIN_STEPS, paired_against, summarise
+from analysis.stats import (
+    TOST_CAPTION,
+    equivalence_cell,
+    equivalence_margin,
+    paired_against,
+    summarise,
+)
 from envs.config import SearchConfig
+from envs.errors import UserError
 from envs.io import atomic_write_text
 from envs.levels import LEVELS, bank_path, get_level
+from envs.runs import run_cli
 
 __all__ = ["REPORT", "report_html"]
 
@@ -55,14 +66,10 @@ def _fmt(value: Any, digits: int = 2) -> str:
     return f"{value:.{digits}f}" if isinstance(value, float) else str(value)
 
 
-def summary_table(level: str, summary: pd.DataFrame, paired: pd.DataFrame) -> str:
-    """The level's table as HTML; every number sits in a cell with ``data-col``."""
+def summary_rows(summary: pd.DataFrame, paired: pd.DataFrame) -> list[dict[str, Any]]:
+    """The level's table as rows for the template: each agent, and its cells as
+    (``data-col``, text) pairs; the template escapes every one."""
     pair = paired.set_index("agent") if len(paired) else pd.DataFrame()
-    head = (
-        "<tr><th>agent</th><th>n</th><th>mean steps</th><th>95% CI</th><th>success</th>"
-        "<th>regret</th><th>expected regret</th><th>vs aif</th><th>p (Holm)</th>"
-        f"<th>TOST p (±{EQUIVALENCE_MARGIN_STEPS:g})</th></tr>"
-    )
     rows = []
     for r in summary.itertuples():
         p = pair.loc[r.agent] if r.agent in pair.index else None
@@ -75,22 +82,44 @@ def summary_table(level: str, summary: pd.DataFrame, paired: pd.DataFrame) -> st
             ("expected_regret", _fmt(r.expected_regret)),
             ("mean_diff", "" if p is None else f"{p.mean_diff:+.2f}"),
             ("holm_p", "" if p is None else f"{p.holm_p:.2g}"),
-            ("tost_p", "" if p is None else f"{p.tost_p:.2g}"),
+            ("tost", "" if p is None else equivalence_cell(p.tost_holm_p, p.tost_power)),
         ]
-        tds = "".join(f'<td data-col="{c}">{html.escape(v)}</td>' for c, v in cells)
-        rows.append(
-            f'<tr data-agent="{html.escape(r.agent)}"><td>{html.escape(r.agent)}</td>{tds}</tr>'
-        )
-    caption = (
-        "Steps-to-goal per scene, failures at the step limit; 95% CI: bootstrap of the mean; "
-        "against aif: Wilcoxon signed-rank, Holm-corrected over this table; TOST within "
-        f"±{EQUIVALENCE_MARGIN_STEPS:g} steps; regret: minus bayes's expected steps; expected "
-        "regret: summed decision gaps Q*(b, a) - V*(b) under bayes (analysis.regret)."
-    )
-    return (
-        f'<table class="summary" data-level="{level}"><thead>{head}</thead>'
-        f"<tbody>{''.join(rows)}</tbody><caption>{html.escape(caption)}</caption></table>"
-    )
+        rows.append(dict(agent=str(r.agent), cells=cells))
+    return rows
+
+
+def summary_head(paired: pd.DataFrame) -> list[str]:
+    """The table's column heads (the TOST's margin is the level's)."""
+    margin = float(paired["margin"].iloc[0]) if len(paired) else float("nan")
+    return [
+        "agent",
+        "n",
+        "mean steps",
+        "95% CI",
+        "success",
+        "regret",
+        "expected regret",
+        "vs aif",
+        "p (Holm)",
+        f"TOST within ±{margin:.2f}: p (Holm), power",
+    ]
+
+
+SUMMARY_CAPTION = (
+    "Steps-to-goal per scene, failures at the step limit; 95% CI: bootstrap of the mean; "
+    f"against aif: Wilcoxon signed-rank, Holm-corrected over this table. {TOST_CAPTION} "
+    "Regret: minus bayes's expected steps; expected regret: summed decision gaps "
+    "Q*(b, a) - V*(b) under bayes (analysis.regret)."
+)
+
+
+def anchor(*parts: object) -> str:
+    """A fragment id that nothing in a record can break out of: the parts' letters,
+    digits and dashes, then a hash of the parts themselves (distinct parts, distinct ids)."""
+    text = "-".join(str(p) for p in parts)
+    readable = re.sub(r"[^A-Za-z0-9-]+", "-", text).strip("-")[:48]
+    digest = hashlib.sha256(repr(parts).encode()).hexdigest()[:10]
+    return f"s-{readable}-{digest}"
 
 
 def ecdf_svg(episodes: pd.DataFrame, caption: str) -> str:
@@ -102,13 +131,14 @@ def ecdf_svg(episodes: pd.DataFrame, caption: str) -> str:
     from analysis.compare import ecdf_figure
 
     logging.getLogger("matplotlib.font_manager").setLevel(logging.ERROR)
-    fig = ecdf_figure(episodes, caption)
     buffer = io.StringIO()
-    with plt.rc_context({"svg.fonttype": "none"}):  # text as text: the browser's font
+    # text as text (the browser's font); mathtext off: a name like "$\\frac$" is text
+    with plt.rc_context({"svg.fonttype": "none", "text.parse_math": False}):
+        fig = ecdf_figure(episodes, caption)
         fig.savefig(buffer, format="svg")
     plt.close(fig)
     text = buffer.getvalue()
-    return text[text.index("<svg") :]
+    return Markup(text[text.index("<svg") :])  # matplotlib escapes the text it writes
 
 
 def _png(image: np.ndarray) -> str:
@@ -151,20 +181,21 @@ def trajectory_svg(config: SearchConfig, poses: list[int], goal: int) -> str:
         parts.append(f'<circle cx="{x}" cy="{y}" r="7" fill="#36c"/>')
         parts.append(f'<text x="{x}" y="{y + 3}" text-anchor="middle" fill="#fff">{step}</text>')
     parts.append("</svg>")
-    return "".join(parts)
+    return Markup("".join(parts))  # numbers only: nothing from a record but integers
 
 
 def trajectories(
     level: str, episodes: pd.DataFrame, scene: int, banks: list[Path] | None = None
-) -> str:
-    """Each agent's trajectory on ``scene``, with its views where a bank of the level has
-    it: one of ``banks``, else the level's test, validation or dev bank."""
+) -> tuple[list[dict[str, Any]], str]:
+    """Each agent's trajectory on ``scene`` for the template, with its views where a bank
+    of the level has it (one of ``banks``, else the level's test, validation or dev bank),
+    and a note for the heading."""
     from envs.view_bank import ViewBank
 
     config = get_level(level).config
     mine = episodes[(episodes["level"] == level) & (episodes["scene_seed"] == scene)]
     if mine.empty:
-        return f"<p>No agent ran scene {scene} on this level.</p>"
+        return [], f" (no agent ran scene {scene} on this level)"
     bank = None
     candidates = [*(banks or []), *(bank_path(level, s) for s in ("test", "validation", "dev"))]
     for path in candidates:
@@ -178,45 +209,42 @@ def trajectories(
     for agent in table_order(mine["agent"]):
         row = mine[mine["agent"] == agent].iloc[0]
         poses = [int(p) for p in str(row.poses).split()]
-        views = ""
+        views = []
         if bank is not None:
             index = bank.index_of(scene)
-            views = "".join(
-                f'<img alt="view from pose {p}" src="data:image/png;base64,{_png(bank.images[index, p])}">'
-                for p in poses[:12]
-            )
+            views = [dict(pose=p, data=_png(bank.images[index, p])) for p in poses[:12]]
         figures.append(
-            f'<figure class="trajectory" data-agent="{html.escape(agent)}">'
-            f"{trajectory_svg(config, poses, int(row.goal_index))}"
-            f"<figcaption><b>{html.escape(agent)}</b>: {len(poses)} steps "
-            f"({'found' if row.success else 'not found'}); poses {' '.join(map(str, poses[:20]))}"
-            f"</figcaption><div class='views'>{views}</div></figure>"
+            dict(
+                agent=str(agent),
+                svg=trajectory_svg(config, poses, int(row.goal_index)),
+                steps=len(poses),
+                success=bool(row.success),
+                poses=" ".join(map(str, poses[:20])),
+                views=views,
+            )
         )
     note = "" if bank is not None else " (no view bank of this scene here: poses only)"
-    return (
-        f"<h3>Scene {scene}: where each agent looked{note}</h3>"
-        "<p>Numbered dots: the poses visited, in order; red ring: the goal; lower row: the "
-        "high poses.</p>"
-        f'<div class="trajectories">{"".join(figures)}</div>'
-    )
+    return figures, note
 
 
-def seeds_section(folders: list[Path]) -> str:
-    """The across-seed tables of sweep folders (``seeds.csv``), as they are."""
+def seeds_tables(folders: list[Path]) -> list[tuple[str, Markup]]:
+    """The across-seed tables of sweep folders (``seeds.csv``), as they are (pandas
+    escapes every cell)."""
     parts = []
     for folder in folders:
         path = folder / "seeds.csv"
         if not path.exists():
-            raise SystemExit(f"{folder} has no seeds.csv: run analysis.sweep there first")
+            raise UserError(f"{folder} has no seeds.csv: run analysis.sweep there first")
         table = pd.read_csv(path)
-        parts.append(
-            f"<h3>{html.escape(str(folder))}</h3>"
-            + table.to_html(index=False, float_format=lambda v: f"{v:.2f}", classes="seeds")
+        html_table = table.to_html(
+            index=False, float_format=lambda v: f"{v:.2f}", classes="seeds", escape=True
         )
-    return "<h2>Across training seeds</h2>" + "".join(parts) if parts else ""
+        parts.append((str(folder), Markup(html_table)))
+    return parts
 
 
-def records_section(records: list[ResultRecord]) -> str:
+def records_table(records: list[ResultRecord]) -> Markup:
+    """One row per record: where it came from (pandas escapes every cell)."""
     rows = pd.DataFrame(
         [
             dict(
@@ -233,7 +261,21 @@ def records_section(records: list[ResultRecord]) -> str:
             for r in records
         ]
     )
-    return "<h2>Records</h2>" + rows.to_html(index=False, classes="records")
+    return Markup(rows.to_html(index=False, classes="records", escape=True))
+
+
+CSP = (
+    "default-src 'none'; style-src 'unsafe-inline'; img-src data:; "
+    "base-uri 'none'; form-action 'none'"
+)
+"""The page's Content-Security-Policy: it needs no script, so none may run (inline or not),
+and nothing is fetched from anywhere; only its own style and data-URI images load."""
+
+TEMPLATES = jinja2.Environment(
+    loader=jinja2.PackageLoader("analysis", "templates"),
+    autoescape=True,  # every value from a record is escaped where it is shown
+    undefined=jinja2.StrictUndefined,
+)
 
 
 def report_html(
@@ -243,43 +285,50 @@ def report_html(
     sweeps: list[Path],
     banks: list[Path] | None = None,
 ) -> str:
-    """The whole page."""
-    sections, nav = [], []
+    """The whole page, rendered by ``analysis/templates/report.html`` with autoescape on."""
+    sections = []
     groups = episodes.groupby(["level", "scenes", "policy_seed", "training_seed"], sort=False)
     order = sorted(groups.groups, key=lambda g: (list(LEVELS).index(g[0]), str(g[1]), g[2], g[3]))
     for level, scene_set, policy_seed, training_seed in order:
         # one table per scene set and seeds: test and validation never pool
         mine = groups.get_group((level, scene_set, policy_seed, training_seed))
-        anchor = f"{level}-{scene_set}-{policy_seed}-{training_seed}".replace(" ", "_")
-        summary = summarise(mine, paper_level=level == "paper", limit=Limit.of_level(level))
-        paired = paired_against(mine, "aif")
+        limit = Limit.of_level(level)
+        summary = summarise(mine, paper_level=level == "paper", limit=limit)
+        margin = equivalence_margin(limit, mine["scene_seed"].astype(int).unique())
+        paired = paired_against(mine, "aif", margin=margin)
         scenes = sorted(set(mine["scene_seed"]))
         chosen = scene if scene is not None else scenes[0]
-        caption = f"level {level}, {len(scenes)} scenes ({scenes[0]}-{scenes[-1]})"
-        title = (
-            f"{level}, {scene_set} scenes, policy seed {policy_seed}, training seed {training_seed}"
-        )
-        nav.append(f'<a href="#{anchor}">{html.escape(title)}</a>')
+        figures, note = trajectories(level, mine, chosen, banks)
         sections.append(
-            f'<section id="{anchor}"><h2>{html.escape(title)}</h2>'
-            f"<p>{html.escape(get_level(level).summary)}.</p>"
-            f"{summary_table(level, summary, paired)}"
-            f"<figure>{ecdf_svg(mine, caption)}</figure>"
-            f"{trajectories(level, mine, chosen, banks)}</section>"
+            dict(
+                anchor=anchor(level, scene_set, policy_seed, training_seed),
+                title=(
+                    f"{level}, {scene_set} scenes, policy seed {policy_seed}, "
+                    f"training seed {training_seed}"
+                ),
+                level=level,
+                summary=get_level(level).summary,
+                head=summary_head(paired),
+                rows=summary_rows(summary, paired),
+                caption=SUMMARY_CAPTION,
+                ecdf=ecdf_svg(
+                    mine, f"level {level}, {len(scenes)} scenes ({scenes[0]}-{scenes[-1]})"
+                ),
+                scene=chosen,
+                note=note,
+                trajectories=figures,
+            )
         )
-    return (
-        '<!doctype html><html lang="en"><head><meta charset="utf-8">'
-        "<title>yolo-active-search: results</title>"
-        f"<style>{STYLE}</style></head><body>"
-        "<h1>Active visual search: results</h1>"
-        f"<p>{len(records)} result records, {len(episodes)} episodes. Levels: "
-        f"{' · '.join(nav)}. Made by <code>python -m analysis.report</code> from the records "
-        "alone; every number below is recomputed from their episodes.</p>"
-        + "".join(sections)
-        + seeds_section(sweeps)
-        + records_section(records)
-        + "</body></html>\n"
+    page = TEMPLATES.get_template("report.html").render(
+        csp=CSP,
+        style=Markup(STYLE),
+        records=records,
+        n_episodes=len(episodes),
+        sections=sections,
+        seeds=seeds_tables(sweeps),
+        records_table=records_table(records),
     )
+    return page
 
 
 def find_records(paths: list[Path]) -> list[Path]:
@@ -291,7 +340,7 @@ def find_records(paths: list[Path]) -> list[Path]:
         elif path.is_dir():
             found.extend(p for p in sorted(path.rglob("*.json")) if p.parent.name == "records")
         else:
-            raise SystemExit(f"{path}: no such file or folder of result records")
+            raise UserError(f"{path}: no such file or folder of result records")
     return found
 
 
@@ -312,13 +361,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, default=REPORT)
     args = parser.parse_args(argv)
     given = args.records or [p for p in DEFAULT_RECORDS if p.exists()]
-    try:
-        episodes, records = merge(find_records(given))
-    except RecordError as exc:
-        raise SystemExit(f"error: {exc}") from None
+    episodes, records = merge(find_records(given))  # a RecordError is a UserError: one line
     atomic_write_text(args.out, report_html(episodes, records, args.scene, args.sweeps, args.banks))
     print(f"{len(records)} records -> {args.out}")
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

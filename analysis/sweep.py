@@ -55,7 +55,8 @@ from analysis.episodes import (
 )
 from analysis.ray_cluster import check_num_cpus, start_ray
 from analysis.regret import Limit, limit_expected_steps
-from analysis.stats import across_seeds, improvement_table, summarise
+from analysis.seed_stats import across_seeds, improvement_table
+from analysis.stats import summarise
 from envs.io import atomic_write, atomic_write_json, atomic_write_text
 from envs.levels import bank_path, get_level
 from envs.policy import check_policy_seed, episode_seed, run_episode

@@ -65,8 +65,6 @@ def agents_table() -> str:
 
 HELDOUT = REPO / "docs" / "results"
 """Where ``python -m analysis.heldout`` writes the test split's result files."""
-ALPHA = 0.05
-"""The family-wise error rate of every comparative claim (after Holm's correction)."""
 
 
 def _heldout() -> tuple[Any, Any]:
@@ -125,11 +123,26 @@ def heldout_table() -> str:
     return "\n".join(rows)
 
 
+def _names(rows: Any, tost: bool = False) -> str:
+    """Agents of ``rows`` (of heldout_paired.csv) with their difference to aif, and with
+    ``tost`` the equivalence test's Holm p and power."""
+    return (
+        ", ".join(
+            f"`{r.agent}` ({r.mean_diff:+.2f}"
+            + (f", TOST p {r.tost_holm_p:.2g}, power {r.tost_power:.2f}" if tost else "")
+            + ")"
+            for r in rows.itertuples()
+        )
+        or "none"
+    )
+
+
 def heldout_claims() -> str:
     """The comparative sentences the test split carries, per level: who needs fewer or more
-    steps than ``aif`` after Holm's correction at ``ALPHA``, and who is level with it by a
-    TOST at the equivalence margin. Every other pair is undecided, and said to be."""
-    from analysis.stats import EQUIVALENCE_MARGIN_STEPS
+    steps than ``aif`` after Holm's correction at ``ALPHA``, and who is equivalent to it
+    (``analysis.stats.equivalent``: a Holm-adjusted TOST within the level's margin, with
+    its power). Every other pair is undecided, and said to be."""
+    from analysis.stats import ALPHA, equivalent
     from envs.levels import LEVELS
 
     _, paired = _heldout()
@@ -138,27 +151,19 @@ def heldout_claims() -> str:
         mine = paired[paired["level"] == level]
         fewer = mine[(mine["holm_p"] < ALPHA) & (mine["mean_diff"] < 0)]
         more = mine[(mine["holm_p"] < ALPHA) & (mine["mean_diff"] > 0)]
-        level_with = mine[
-            (mine["tost_p"] < ALPHA) & ~mine.index.isin(fewer.index.union(more.index))
+        claims = [
+            equivalent(r.tost_holm_p, r.tost_power) and r.Index not in fewer.index.union(more.index)
+            for r in mine.itertuples()
         ]
-        decided = fewer.index.union(more.index).union(level_with.index)
+        same = mine[claims]
+        decided = fewer.index.union(more.index).union(same.index)
+        margin = float(mine["margin"].iloc[0])
         undecided = mine[~mine.index.isin(decided)]
 
-        def names(df: Any) -> str:
-            return (
-                ", ".join(
-                    f"`{r.agent}` ({r.mean_diff:+.2f}"
-                    + (f", within ±{EQUIVALENCE_MARGIN_STEPS:g}" if r.tost_p < ALPHA else "")
-                    + ")"
-                    for r in df.itertuples()
-                )
-                or "none"
-            )
-
         lines.append(
-            f"- **{level}**: fewer steps than `aif`: {names(fewer)}; more: {names(more)}; "
-            f"level with it (within ±{EQUIVALENCE_MARGIN_STEPS:g}): {names(level_with)}; "
-            f"undecided: {names(undecided)}."
+            f"- **{level}**: fewer steps than `aif`: {_names(fewer)}; more: {_names(more)}; "
+            f"equivalent to it (within ±{margin:.2f}, Holm): {_names(same, tost=True)}; "
+            f"undecided: {_names(undecided)}."
         )
     return "\n".join(lines)
 
@@ -173,12 +178,14 @@ def seeds_table() -> str:
     (and the seed count), and each agent that is not trained, its mean with its bootstrap
     interval across scenes; against ``aif``, once it has ``FULL_SEEDS`` and so has the
     other (if trained), the Holm p of a t-test over new training runs and new scenes, and
-    "level" where its TOST says the two are within the equivalence margin
+    "equivalent" where ``analysis.stats.equivalent`` allows it (a Holm-adjusted TOST within
+    the level's margin, with its power)
     (``docs/results/seeds/``, made by ``analysis.training_seeds``). A learned agent with
     one seed on a level is blank there: its held-out row stands."""
     import pandas as pd
 
     from analysis.agents import get_agent, table_order
+    from analysis.stats import equivalent
     from analysis.training_seeds import FULL_SEEDS
     from envs.levels import LEVELS
 
@@ -210,8 +217,8 @@ def seeds_table() -> str:
             full = aif is not None and aif.n_seeds >= FULL_SEEDS
             if v is not None and full and (not learned[agent] or r.n_seeds >= FULL_SEEDS):
                 text += f" p {v.two_way_holm_p:.2g}"  # fewer seeds: no claim
-                if v.two_way_tost_p < 0.05:
-                    text += ", level"
+                if equivalent(v.two_way_tost_holm_p, v.two_way_tost_power):
+                    text += ", equivalent"
             cells.append(text)
         rows.append(f"| `{agent}` | " + " | ".join(cells) + " |")
     return "\n".join(rows)

@@ -13,11 +13,12 @@ training seed 0, policy seed 0) and with the records of other seeds already ship
 - ``seeds_summary.csv``: per level and agent, the mean over training seeds of each seed's
   mean steps, a Student-t interval across seeds (the seeds are the independent units), a
   bootstrap interval across scenes, the IQM with its seeds-and-scenes interval
-  (``analysis.stats.across_seeds``), the regret and the mean expected regret;
+  (``analysis.seed_stats.across_seeds``), the regret and the mean expected regret;
 - ``seeds_paired.csv``: per level, each agent against ``aif``: ``mean_diff``, and
   ``two_way_*``, a t-test over new training runs and new scenes
-  (``analysis.stats.two_way_difference``: its interval, p, Holm over the level's table,
-  TOST at ``EQUIVALENCE_MARGIN_STEPS``); ``wilcoxon_p``/``holm_p``/``tost_p``, the
+  (``analysis.seed_stats.two_way_difference``: its interval, p, Holm over the level's table,
+  a TOST within ``margin`` (``analysis.stats.equivalence_margin``) with its Holm p and
+  power); ``wilcoxon_p``/``holm_p``/``tost_p``, the
   scene-level tests on per-scene steps averaged over each agent's seeds (these checkpoints
   only); ``p_aif_better`` over every pair of seeds;
 - ``seeds_<level>.md``: each level's table with its caption;
@@ -48,14 +49,15 @@ from analysis.agents import get_agent, table_order
 from analysis.heldout import expected_regret_column, load_sweeps, sweep_commits, sweep_record
 from analysis.records import ResultRecord, merge, record_files, write_record
 from analysis.regret import Limit, limit_expected_steps
+from analysis.seed_stats import across_seeds, improvement_table, steps_matrix, two_way_difference
 from analysis.stats import (
-    EQUIVALENCE_MARGIN_STEPS,
-    across_seeds,
+    ALPHA,
+    EQUIVALENCE_FRACTION,
+    TOST_CAPTION,
+    equivalence_cell,
     holm,
-    improvement_table,
     paired_against,
-    steps_matrix,
-    two_way_difference,
+    tost_power,
 )
 from envs.errors import UserError
 from envs.io import atomic_write, atomic_write_text
@@ -78,7 +80,7 @@ OUT = Path("docs/results/seeds")
 FULL_SEEDS = 5
 """Training seeds both learned agents need before a comparison of them is a claim: the
 design's count. With fewer, the t reference has 2-3 degrees of freedom and the test
-little power (``analysis.stats.two_way_difference``, ``benchmarks/seed_test_null.py``)."""
+little power (``analysis.seed_stats.two_way_difference``, ``benchmarks/seed_test_null.py``)."""
 RUN = ["level", "agent", "training_seed"]
 
 
@@ -190,7 +192,8 @@ def seed_tables(episodes: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
             float(regret.loc[agent].mean()) if agent != "oracle" else float("nan")
             for agent in summary["agent"]
         ]
-        paired = paired_against(_seed_averaged(mine), "aif")
+        margin = EQUIVALENCE_FRACTION * bayes
+        paired = paired_against(_seed_averaged(mine), "aif", margin=margin)
         reference = mine[mine["agent"] == "aif"]
         better = improvement_table(mine).set_index("agent")["p_reference_better"]
         paired["p_aif_better"] = paired["agent"].map(better)
@@ -200,14 +203,20 @@ def seed_tables(episodes: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
             shared = sorted(set(steps_matrix(reference)[2]) & set(steps_matrix(other)[2]))
             tests.append(
                 two_way_difference(
-                    steps_matrix(reference, shared)[0], steps_matrix(other, shared)[0]
+                    steps_matrix(reference, shared)[0], steps_matrix(other, shared)[0], margin
                 )
             )
         paired["two_way_ci_low"] = [t.ci_low for t in tests]
         paired["two_way_ci_high"] = [t.ci_high for t in tests]
         paired["two_way_p"] = [t.p for t in tests]
         paired["two_way_holm_p"] = holm(paired["two_way_p"].to_numpy(dtype=float))
+        paired["two_way_dof"] = [t.dof for t in tests]
         paired["two_way_tost_p"] = [t.tost_p for t in tests]
+        paired["two_way_tost_holm_p"] = holm(paired["two_way_tost_p"].to_numpy(dtype=float))
+        family = len(tests)
+        paired["two_way_tost_power"] = [
+            tost_power(margin, t.se, t.dof, ALPHA / family) for t in tests
+        ]
         summaries.append(summary)
         pairs.append(paired.assign(level=level))
     summary = pd.concat(summaries, ignore_index=True)
@@ -220,6 +229,7 @@ def level_table(summary: pd.DataFrame, paired: pd.DataFrame, level: str, commits
     """One level's across-seed table as Markdown, with its caption."""
     rows = summary[summary["level"] == level]
     against = paired[paired["level"] == level].set_index("agent")
+    margin = float(against["margin"].iloc[0])
 
     def ci(low: float, high: float) -> str:
         return "" if pd.isna(low) else f"[{low:.2f}, {high:.2f}]"
@@ -227,8 +237,9 @@ def level_table(summary: pd.DataFrame, paired: pd.DataFrame, level: str, commits
     lines = [
         "| agent | training seeds | mean steps | 95% CI across seeds | 95% CI across scenes "
         "| per-seed means | IQM [95% CI] | expected regret | Δ vs aif [95% CI] "
-        "| p (Holm) | TOST p | these checkpoints: p (Holm) | P(aif better) |",
-        "|---|---:|---:|---|---|---|---|---:|---|---:|---:|---:|---:|",
+        f"| p (Holm) | TOST within ±{margin:.2f}: p (Holm), power "
+        "| these checkpoints: p (Holm) | P(aif better) |",
+        "|---|---:|---:|---|---|---|---|---:|---|---:|---|---:|---:|",
     ]
     for r in rows.itertuples():
         a = against.loc[r.agent] if r.agent in against.index else None
@@ -242,7 +253,9 @@ def level_table(summary: pd.DataFrame, paired: pd.DataFrame, level: str, commits
                 " | | | | | |"
                 if a is None
                 else f"{a.mean_diff:+.2f} {ci(a.two_way_ci_low, a.two_way_ci_high)} | "
-                f"{a.two_way_holm_p:.2g} | {a.two_way_tost_p:.2g} | {a.holm_p:.2g} | "
+                f"{a.two_way_holm_p:.2g} | "
+                f"{equivalence_cell(a.two_way_tost_holm_p, a.two_way_tost_power)} | "
+                f"{a.holm_p:.2g} | "
                 f"{a.p_aif_better:.2f} |"
             )
         )
@@ -258,13 +271,13 @@ def level_table(summary: pd.DataFrame, paired: pd.DataFrame, level: str, commits
         "(seed, scene) episode with a bootstrap resampling seeds and scenes. 'expected "
         "regret': the mean over seeds of the mean summed decision gaps Q*(b, a) - V*(b) "
         "under bayes's programme (analysis.regret). Against aif: 'Δ' with its 95% "
-        "interval (not adjusted), 'p (Holm)' and 'TOST p' (within "
-        f"±{EQUIVALENCE_MARGIN_STEPS:g} steps) from a t-test whose variance adds each "
-        "agent's seed means' variance (a new training run) and the per-scene paired "
-        "differences' (new scenes), on the smallest degrees of freedom of those parts "
-        "(analysis.stats.two_way_difference: under 5% false rejections in simulation); a "
-        "learned agent with one seed adds no training spread, which is unknown for it; "
-        "Holm over every agent of this table against aif. A claim needs "
+        "interval (not adjusted), 'p (Holm)' and the TOST from a t-test whose variance adds "
+        "each agent's seed means' variance (a new training run) and the per-scene paired "
+        "differences' (new scenes), on Welch-Satterthwaite's degrees of freedom "
+        "(analysis.seed_stats.two_way_difference: 3-7% false rejections at 0.05 in simulation "
+        "over the shipped records' variance shares); a learned agent with one seed adds no "
+        "training spread, which is unknown for it; Holm over every agent of this table "
+        f"against aif. {TOST_CAPTION} A claim needs "
         f"{FULL_SEEDS} seeds of each learned agent compared. 'these "
         "checkpoints': Wilcoxon signed-rank on each agent's per-scene steps averaged over "
         "its seeds, Holm-corrected; it holds the seeds drawn fixed. "

@@ -8,6 +8,7 @@ and the numbers it shows are the comparison's own summary.
 from __future__ import annotations
 
 import dataclasses
+import html
 import json
 import re
 import shutil
@@ -146,3 +147,71 @@ def test_merge_refuses_other_fingerprints_and_conflicts(compared, tmp_path) -> N
     broken.write_text(json.dumps({"schema": 99}))
     with pytest.raises(RecordError, match="record schema 99"):
         read_record(broken)
+
+
+class Elements(HTMLParser):
+    """Every tag and attribute name of a page (as the browser built it)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.tags: set[str] = set()
+        self.attributes: set[str] = set()
+
+    def handle_starttag(self, tag, attrs):
+        self.tags.add(tag)
+        self.attributes.update(name for name, _ in attrs)
+
+
+PAYLOADS = [
+    "\"><script>document.title+='|XSS'</script>",
+    "<svg/onload=document.title+='|XSS'>",
+    "<img src=x onerror=\"document.title+='|XSS'\">",
+]
+
+
+@pytest.mark.skipif(shutil.which("chromium") is None, reason="scripts/setup.sh installs chromium")
+def test_hostile_records_run_nothing_in_headless_chromium(compared, tmp_path) -> None:
+    """Issue #45: a record whose scene list, agent name or machine holds markup is shown as
+    text. The page renders in headless Chromium with its title unchanged (a script that
+    ran would append "|XSS"), no element the payloads would make, a Content-Security-Policy
+    that forbids scripts, and a mathtext-looking agent name drawn as text in the ECDF."""
+    grid = read_record(compared / "records" / "paper__grid.json")
+    hostile = tmp_path / "hostile" / "records"
+    for i, payload in enumerate(PAYLOADS):
+        record = dataclasses.replace(
+            grid, scenes=payload, agent=f"{payload}{i}", machine=payload, source=payload
+        )
+        path = write_record(record, hostile)
+        assert path.parent == hostile  # the name made no folder
+    write_record(dataclasses.replace(grid, agent="$\\frac$", scenes="10000-10003 b"), hostile)
+    page = tmp_path / "index.html"
+    report_main(["--records", str(hostile), "--out", str(page)])
+    text = page.read_text()
+    assert "Content-Security-Policy" in text and "default-src 'none'" in html.unescape(text)
+    assert "<script" not in text and "<svg/onload" not in text and "<img src=x" not in text
+    ids = re.findall(r'<section id="([^"]*)"', text)
+    links = re.findall(r'<a href="#([^"]*)"', text)
+    assert len(set(ids)) == len(PAYLOADS) + 1 and sorted(links) == sorted(ids)
+    assert all(re.fullmatch(r"[A-Za-z0-9-]+", i) for i in ids)
+    browser = [
+        "chromium",
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-background-networking",
+        f"--user-data-dir={tmp_path / 'profile'}",
+    ]
+    dom = subprocess.run(
+        [*browser, "--dump-dom", page.resolve().as_uri()],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert dom.returncode == 0, dom.stderr[-2000:]
+    title = re.search(r"<title>(.*?)</title>", dom.stdout, re.S)
+    assert title is not None and title.group(1) == "yolo-active-search: results"
+    elements = Elements()
+    elements.feed(dom.stdout)
+    assert "script" not in elements.tags
+    assert not [a for a in elements.attributes if a.startswith("on")]  # no handler anywhere
+    assert "$\\frac$" in dom.stdout  # the name, as text, in the table and the figure

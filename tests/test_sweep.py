@@ -18,7 +18,7 @@ import pytest
 
 from analysis.agents import AGENTS as REGISTRY
 from analysis.compare import CompareArgs, compare
-from analysis.stats import (
+from analysis.seed_stats import (
     improvement_table,
     iqm,
     probability_of_improvement,

@@ -26,6 +26,7 @@ from analysis.agents import (
     agents_for,
     build_policy,
 )
+from analysis.stats import equivalent
 from analysis.tables import PAGES, README, TABLES, render
 from envs.config import COLOURS
 from envs.policy import Policy, episode_seed
@@ -134,11 +135,17 @@ def test_the_seeds_table_shows_seeds_and_untrained_agents_and_nothing_else() -> 
             assert " p " not in cell
         elif aif_seeds[level] >= 5 and (not AGENTS[agent].learned or n_seeds[(level, agent)] >= 5):
             p = paired.loc[(level, agent), "two_way_holm_p"]
-            level_with = paired.loc[(level, agent), "two_way_tost_p"] < 0.05
-            assert cell.endswith(f" p {p:.2g}" + (", level" if level_with else ""))
+            same = equivalent(
+                paired.loc[(level, agent), "two_way_tost_holm_p"],
+                paired.loc[(level, agent), "two_way_tost_power"],
+            )
+            assert cell.endswith(f" p {p:.2g}" + (", equivalent" if same else ""))
         else:
             assert " p " not in cell
-    assert any(c.endswith(", level") for c in cells.values())  # heuristic-template on paper
+    # an unadjusted TOST would have called paper's heuristic-template "level" (p 0.004 at
+    # ±0.5 before issue #46); with the level's margin, Holm and the power rule, it is not
+    assert not cells[("heuristic-template", "paper")].endswith(", equivalent")
+    assert not any(", level" in c for c in cells.values())
 
 
 def test_the_agent_table_shows_every_agent_and_its_told_column() -> None:
