@@ -29,7 +29,7 @@ import pandas as pd
 
 from analysis.agents import AgentSpec
 from envs.errors import UserError
-from envs.io import atomic_write_text
+from envs.io import atomic_write_text, file_part
 from envs.levels import LEVELS, get_level
 from envs.runs import git_commit, suite_version
 
@@ -159,8 +159,9 @@ def make_record(
 def write_record(record: ResultRecord, folder: Path) -> Path:
     """Write ``record`` as ``<folder>/<level>__<agent>.json`` (atomically; another training
     seed than 0 adds ``__train<seed>``, another policy seed ``__policy<seed>``, so a run of
-    several seeds keeps each one)."""
-    safe = record.agent.replace(":", "_").replace("/", "_")
+    several seeds keeps each one). The agent's name is written by ``envs.io.file_part``:
+    distinct agents never share a file, and no name makes a folder."""
+    safe = file_part(record.agent)
     seed = f"__train{record.training_seed}" if record.training_seed else ""
     seed += f"__policy{record.policy_seed}" if record.policy_seed else ""
     path = folder / f"{record.level}__{safe}{seed}.json"

@@ -57,7 +57,7 @@ from analysis.ray_cluster import check_num_cpus, start_ray
 from analysis.regret import Limit, limit_expected_steps
 from analysis.seed_stats import across_seeds, improvement_table
 from analysis.stats import summarise
-from envs.io import atomic_write, atomic_write_json, atomic_write_text
+from envs.io import atomic_write, atomic_write_json, atomic_write_text, file_part
 from envs.levels import bank_path, get_level
 from envs.policy import check_policy_seed, episode_seed, run_episode
 from envs.runs import command_line, exclusive_folder, git_commit, parse_args, run_cli
@@ -115,7 +115,8 @@ class Shard(NamedTuple):
     def key(self) -> str:
         seed = "untrained" if self.training_seed is None else f"seed{self.training_seed}"
         first, last = self.scene_seeds[0], self.scene_seeds[-1]
-        return f"{self.level}__{self.agent}__{seed}__{first}-{last}__{len(self.scene_seeds)}"
+        agent = file_part(self.agent)  # reversible: distinct agents, distinct files, no folder
+        return f"{self.level}__{agent}__{seed}__{first}-{last}__{len(self.scene_seeds)}"
 
 
 @dataclass(frozen=True)

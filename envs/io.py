@@ -57,6 +57,20 @@ def write_generated(files: Mapping[Path, str], check: bool, command: str) -> int
     return 1 if check and stale else 0
 
 
+def file_part(name: str) -> str:
+    """``name`` as one part of a file name, reversibly: ASCII letters, digits, ``-`` and
+    ``.`` stay, every other character (``_``, ``:``, ``/``, ``%``, spaces, non-ASCII) becomes
+    ``%XX`` per UTF-8 byte. Distinct names give distinct parts, none holds a path separator,
+    and the ``__`` that joins a file name's parts cannot occur inside one (issue #45: the
+    agents ``mod_x:f`` and ``mod:x_f`` shared a record file; ``team/agent`` made a folder)."""
+    return "".join(
+        c
+        if c.isascii() and (c.isalnum() or c in "-.")
+        else "".join(f"%{b:02X}" for b in c.encode())
+        for c in name
+    )
+
+
 def sha256_bytes(*chunks: bytes) -> str:
     digest = hashlib.sha256()
     for chunk in chunks:

@@ -215,3 +215,20 @@ def test_hostile_records_run_nothing_in_headless_chromium(compared, tmp_path) ->
     assert "script" not in elements.tags
     assert not [a for a in elements.attributes if a.startswith("on")]  # no handler anywhere
     assert "$\\frac$" in dom.stdout  # the name, as text, in the table and the figure
+
+
+def test_agent_names_never_share_a_record_file_or_make_a_folder(compared, tmp_path) -> None:
+    """Issue #45: ``mod_x:f`` and ``mod:x_f`` wrote one file (one record lost); ``team/agent``
+    wrote into a folder of its own. Now each name has its own file in the folder, and a
+    sweep's shard files are named the same way."""
+    from analysis.sweep import Shard
+
+    grid = read_record(compared / "records" / "paper__grid.json")
+    names = ["mod_x:f", "mod:x_f", "mod_x_f", "team/agent", "../up", "grid"]
+    paths = [write_record(dataclasses.replace(grid, agent=n), tmp_path) for n in names]
+    assert len(set(paths)) == len(names) and all(p.parent == tmp_path for p in paths)
+    assert paths[-1].name == "paper__grid.json"  # the suite's names keep their files
+    assert {read_record(p).agent for p in paths} == set(names)
+    keys = [Shard("paper", n, 0, (1, 2)).key for n in names]
+    assert len(set(keys)) == len(names) and not any("/" in k for k in keys)
+    assert all(k.count("__") == 4 for k in keys)  # the separator never occurs inside a part
