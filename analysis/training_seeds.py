@@ -229,7 +229,8 @@ def level_table(summary: pd.DataFrame, paired: pd.DataFrame, level: str, commits
     """One level's across-seed table as Markdown, with its caption."""
     rows = summary[summary["level"] == level]
     against = paired[paired["level"] == level].set_index("agent")
-    margin = float(against["margin"].iloc[0])
+    # no aif on the level: no comparison, and no margin to name
+    margin = f" within ±{against['margin'].iloc[0]:.2f}" if len(against) else ""
 
     def ci(low: float, high: float) -> str:
         return "" if pd.isna(low) else f"[{low:.2f}, {high:.2f}]"
@@ -237,7 +238,7 @@ def level_table(summary: pd.DataFrame, paired: pd.DataFrame, level: str, commits
     lines = [
         "| agent | training seeds | mean steps | 95% CI across seeds | 95% CI across scenes "
         "| per-seed means | IQM [95% CI] | expected regret | Δ vs aif [95% CI] "
-        f"| p (Holm) | TOST within ±{margin:.2f}: p (Holm), power "
+        f"| p (Holm) | TOST{margin}: p (Holm), power "
         "| these checkpoints: p (Holm) | P(aif better) |",
         "|---|---:|---:|---|---|---|---|---:|---|---:|---|---:|---:|",
     ]
