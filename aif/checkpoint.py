@@ -21,7 +21,6 @@ which adds the checksums to ``NAME.json`` and leaves the weights byte-identical.
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 from typing import Any
@@ -34,7 +33,7 @@ from aif.model import GenerativeModel, ModelConfig
 from envs.config import SearchConfig
 from envs.errors import UserError
 from envs.io import atomic_write, atomic_write_json, refuse_non_finite, sha256_bytes
-from envs.runs import check_format, json_sha256, run_cli
+from envs.runs import ArgParser, check_format, json_sha256, run_cli
 
 CHECKPOINT_FORMAT = 1
 CHECKPOINTS = Path(__file__).resolve().parent / "checkpoints"
@@ -225,7 +224,7 @@ def seal(stem: str | Path) -> bool:
 
 
 def main(argv: list[str]) -> None:
-    parser = argparse.ArgumentParser(
+    parser = ArgParser(
         prog="python -m aif.checkpoint",
         description="Add checksums to checkpoints saved without them.",
     )

@@ -16,9 +16,7 @@ the latent's variance after 3 dev views (``dev_latent_var_k3``: a ``zoom`` model
 
 from __future__ import annotations
 
-import argparse
 import json
-import sys
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -27,6 +25,7 @@ import pandas as pd
 from analysis.agents import AGENTS
 from envs.io import write_generated
 from envs.levels import LEVELS
+from envs.runs import ArgParser, run_cli
 
 REPO = Path(__file__).resolve().parent.parent
 OUT = REPO / "docs" / "results"
@@ -147,7 +146,7 @@ def markdown(table: pd.DataFrame) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = ArgParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=OUT, help="folder of the two files")
     parser.add_argument(
         "--check", action="store_true", help="change nothing; exit 1 if the files are out of date"
@@ -162,4 +161,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run_cli(main)

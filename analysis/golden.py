@@ -11,7 +11,6 @@ new means (``--write`` prints them). The paper level's file is
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 from typing import Any
@@ -21,10 +20,11 @@ import numpy as np
 
 import envs  # noqa: F401
 from analysis.agents import AGENTS, BuildOptions, build_policy, checkpoint_files
+from envs.errors import UserError
 from envs.io import atomic_write_json
 from envs.levels import LEVELS, get_level
 from envs.policy import episode_seed, run_episode
-from envs.runs import file_sha256
+from envs.runs import ArgParser, file_sha256, run_cli
 from envs.splits import SPLITS, target_for
 
 GOLDEN_DIR = Path(__file__).resolve().parents[1] / "tests" / "golden"
@@ -80,8 +80,8 @@ def measure(
     return out
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv: list[str] | None = None) -> None:
+    parser = ArgParser(description=__doc__.splitlines()[0])
     parser.add_argument("--level", choices=list(LEVELS), nargs="+", default=list(LEVELS))
     parser.add_argument("--write", action="store_true", help="overwrite the golden file(s)")
     parser.add_argument(
@@ -89,7 +89,7 @@ def main() -> None:
         nargs="+",
         help="measure only these (e.g. a new agent); the others keep their pinned steps",
     )
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     for level in args.level:
         path = golden_path(level)
         old = json.loads(path.read_text()) if path.exists() else {}
@@ -97,7 +97,7 @@ def main() -> None:
         if args.agents is not None:
             unknown = sorted(set(args.agents) - set(AGENTS))
             if unknown:
-                raise SystemExit(f"unknown agent(s) {unknown}; choose from {list(AGENTS)}")
+                raise UserError(f"unknown agent(s) {unknown}; choose from {list(AGENTS)}")
             chosen = tuple(a for a in args.agents if a in golden_agents(level))
         now = measure(chosen, level=level)
         if chosen is not None:  # keep the other pinned agents, drop ones no longer golden
@@ -123,4 +123,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

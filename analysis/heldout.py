@@ -26,7 +26,6 @@ README's seed-0 table from ``heldout_summary.csv`` and docs/results.md's sentenc
 
 from __future__ import annotations
 
-import argparse
 import json
 import platform
 import time
@@ -49,7 +48,7 @@ from analysis.stats import (
 from envs.errors import UserError
 from envs.io import atomic_write, atomic_write_text
 from envs.levels import LEVELS
-from envs.runs import git_commit
+from envs.runs import ArgParser, git_commit, run_cli
 from envs.splits import parse_seeds
 from envs.threads import free_cores
 
@@ -378,7 +377,7 @@ def sweep_record(
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = ArgParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sweeps", type=Path, nargs="*", default=[], help="sweep folders")
     parser.add_argument(
         "--records",
@@ -407,16 +406,16 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     for folder in args.sweeps:
         if not (folder / "shards").is_dir():
-            raise SystemExit(f"{folder} is not a sweep folder (no shards/): run analysis.sweep")
+            raise UserError(f"{folder} is not a sweep folder (no shards/): run analysis.sweep")
     if not args.sweeps and not args.records:
-        raise SystemExit("give --sweeps, --records or both")
+        raise UserError("give --sweeps, --records or both")
     episodes = load_sweeps(args.sweeps) if args.sweeps else None
     if episodes is not None:
         episodes["expected_regret"] = expected_regret_column(episodes, free_cores())
         ran_at = {str(Path(folder)): commit for folder, commit in args.sweep_commit}
         unknown = set(ran_at) - {str(folder) for folder in args.sweeps}
         if unknown:
-            raise SystemExit(f"--sweep-commit names folders not in --sweeps: {sorted(unknown)}")
+            raise UserError(f"--sweep-commit names folders not in --sweeps: {sorted(unknown)}")
         episodes["commit"] = sweep_commits(episodes, ran_at, args.commit)
     kept: dict[tuple[str, str, int], ResultRecord] = {}
     if args.records:
@@ -446,4 +445,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -11,7 +11,6 @@ heuristic against ``aif`` with the paired Wilcoxon test, per level.
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
@@ -20,8 +19,10 @@ import pandas as pd
 from analysis.agents import table_order
 from analysis.regret import Limit
 from analysis.stats import equivalence_margin, paired_against
+from envs.errors import UserError
 from envs.io import atomic_write_text
 from envs.levels import LEVELS, results_dir
+from envs.runs import ArgParser, run_cli
 
 
 def load(root: Path = Path(".")) -> tuple[pd.DataFrame, dict[str, pd.DataFrame]]:
@@ -83,12 +84,12 @@ def markdown(table: pd.DataFrame, episodes: dict[str, pd.DataFrame]) -> str:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = ArgParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=None, help="also write the Markdown here")
     args = parser.parse_args(argv)
     table, episodes = load()
     if table.empty:
-        raise SystemExit(
+        raise UserError(
             "error: no results/<level>/validation/episodes.csv yet; run make compare-levels"
         )
     text = markdown(table, episodes)
@@ -99,4 +100,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -27,8 +27,6 @@ files are out of date. Deterministic: no random draws.
 
 from __future__ import annotations
 
-import argparse
-import sys
 from enum import StrEnum
 from pathlib import Path
 from typing import NamedTuple
@@ -40,8 +38,10 @@ from tqdm import tqdm
 from analysis.records import merge, record_files
 from analysis.regret import Limit, limit_expected_steps
 from baselines.bayes import decision_gaps, object_cells, replay_beliefs, scene_facts
+from envs.errors import UserError
 from envs.io import write_generated
 from envs.levels import LEVELS
+from envs.runs import ArgParser, run_cli
 from envs.scene import sample_scene
 
 __all__ = [
@@ -139,9 +139,7 @@ def episodes_of(levels: list[str], agents: list[str], folders: list[Path]) -> pd
     names = {f: f.stem.split("__") for f in record_files(folders)}
     files = [f for f, n in names.items() if len(n) > 1 and n[0] in levels and n[1] in agents]
     if not files:
-        raise SystemExit(
-            f"no result records of {agents} on {levels} in {[str(f) for f in folders]}"
-        )
+        raise UserError(f"no result records of {agents} on {levels} in {[str(f) for f in folders]}")
     episodes, _ = merge(files)
     return episodes[episodes["policy_seed"] == 0].reset_index(drop=True)
 
@@ -160,7 +158,7 @@ def phase_table(episodes: pd.DataFrame, progress: bool = True) -> pd.DataFrame:
             )
             if abs(gaps.total_steps - ep.expected_regret) > SUM_TOLERANCE_STEPS:
                 remedy = "analysis.heldout" if int(seed) == 0 else "analysis.training_seeds"
-                raise SystemExit(
+                raise UserError(
                     f"{level} {agent} training seed {seed} scene {ep.scene_seed}: its phases sum "
                     f"to {gaps.total_steps:.6f}, its record holds {ep.expected_regret:.6f}; the "
                     f"record was scored otherwise: rebuild it with {remedy}"
@@ -248,7 +246,7 @@ def markdown(table: pd.DataFrame, goals: dict[str, float]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """Write (or ``--check``) the two files of the module doc; returns the exit status."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = ArgParser(description=__doc__.splitlines()[0])
     parser.add_argument("--agents", nargs="+", default=list(DEFAULT_AGENTS))
     parser.add_argument("--levels", nargs="+", default=list(LEVELS), choices=list(LEVELS))
     parser.add_argument(
@@ -281,4 +279,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run_cli(main)

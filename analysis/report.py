@@ -13,7 +13,6 @@ under another level fingerprint than this suite's is refused (``analysis.records
 
 from __future__ import annotations
 
-import argparse
 import base64
 import hashlib
 import io
@@ -40,7 +39,7 @@ from envs.config import SearchConfig
 from envs.errors import UserError
 from envs.io import atomic_write_text
 from envs.levels import LEVELS, bank_path, get_level
-from envs.runs import run_cli
+from envs.runs import ArgParser, run_cli
 
 __all__ = ["REPORT", "report_html"]
 
@@ -345,7 +344,7 @@ def find_records(paths: list[Path]) -> list[Path]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = ArgParser(description=__doc__.splitlines()[0])
     parser.add_argument(
         "--records",
         type=Path,

@@ -10,13 +10,14 @@ entry in each, and its two marker lines in the page. ``--check`` changes nothing
 
 from __future__ import annotations
 
-import argparse
 import re
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
+from envs.errors import UserError
 from envs.io import atomic_write_text
+from envs.runs import ArgParser, run_cli
 
 REPO = Path(__file__).resolve().parent.parent
 README = REPO / "README.md"
@@ -260,7 +261,7 @@ def render(text: str, tables: Mapping[str, Callable[[], str]] | None = None) -> 
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = ArgParser(description=__doc__.splitlines()[0])
     parser.add_argument(
         "--readme",
         type=Path,
@@ -278,7 +279,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             new = render(text, {name: TABLES[name] for name in names})
         except ValueError as exc:
-            raise SystemExit(f"{page}: {exc}") from None
+            raise UserError(f"{page}: {exc}") from None
         if new == text:
             continue
         stale += 1
@@ -291,4 +292,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    run_cli(main)

@@ -36,7 +36,6 @@ console. ``--records DIR`` rebuilds from other records than ``<out>/records``.
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 from pathlib import Path
@@ -62,6 +61,7 @@ from analysis.stats import (
 from envs.errors import UserError
 from envs.io import atomic_write, atomic_write_text
 from envs.levels import LEVELS
+from envs.runs import ArgParser, run_cli
 from envs.threads import free_cores
 
 __all__ = [
@@ -417,7 +417,7 @@ def write_seed_records(
 
 def main(argv: list[str] | None = None) -> None:
     """Build the across-seed tables from sweeps and records (the module's docstring)."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = ArgParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sweeps", type=Path, nargs="*", default=[], help="sweep folders")
     parser.add_argument(
         "--records",
@@ -443,14 +443,14 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     for folder in args.sweeps:
         if not (folder / "shards").is_dir():
-            raise SystemExit(f"{folder} is not a sweep folder (no shards/): run analysis.sweep")
+            raise UserError(f"{folder} is not a sweep folder (no shards/): run analysis.sweep")
     if not args.records and (args.out / "records").is_dir():
         args.records = [args.out / "records"]  # the shipped seeds stay in the tables
     if not args.sweeps and not args.records:
-        raise SystemExit(f"give --sweeps or --records (no records in {args.out / 'records'})")
+        raise UserError(f"give --sweeps or --records (no records in {args.out / 'records'})")
     heldout, heldout_records = _records([args.heldout_records])
     if heldout.empty:
-        raise SystemExit(f"no result records in {args.heldout_records}: run analysis.heldout")
+        raise UserError(f"no result records in {args.heldout_records}: run analysis.heldout")
     heldout = heldout[heldout["training_seed"] == 0]
     recorded, records = _records(args.records)
     records = [r for r in records if r.training_seed != 0 and r.policy_seed == 0]
@@ -463,7 +463,7 @@ def main(argv: list[str] | None = None) -> None:
         check_seed_zero(swept, heldout, heldout_records, loaded)
         swept = swept[swept["training_seed"] != 0].copy()
         if swept.empty:
-            raise SystemExit("the sweeps hold no learned agent's training seed other than 0")
+            raise UserError("the sweeps hold no learned agent's training seed other than 0")
         swept["expected_regret"] = expected_regret_column(swept, free_cores())
         swept["commit"] = sweep_commits(swept, default=args.commit)
         runs = set(zip(swept["level"], swept["agent"], swept["training_seed"], strict=True))
@@ -488,7 +488,7 @@ def main(argv: list[str] | None = None) -> None:
     several = episodes.groupby("level")["training_seed"].nunique()
     levels = [lv for lv in LEVELS if lv in several.index and several[lv] > 1]
     if not levels:
-        raise SystemExit("no learned agent here has more than one training seed")
+        raise UserError("no learned agent here has more than one training seed")
     episodes = episodes[episodes["level"].isin(levels)]
     check_scene_sets(episodes)
     summary, paired = seed_tables(episodes)
@@ -507,4 +507,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -11,6 +11,7 @@ traceback behind ``--debug``).
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import fcntl
 import json
@@ -258,6 +259,15 @@ def parse_args(spec: Any, argv: Sequence[str] | None, module: str, default: Any 
     )
 
 
+class ArgParser(argparse.ArgumentParser):
+    """``argparse.ArgumentParser`` whose refusals are a ``UserError``: under ``run_cli`` a
+    bad flag or value is one line, ``error: ...``, and exit 2, like every other command's
+    (argparse's own prints its usage first). ``--help`` is unchanged."""
+
+    def error(self, message: str) -> typing.NoReturn:
+        raise UserError(f"{self.prog}: {message} (see --help)")
+
+
 EXIT_INTERRUPTED = 130
 """Exit status after Ctrl-C: 128 + SIGINT, what shells report for a process it stopped."""
 
@@ -273,7 +283,7 @@ def run_cli(main: Callable[[list[str]], Any], argv: Sequence[str] | None = None)
     debug = "--debug" in args
     args = [a for a in args if a != "--debug"]
     try:
-        main(args)
+        status = main(args)
     except KeyboardInterrupt:
         if debug:
             raise
@@ -291,6 +301,8 @@ def run_cli(main: Callable[[list[str]], Any], argv: Sequence[str] | None = None)
         message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
         print(f"error: {message} (rerun with --debug for the traceback)", file=sys.stderr)
         raise SystemExit(2) from None
+    if isinstance(status, int) and not isinstance(status, bool) and status:
+        raise SystemExit(status)  # a command's own status (``--check``: out of date)
 
 
 def suite_version() -> str:

@@ -50,3 +50,39 @@ def test_compare_command_writes_its_folder_and_resumes(small_bank, tmp_path) -> 
         resumed.sort_values(key[:2]).reset_index(drop=True)[key],
         episodes.sort_values(key[:2]).reset_index(drop=True)[key],
     )
+
+
+ARGPARSE_TOOLS = {
+    "analysis.heldout": ["--records", "/nonexistent/records"],
+    "analysis.report": ["--records", "/nonexistent/records"],
+    "analysis.training_seeds": ["--sweeps", "/nonexistent/sweep"],
+    "analysis.golden": ["--level", "no-such-level"],
+    "analysis.tables": ["--no-such-flag"],
+    "analysis.regret_phases": ["--no-such-flag"],
+    "analysis.levels_table": ["--no-such-flag"],
+    "analysis.checkpoints": ["--no-such-flag"],
+    "aif.checkpoint": ["--seal"],
+}
+"""Every argparse entry point, with a mistake a user makes (issue #44/#45: these exited 1,
+some with a 29-line traceback)."""
+
+
+def test_every_argparse_tool_refuses_a_bad_argument_in_one_line() -> None:
+    """Exit 2 and one line, ``error: ...``, naming what was wrong; nothing on stdout."""
+    running = {
+        module: subprocess.Popen(
+            [sys.executable, "-m", module, *args],
+            cwd=REPO_ROOT,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for module, args in ARGPARSE_TOOLS.items()
+    }
+    for module, process in running.items():
+        out, err = process.communicate(timeout=300)
+        lines = [line for line in err.splitlines() if line.strip() and "WARNING" not in line]
+        assert process.returncode == 2, (module, err[-2000:])
+        assert len(lines) == 1 and lines[0].startswith("error: "), (module, err[-2000:])
+        bad = ARGPARSE_TOOLS[module][-1]
+        assert bad in lines[0] or "unrecognized arguments" in lines[0], (module, lines[0])

@@ -10,6 +10,7 @@ import pytest
 from analysis.regret import Limit, episode_expected_regret
 from analysis.regret_phases import Detour, main, phase_gaps, phase_table, regret_goal
 from baselines.bayes import object_cells, scene_facts
+from envs.errors import UserError
 from envs.scene import sample_scene
 from envs.splits import target_for
 
@@ -99,7 +100,7 @@ def test_a_record_scored_otherwise_is_refused() -> None:
     good = pd.DataFrame([row | dict(expected_regret=regret)])
     table = phase_table(good, progress=False)
     assert table["expected_regret_steps"].item() == pytest.approx(regret)
-    with pytest.raises(SystemExit, match="its record holds"):
+    with pytest.raises(UserError, match="its record holds"):
         phase_table(pd.DataFrame([row | dict(expected_regret=regret + 0.5)]), progress=False)
 
 
