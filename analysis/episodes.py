@@ -6,7 +6,7 @@ carries ``row_sha256``, a checksum of its other fields in a canonical text form,
 ``check_episodes`` refuses, with one line naming the file and the row, any kept row
 that does not parse, breaks the task's rules (``steps`` is the number of poses,
 ``success`` means the last pose is the goal and the only visit to it, a failure ran to
-the step limit, the target is the scene's fixed one) or does not match its checksum.
+the step limit, the target and goal are the scene's own) or does not match its checksum.
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ import pandas as pd
 from envs.config import COLOURS, SearchConfig
 from envs.errors import UserError
 from envs.io import sha256_bytes
+from envs.scene import sample_scene
 from envs.splits import target_for
 
 EPISODE_FIELDS = [
@@ -128,6 +129,9 @@ def parse_row(row: Mapping[str, str], config: SearchConfig) -> dict[str, Any]:
             f"target {values['target']} is not scene {values['scene_seed']}'s "
             f"({target_for(values['scene_seed'])})"
         )
+    scene_goal = int(sample_scene(values["scene_seed"], config).goal_index[values["target"]])
+    if goal != scene_goal:
+        raise ValueError(f"goal {goal} is not scene {values['scene_seed']}'s ({scene_goal})")
     reached = goal in poses
     if values["success"] != (poses[-1] == goal) or (
         reached and poses.index(goal) != len(poses) - 1

@@ -16,6 +16,7 @@ that disagree about the same episode.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import platform
@@ -28,6 +29,7 @@ from typing import Any
 import pandas as pd
 
 from analysis.agents import AgentSpec
+from analysis.record_model import validate_record
 from envs.errors import UserError
 from envs.io import atomic_write_text, file_part
 from envs.levels import LEVELS, get_level
@@ -174,10 +176,11 @@ def write_record(record: ResultRecord, folder: Path) -> Path:
 
 
 def read_record(path: Path) -> ResultRecord:
-    """A record file, refused in one line if it is not one of this schema."""
+    """A record file, validated (``analysis.record_model``: strict types, ranges and the
+    task's rules for every episode), refused in one line naming the file and the field."""
     try:
-        data = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
+        data = json.loads(path.read_bytes().decode("utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
         raise RecordError(f"{path}: not a result record ({exc})") from exc
     if not isinstance(data, dict) or data.get("schema") != RECORD_SCHEMA:
         found = data.get("schema") if isinstance(data, dict) else None
@@ -187,16 +190,60 @@ def read_record(path: Path) -> ResultRecord:
         raise RecordError(
             f"{path}: fields {sorted(set(data) ^ fields)} differ from a result record's"
         )
-    record = ResultRecord(**data)
-    lengths = {key: len(record.episodes.get(key, [])) for key in EPISODE_KEYS}
-    if len(set(lengths.values())) != 1 or not lengths["scene_seed"]:
-        raise RecordError(f"{path}: episode columns of unequal or zero length {lengths}")
-    return record
+    try:
+        validate_record(data, path)
+    except UserError as exc:
+        raise RecordError(str(exc)) from None
+    return ResultRecord(**data)
 
 
 def record_files(paths: Iterable[Path]) -> list[Path]:
     """The record files among ``paths``: a file as given, a folder's ``*.json`` sorted."""
     return [f for p in paths for f in (sorted(p.glob("*.json")) if p.is_dir() else [p])]
+
+
+OWN_CHECKPOINT = " [own checkpoint]"
+"""What a record of a built-in agent's name run on other checkpoints is shown as."""
+
+
+def claimed_name(record: ResultRecord, path: Path) -> ResultRecord:
+    """A record under a built-in agent's name must be that agent's: of source ``suite``
+    (refused otherwise: rename the outside agent), and on the checkpoint the suite ships
+    for its level and training seed. One run on other files (``--model``, ``--ppo``, or a
+    record that only says so) joins the tables as ``<name> [own checkpoint]``, not as the
+    suite's agent."""
+    from analysis.agents import AGENTS, BuildOptions, checkpoint_files
+    from envs.runs import file_sha256
+
+    spec = AGENTS.get(record.agent)
+    if spec is None:
+        return record
+    if record.source != "suite":
+        raise RecordError(
+            f"{path}: agent {record.agent!r} is one of the suite's, but the record's source "
+            f"is {record.source!r}: an outside agent needs a name of its own"
+        )
+    options = BuildOptions(level=record.level, training_seed=record.training_seed)
+    shipped = {p.suffix.lstrip("."): file_sha256(p) for p in checkpoint_files(spec, options)}
+    if record.checkpoint_sha256 == shipped and not record.overrides:
+        return record
+    print(
+        f"{path}: {record.agent} on {record.level} ran checkpoint {record.checkpoint_sha256} "
+        f"(the suite ships {shipped}): shown as {record.agent}{OWN_CHECKPOINT}"
+    )
+    return dataclasses.replace(record, agent=record.agent + OWN_CHECKPOINT)
+
+
+def recompute_expected_regret(episodes: pd.DataFrame) -> pd.DataFrame:
+    """``episodes`` (of ``merge``) with ``expected_regret`` recomputed from each episode's
+    poses under its level's limit (``analysis.regret``), never read from the record (a
+    record can say anything; seconds a record on ``large``)."""
+    from analysis.regret import Limit, expected_regrets
+
+    out = episodes.copy()
+    for level, rows in episodes.groupby("level", sort=False):
+        out.loc[rows.index, "expected_regret"] = expected_regrets(rows, Limit.of_level(str(level)))
+    return out
 
 
 def merge(paths: Iterable[Path]) -> tuple[pd.DataFrame, list[ResultRecord]]:
@@ -207,7 +254,7 @@ def merge(paths: Iterable[Path]) -> tuple[pd.DataFrame, list[ResultRecord]]:
     seen: dict[tuple[Any, ...], tuple[Path, Any]] = {}
     made_by: dict[tuple[Any, ...], tuple[Path, Any]] = {}
     for path in sorted(paths):
-        record = read_record(path)
+        record = claimed_name(read_record(path), path)
         if record.level not in LEVELS:
             raise RecordError(f"{path}: unknown level {record.level!r}; levels: {list(LEVELS)}")
         expected = get_level(record.level).config.fingerprint()
@@ -238,11 +285,11 @@ def merge(paths: Iterable[Path]) -> tuple[pd.DataFrame, list[ResultRecord]]:
                 record.training_seed,
                 row.scene_seed,
             )
-            mine = (row.steps, row.poses)
+            mine = (row.steps, row.success, row.poses)
             if key in seen and seen[key][1] != mine:
                 raise RecordError(
                     f"{path}: {record.agent} on {record.level}, scene {row.scene_seed}, has "
-                    f"other steps than in {seen[key][0]}"
+                    f"other steps or success than in {seen[key][0]}"
                 )
             seen.setdefault(key, (path, mine))
         records.append(record)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import base64
 import hashlib
 import io
+import os
 import re
 from pathlib import Path
 from typing import Any
@@ -26,7 +27,7 @@ import pandas as pd
 from markupsafe import Markup
 
 from analysis.agents import table_order
-from analysis.records import ResultRecord, merge
+from analysis.records import ResultRecord, merge, recompute_expected_regret
 from analysis.regret import Limit
 from analysis.stats import (
     TOST_CAPTION,
@@ -331,13 +332,23 @@ def report_html(
 
 
 def find_records(paths: list[Path]) -> list[Path]:
-    """Record files: the files given, and every ``*.json`` under a ``records`` folder."""
+    """Record files: the files given, and every ``*.json`` under a ``records`` folder,
+    following symbolic links (each real folder once)."""
     found: list[Path] = []
     for path in paths:
         if path.is_file():
             found.append(path)
         elif path.is_dir():
-            found.extend(p for p in sorted(path.rglob("*.json")) if p.parent.name == "records")
+            seen: set[str] = set()
+            for root, dirs, files in os.walk(path, followlinks=True):
+                real = os.path.realpath(root)
+                if real in seen:  # a link back up the tree
+                    dirs[:] = []
+                    continue
+                seen.add(real)
+                dirs.sort()
+                if Path(root).name == "records":
+                    found.extend(Path(root) / f for f in sorted(files) if f.endswith(".json"))
         else:
             raise UserError(f"{path}: no such file or folder of result records")
     return found
@@ -361,6 +372,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     given = args.records or [p for p in DEFAULT_RECORDS if p.exists()]
     episodes, records = merge(find_records(given))  # a RecordError is a UserError: one line
+    episodes = recompute_expected_regret(episodes)  # derived from the poses, never read
     atomic_write_text(args.out, report_html(episodes, records, args.scene, args.sweeps, args.banks))
     print(f"{len(records)} records -> {args.out}")
 

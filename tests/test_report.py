@@ -141,8 +141,19 @@ def test_merge_refuses_other_fingerprints_and_conflicts(compared, tmp_path) -> N
     lying = tmp_path / "lying"
     steps = [s + 1 for s in grid.episodes["steps"]]
     write_record(dataclasses.replace(grid, episodes={**grid.episodes, "steps": steps}), lying)
-    with pytest.raises(RecordError, match="other steps than in"):
+    with pytest.raises(RecordError, match=r"episode of scene 10000: steps \d+ but \d+ poses"):
         merge([*files, *lying.glob("*.json")])
+    # a valid episode, but not the one the other record of the same run holds
+    other_run = tmp_path / "other_run"
+    straight = {
+        **grid.episodes,
+        "steps": [1] * 4,
+        "success": [True] * 4,
+        "poses": [str(g) for g in grid.episodes["goal_index"]],
+    }
+    write_record(dataclasses.replace(grid, episodes=straight), other_run)
+    with pytest.raises(RecordError, match="other steps or success than in"):
+        merge([*files, *other_run.glob("*.json")])
     broken = tmp_path / "broken.json"
     broken.write_text(json.dumps({"schema": 99}))
     with pytest.raises(RecordError, match="record schema 99"):
@@ -232,3 +243,86 @@ def test_agent_names_never_share_a_record_file_or_make_a_folder(compared, tmp_pa
     keys = [Shard("paper", n, 0, (1, 2)).key for n in names]
     assert len(set(keys)) == len(names) and not any("/" in k for k in keys)
     assert all(k.count("__") == 4 for k in keys)  # the separator never occurs inside a part
+
+
+def _grid_json(compared: Path) -> dict:
+    return json.loads((compared / "records" / "paper__grid.json").read_text())
+
+
+def _set(data: dict, field: str, index: int, value: object) -> dict:
+    data["episodes"][field][index] = value
+    return data
+
+
+HOSTILE = {
+    "steps NaN": (lambda d: _set(d, "steps", 0, float("nan")), "field episodes.steps.0"),
+    "steps inf": (lambda d: _set(d, "steps", 0, float("inf")), "field episodes.steps.0"),
+    "steps -5": (lambda d: _set(d, "steps", 0, -5), "field episodes.steps.0"),
+    "steps 1000": (lambda d: _set(d, "steps", 0, 1000), "steps 1000"),
+    "steps 1 on a longer trajectory": (lambda d: _set(d, "steps", 1, 1), "steps 1 but"),
+    "success as a string": (lambda d: _set(d, "success", 0, "False"), "field episodes.success.0"),
+    "success False at the goal": (
+        lambda d: _set(d, "success", 0, False),
+        "success False disagrees",
+    ),
+    "pose 30 on paper": (lambda d: _set(d, "poses", 0, "3 30"), "pose 30"),
+    "a negative pose": (lambda d: _set(d, "poses", 0, "-1"), "field episodes.poses.0"),
+    "goal 99": (lambda d: _set(d, "goal_index", 0, 99), "goal_index 99"),
+    "another scene's goal": (
+        lambda d: _set(d, "goal_index", 0, (d["episodes"]["goal_index"][0] + 1) % 25),
+        "is not scene",
+    ),
+    "a seed that is a bool": (lambda d: {**d, "policy_seed": True}, "field policy_seed"),
+    "a negative scene": (lambda d: _set(d, "scene_seed", 0, -1), "field episodes.scene_seed.0"),
+    "a scene twice": (lambda d: _set(d, "scene_seed", 1, d["episodes"]["scene_seed"][0]), "twice"),
+    "an extra field": (lambda d: {**d, "episodes": {**d["episodes"], "x": [1] * 4}}, "field"),
+    "an infinite travel": (lambda d: _set(d, "travel_m", 0, float("inf")), "travel_m"),
+    "not UTF-8": (None, "not a result record"),
+    "the suite's name, another source": (
+        lambda d: {**d, "source": "mypkg==1.0"},
+        "needs a name of its own",
+    ),
+}
+"""Issue #45's hostile records: each refused in one line naming the file and the field."""
+
+
+@pytest.mark.parametrize("case", list(HOSTILE))
+def test_a_hostile_record_is_refused_naming_its_field(compared, tmp_path, case) -> None:
+    change, message = HOSTILE[case]
+    path = tmp_path / "paper__grid.json"
+    if change is None:
+        path.write_bytes(b'{"schema": 1, "agent": "\xff"}')
+    else:
+        path.write_text(json.dumps(change(_grid_json(compared))))
+    with pytest.raises(RecordError) as refused:
+        merge([path])
+    text = str(refused.value)
+    assert message in text and str(path) in text and "\n" not in text, text
+
+
+def test_the_report_recomputes_regret_and_relabels_a_borrowed_name(
+    compared, tmp_path, capsys
+) -> None:
+    """An expected regret of 0 in a record is shown as the one its poses give; a record
+    named like the suite's ``bayes`` but run on other checkpoints is shown as
+    ``bayes [own checkpoint]``; records under a symlinked folder are read."""
+    data = _grid_json(compared)
+    truth = sum(data["episodes"]["expected_regret"]) / len(data["episodes"]["expected_regret"])
+    assert truth > 1  # grid is far from the limit: a 0 would show
+    data["episodes"]["expected_regret"] = [0.0] * 4
+    real = tmp_path / "elsewhere" / "records"
+    real.mkdir(parents=True)
+    (real / "paper__grid.json").write_text(json.dumps(data))
+    borrowed = json.loads((compared / "records" / "paper__bayes.json").read_text())
+    borrowed["checkpoint_sha256"] = {"zip": "0123456789abcdef"}
+    (real / "paper__bayes.json").write_text(json.dumps(borrowed))
+    (tmp_path / "given").mkdir()
+    (tmp_path / "given" / "records").symlink_to(real, target_is_directory=True)
+    page = tmp_path / "index.html"
+    report_main(["--records", str(tmp_path / "given"), "--out", str(page)])
+    assert "shown as bayes [own checkpoint]" in capsys.readouterr().out
+    cells = Cells()
+    cells.feed(page.read_text())
+    assert cells.cells[("paper", "grid", "expected_regret")] == f"{truth:.2f}"
+    assert ("paper", "bayes [own checkpoint]", "n") in cells.cells
+    assert ("paper", "bayes", "n") not in cells.cells

@@ -95,9 +95,20 @@ def test_a_consistent_hand_edit_is_caught_by_the_row_checksum(finished) -> None:
 def test_a_success_that_the_poses_do_not_show_is_refused(finished) -> None:
     out, bank = finished
     df = pd.read_csv(out / "episodes.csv", dtype=str, keep_default_na=False)
+    assert df.loc[0, "success"] == "True"
+    df.loc[0, "success"] = "False"  # the last pose is still the goal
+    df.to_csv(out / "episodes.csv", index=False)
+    with pytest.raises(EpisodeFileError, match=r"row 1 is not a valid episode \(success False"):
+        _compare(out, bank, ["random", "grid"])
+
+
+def test_a_goal_that_is_not_the_scenes_is_refused(finished) -> None:
+    """Issue #45: any low pose passed for the goal; now it must be the scene's own."""
+    out, bank = finished
+    df = pd.read_csv(out / "episodes.csv", dtype=str, keep_default_na=False)
     df.loc[0, "goal_index"] = str((int(df.loc[0, "poses"].split()[-1]) + 1) % 25)
     df.to_csv(out / "episodes.csv", index=False)
-    with pytest.raises(EpisodeFileError, match=r"row 1 is not a valid episode \(success True"):
+    with pytest.raises(EpisodeFileError, match=r"row 1 is not a valid episode \(goal \d+ is not"):
         _compare(out, bank, ["random", "grid"])
 
 
