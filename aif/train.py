@@ -60,7 +60,14 @@ from aif.train_config import (
     config_to_json,
     tolerance_sse,
 )
-from aif.train_data import Banks, batch_loss, dev_error, load_banks, sample_batch
+from aif.train_data import (
+    Banks,
+    batch_loss,
+    check_bank_files,
+    dev_error,
+    load_banks,
+    sample_batch,
+)
 from aif.train_state import CHECKPOINT_NAME, TrainingState, saved_iteration
 from envs.active_search import ENV_ID
 from envs.config import SearchConfig
@@ -398,6 +405,7 @@ def main(argv: list[str]) -> None:
         if cli.stop_at is not None:
             raise ValueError("--stop-at ends a resumed run early; use --iterations for a new run")
         cfg = cli
+        check_bank_files(cfg.train_bank, cfg.dev_bank)  # before the run folder is made
         task = task_id(ViewBank.read_config(cfg.train_bank)) if cfg.train_bank.exists() else ENV_ID
         run_dir = new_run_dir(cfg.runs_dir, task, cfg.model.architecture, cfg.seed)
     with exclusive_folder(run_dir, "run folder"):

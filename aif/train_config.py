@@ -113,6 +113,11 @@ def check_config(cfg: TrainConfig) -> None:
         raise ValueError(
             f"--max-grad-norm must be above 0 (or left unset: no clipping), got {cfg.max_grad_norm}"
         )
+    if not 0 < cfg.lagrange_min <= cfg.lagrange_init <= cfg.lagrange_max:
+        raise ValueError(
+            "need 0 < --lagrange-min <= --lagrange-init <= --lagrange-max, got "
+            f"{cfg.lagrange_min}, {cfg.lagrange_init} and {cfg.lagrange_max}"
+        )
 
 
 def config_to_json(cfg: TrainConfig) -> dict[str, Any]:

@@ -1,8 +1,10 @@
 """Training data of the generative model: view banks, their checks, batches and losses.
 
-The train bank must hold only training-split scenes and the dev bank only dev scenes
-(validation scenes are never touched); both must be rendered with one task
-configuration, at the model's resolution.
+The train bank must hold no held-out (validation, test) or dev scene, and the dev bank no
+training or held-out scene, checked by scene seed whatever the files are called; both
+must be rendered with one task configuration, at the model's resolution. A missing bank
+is rendered only where its path is a level's bank of that split, with that level's
+configuration.
 """
 
 from __future__ import annotations
@@ -17,7 +19,8 @@ import torch
 from aif.belief import kl_to_standard_normal
 from aif.belief import sample as sample_belief
 from aif.model import GenerativeModel, ModelConfig, encode_context, images_to_tensor
-from envs.splits import SPLITS, TRAINING_SPLITS, refuse_splits
+from envs.errors import UserError
+from envs.splits import HELD_OUT_SPLITS, SPLITS, TRAINING_SPLITS, refuse_splits
 from envs.view_bank import ViewBank
 
 
@@ -26,15 +29,56 @@ class Banks(NamedTuple):
     dev: ViewBank
 
 
+def bank_level(path: Path, split: str) -> str | None:
+    """The level whose default bank of ``split`` is ``path`` (``envs.levels.bank_path``; the
+    paper level's ``train-large`` bank is also found under its older name
+    ``train_large.npz``), or None."""
+    from envs.levels import LEVELS, bank_path
+
+    here = Path(path).resolve()
+    for level in LEVELS:
+        default = bank_path(level, split)
+        names = {default, default.with_name(default.name.replace("-", "_"))}
+        if here in {n.resolve() for n in names}:
+            return level
+    return None
+
+
 def load_or_render(path: Path, split: str) -> ViewBank:
-    """The view bank at ``path``, rendered from ``split`` first if it is missing."""
+    """The view bank at ``path``; if it is missing, rendered from ``split`` with the
+    configuration of the level whose bank it is (``bank_level``), or refused where the
+    path names no level (the paper level's configuration used to be taken for any)."""
     if not path.exists():
-        from envs.config import SearchConfig
+        from envs.levels import get_level
         from envs.view_bank import render_bank
 
-        print(f"view bank {path} missing: rendering the {split} split", file=sys.stderr)
-        return render_bank(list(SPLITS[split]), SearchConfig(), path)
+        level = bank_level(path, split)
+        if level is None:
+            raise UserError(
+                f"view bank {path} is missing and is no level's {split} bank: render it with "
+                f"python -m envs.view_bank --level LEVEL --split {split} --out {path}"
+            )
+        print(f"view bank {path} missing: rendering {level}'s {split} split", file=sys.stderr)
+        return render_bank(list(SPLITS[split]), get_level(level).config, path)
     return ViewBank.load(path)
+
+
+TRAIN_BANK_REFUSES = (*HELD_OUT_SPLITS, "dev")
+DEV_BANK_REFUSES = (*TRAINING_SPLITS, *HELD_OUT_SPLITS)
+
+
+def check_bank_splits(train_seeds: list[int], dev_seeds: list[int]) -> None:
+    """Refuse held-out or dev scenes among the train bank's, and training or held-out
+    scenes among the dev bank's (by scene seed)."""
+    refuse_splits(train_seeds, TRAIN_BANK_REFUSES, "training (train bank)")
+    refuse_splits(dev_seeds, DEV_BANK_REFUSES, "model selection (dev bank)")
+
+
+def check_bank_files(train_bank: Path, dev_bank: Path) -> None:
+    """``check_bank_splits`` on the banks that exist, before a run folder is made (a
+    refused run leaves nothing behind); ``load_banks`` checks them again, verified."""
+    seeds = [ViewBank.read_seeds(p) if p.exists() else [] for p in (train_bank, dev_bank)]
+    check_bank_splits(*seeds)
 
 
 def check_banks(banks: Banks, model: ModelConfig) -> None:
@@ -43,8 +87,7 @@ def check_banks(banks: Banks, model: ModelConfig) -> None:
     train, dev = banks
     if train.config != dev.config:
         raise ValueError("train and dev view banks were rendered with different configurations")
-    refuse_splits(train.seeds.tolist(), ["validation", "dev"], "training (train bank)")
-    refuse_splits(dev.seeds.tolist(), [*TRAINING_SPLITS, "validation"], "dev evaluation (dev bank)")
+    check_bank_splits(train.seeds.tolist(), dev.seeds.tolist())
     if train.config.image_size != model.image_size:
         raise ValueError(
             f"model image_size {model.image_size} != view bank image_size {train.config.image_size}"

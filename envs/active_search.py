@@ -109,6 +109,21 @@ def coarsen(images: torch.Tensor, view_px: int) -> torch.Tensor:
     return up.round().clamp(0, 255).to(torch.uint8)
 
 
+def refuse_other_camera(given: Any, task: dict[str, Any]) -> None:
+    """Refuse a ``sensor_configs`` width, height or field of view other than the task's
+    (``SearchConfig.image_size``, ``fov_rad``): the task's views and preferred image are
+    made at its own, so another would be silently ignored."""
+    if not isinstance(given, dict):
+        raise TypeError(f"sensor_configs must be a dict, got {type(given).__name__}")
+    for scope in (given, given.get(HAND_CAMERA) or {}):
+        for key in ("width", "height", "fov"):
+            if key in scope and scope[key] != task[key]:
+                raise ValueError(
+                    f"sensor_configs {key}={scope[key]!r}: the task renders at {task[key]!r}; "
+                    "set it through the search_config (image_size, fov_rad) instead"
+                )
+
+
 @register_env(ENV_ID, max_episode_steps=SearchConfig().max_steps)
 class PandaActiveSearchEnv(BaseEnv):
     """ManiSkill task for the paper's active visual search (see module docstring)."""
@@ -151,6 +166,7 @@ class PandaActiveSearchEnv(BaseEnv):
         self.num_poses = cfg.num_poses
         size = cfg.image_size
         sensor_overrides = dict(width=size, height=size, fov=cfg.fov_rad, near=0.01, far=10.0)
+        refuse_other_camera(kwargs.get("sensor_configs") or {}, sensor_overrides)
         kwargs.setdefault("sensor_configs", {})
         kwargs["sensor_configs"] = {HAND_CAMERA: {**sensor_overrides, **kwargs["sensor_configs"]}}
         kwargs.setdefault("obs_mode", "rgb")
@@ -286,8 +302,10 @@ class PandaActiveSearchEnv(BaseEnv):
         """Reset (see the module doc, *Seeding*): ``seed`` is the scene seed and seeds the RNG;
         ``options["scene_seed"]`` picks scenes; with neither, scenes are drawn from the RNG."""
         options = dict(options or {})
+        self._refuse_closed()
         if seed is not None:
             seed = validate_scene_seeds(seed, "seed")
+            self._refuse_seed_count(seed, "seed")
             # gymnasium's checker (and users) expect env.np_random seeded by reset(seed=...)
             self._np_random, self._np_random_seed = gym.utils.seeding.np_random(seed[0])
         scene_seed = options.pop("scene_seed", None)
@@ -296,7 +314,16 @@ class PandaActiveSearchEnv(BaseEnv):
         if scene_seed is not None:
             # ManiSkill seeds each episode with its scene seed: keep its own seeding path
             seed = validate_scene_seeds(scene_seed)
+            self._refuse_seed_count(seed, 'options["scene_seed"]')
         return super().reset(seed=seed, options=options)
+
+    def _refuse_seed_count(self, seeds: list[int], what: str) -> None:
+        """One seed, or one per environment: a second seed for one env was dropped."""
+        if len(seeds) > 1 and len(seeds) != self.num_envs:
+            raise ValueError(
+                f"{what} names {len(seeds)} scenes for {self.num_envs} environment(s); give "
+                "one seed, or one per environment"
+            )
 
     def _draw_scene_seeds(self, env_idx: Any) -> list[int]:
         """Scene seeds for an unseeded reset, from the env's RNG (one per environment)."""
@@ -396,7 +423,18 @@ class PandaActiveSearchEnv(BaseEnv):
     def compute_normalized_dense_reward(self, obs: Any, action: Any, info: dict) -> torch.Tensor:
         return self.compute_dense_reward(obs, action, info)
 
+    def close(self) -> None:
+        self._closed = True
+        super().close()
+
+    def _refuse_closed(self) -> None:
+        if getattr(self, "_closed", False):  # ManiSkill's scene is gone: a bare AttributeError
+            raise gym.error.ClosedEnvironmentError(
+                f"{ENV_ID} was closed; make a new environment to go on"
+            )
+
     def step(self, action: Any):  # type: ignore[override]
+        self._refuse_closed()
         obs, reward, terminated, _, info = super().step(action)
         truncated = (self._elapsed_steps >= self.search_config.max_steps) & ~terminated
         return obs, reward, terminated, truncated, info

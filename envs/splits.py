@@ -32,6 +32,9 @@ SPLITS: dict[str, range] = {
 }
 TRAINING_SPLITS = ("train", "train-large")
 """Splits whose scenes some shipped model has trained on: never evaluated on."""
+HELD_OUT_SPLITS = ("validation", "test")
+"""Splits that score the tables: never trained on, never used to choose a model (by scene
+seed, whatever a bank file is called)."""
 UNSEEDED_RESET_SPLIT = "train-large"
 """Scenes an unseeded ``reset()`` of the live task draws from: training scenes only, so a
 standard RL pipeline (``make_vec_env``, rl-zoo) trains on many scenes and never on an

@@ -140,6 +140,15 @@ class ViewBank:
         except Exception as exc:
             raise ViewBankError(f"view bank {path} is damaged or not a view bank: {exc}") from exc
 
+    @staticmethod
+    def read_seeds(path: str | Path) -> list[int]:
+        """The scene seeds a bank holds (reads that array only; ``load`` verifies them)."""
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                return [int(s) for s in data["seeds"]]
+        except Exception as exc:
+            raise ViewBankError(f"view bank {path} is damaged or not a view bank: {exc}") from exc
+
     @classmethod
     def load(cls, path: str | Path, expect: SearchConfig | None = None) -> ViewBank:
         """Load and verify a bank; refuse it if damaged or made for another config."""

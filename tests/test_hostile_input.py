@@ -261,3 +261,54 @@ def test_ctrl_c_prints_one_line_and_exits_130(tmp_path) -> None:
     lines = [line for line in stderr.replace("\r", "\n").splitlines() if "interrupted" in line]
     assert len(lines) == 1 and lines[0].startswith("interrupted: "), stderr
     assert "resume" in lines[0]
+
+
+# --- issue #45: odd settings of the task and of training are refused ---------------------
+
+
+def test_a_camera_the_task_cannot_honour_is_refused() -> None:
+    """``sensor_configs=dict(width=128)`` was accepted and the views stayed 64 px."""
+    import gymnasium as gym
+
+    import envs  # noqa: F401  (registers the task)
+
+    for given in (dict(width=128), {"hand_camera": dict(fov=1.0)}):
+        with pytest.raises(ValueError, match="the task renders at"):
+            gym.make("PandaActiveSearch-v1", sensor_configs=given)
+
+
+def test_two_seeds_for_one_env_and_a_step_after_close_are_refused(live_env) -> None:
+    """``reset(seed=[20000, 20001])`` on one env dropped the second seed; a step after
+    ``close()`` was an AttributeError deep in ManiSkill."""
+    import gymnasium as gym
+
+    import envs
+
+    with pytest.raises(ValueError, match="names 2 scenes for 1 environment"):
+        live_env.reset(seed=[20_000, 20_001])
+    with pytest.raises(ValueError, match="names 2 scenes for 1 environment"):
+        live_env.reset(options={"scene_seed": [20_000, 20_001]})
+    obs, _ = live_env.reset(seed=[20_000])  # one seed in a list is one seed
+    assert obs["image"].shape == (64, 64, 3)
+    env = envs.make_env()
+    env.reset(seed=20_000)
+    env.close()
+    with pytest.raises(gym.error.ClosedEnvironmentError, match="was closed"):
+        env.step(3)
+    with pytest.raises(gym.error.ClosedEnvironmentError, match="was closed"):
+        env.reset(seed=20_000)
+
+
+def test_training_settings_that_make_no_sense_are_refused(small_bank, tmp_path) -> None:
+    """A lagrange minimum above its maximum, a negative PPO reward scale or clip range
+    trained without complaint."""
+    from aif.train_config import TrainConfig, check_config
+    from tests.conftest import tiny_train_config
+
+    with pytest.raises(ValueError, match="lagrange-min <= --lagrange-init <= --lagrange-max"):
+        check_config(TrainConfig(lagrange_min=200.0, lagrange_max=100.0))
+    with pytest.raises(ValueError, match="lagrange-min"):
+        check_config(TrainConfig(lagrange_init=500.0))
+    for field, value in (("reward_scale", -0.1), ("clip_range", -0.2), ("clip_range", 0.0)):
+        with pytest.raises(ValueError, match=f"--{field.replace('_', '-')} {value}"):
+            tiny_train_config(small_bank[1], tmp_path, **{field: value}).check()

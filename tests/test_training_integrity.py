@@ -293,3 +293,52 @@ def test_a_model_json_beside_another_variants_zip_is_refused(tmp_path) -> None:
     shutil.copy(CHECKPOINTS / "ppo_lstm_default.zip", path)
     shutil.copy(CHECKPOINTS / "ppo_default.json", path.with_suffix(".json"))
     assert load_ppo(path).name == "ppo-lstm"
+
+
+# --- issue #45: held-out scenes are never training or selection data --------------------
+
+
+@pytest.fixture(scope="module")
+def test_split_bank(tmp_path_factory, config) -> Path:
+    """A view bank of one scene of the test split, under a name that hides it."""
+    from envs.view_bank import render_bank
+
+    path = tmp_path_factory.mktemp("heldout_bank") / "train_more.npz"
+    render_bank([30_000], config, path, progress=False)
+    return path
+
+
+def test_aif_train_refuses_test_scenes_in_its_train_or_dev_bank(
+    train_bank, test_split_bank, small_bank, tmp_path, capsys
+) -> None:
+    runs = tmp_path / "runs"
+    as_train = _refused(aif_main, _aif_argv(test_split_bank, small_bank[1], runs), capsys)
+    assert "'test' split" in as_train and "training" in as_train
+    as_dev = _refused(aif_main, _aif_argv(train_bank, test_split_bank, runs), capsys)
+    assert "'test' split" in as_dev and "model selection" in as_dev
+    assert not runs.exists()
+
+
+@pytest.mark.parametrize("field", ["train_scenes", "eval_scenes"])
+def test_ppo_train_refuses_test_scenes(small_bank, tmp_path, capsys, field) -> None:
+    out = tmp_path / "runs"
+    argv = explicit_argv(tiny_train_config(small_bank[1], out, **{field: "30000-30004"}))
+    assert "'test' split" in _refused(ppo_main, argv, capsys)
+    assert not out.exists()
+
+
+def test_a_missing_bank_renders_only_as_its_levels_bank(tmp_path) -> None:
+    """A preset's missing bank is rendered with the configuration of the level whose bank
+    path it is (lookalike's, not the paper level's as before); a path that is no level's
+    bank is refused rather than rendered with a guessed configuration."""
+    from aif.train_data import bank_level, load_or_render
+    from envs.errors import UserError
+    from envs.levels import bank_path
+
+    assert bank_level(bank_path("lookalike", "dev"), "dev") == "lookalike"
+    assert bank_level(bank_path("zoom", "train-large"), "train-large") == "zoom"
+    assert bank_level(Path("data/banks/train_large.npz"), "train-large") == "paper"
+    assert bank_level(bank_path("lookalike", "dev"), "train") is None  # another split's
+    with pytest.raises(UserError, match="no level's dev bank"):
+        load_or_render(tmp_path / "dev.npz", "dev")
+    assert not (tmp_path / "dev.npz").exists()

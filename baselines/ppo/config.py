@@ -106,6 +106,17 @@ class TrainConfig:
             raise ValueError(f"these options must be finite numbers: {', '.join(non_finite)}")
         if self.max_grad_norm <= 0:
             raise ValueError(f"--max-grad-norm must be above 0, got {self.max_grad_norm}")
+        negative = [
+            f"--{name.replace('_', '-')} {getattr(self, name)}"
+            for name in ("clip_range", "reward_scale", "ent_coef", "vf_coef")
+            if getattr(self, name) < 0
+            or (name in ("clip_range", "reward_scale") and not getattr(self, name))
+        ]
+        if negative:
+            raise ValueError(
+                "need --clip-range and --reward-scale above 0, --ent-coef and --vf-coef at "
+                f"least 0, got {', '.join(negative)}"
+            )
         if self.learning_rate <= 0 or not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
             raise ValueError(
                 f"need --learning-rate > 0, 0 < --gamma <= 1 and 0 <= --gae-lambda <= 1, got "

@@ -18,7 +18,7 @@ import numpy as np
 
 from baselines.ppo.policy import DEFAULT_CHECKPOINT, load_ppo
 from envs.policy import EpisodeResult, Policy, episode_seed, run_episode
-from envs.splits import TRAINING_SPLITS, parse_seeds, refuse_splits
+from envs.splits import HELD_OUT_SPLITS, TRAINING_SPLITS, parse_seeds, refuse_splits
 from envs.view_bank import ViewBank, ViewBankSearchEnv
 
 __all__ = [
@@ -64,11 +64,12 @@ def evaluate_on_bank(policy: Policy, bank: ViewBank, seeds: Sequence[int]) -> Ev
 
 
 def check_eval_seeds(seeds: Sequence[int]) -> None:
-    """Refuse evaluation scenes from the train split or the held-out validation split."""
+    """Refuse evaluation scenes from the training splits or the held-out ones (they score
+    the tables; PPO's evaluation during training chooses its checkpoint)."""
     refuse_splits(
         seeds,
-        [*TRAINING_SPLITS, "validation"],
-        "PPO evaluation (validation is for the final table)",
+        [*TRAINING_SPLITS, *HELD_OUT_SPLITS],
+        "PPO evaluation during training (held-out scenes are for the final tables)",
     )
 
 

@@ -41,7 +41,7 @@ from envs.config import COLOURS, SearchConfig
 from envs.io import atomic_write_json
 from envs.levels import task_id
 from envs.runs import command_line, new_run_dir, to_json, write_run_files
-from envs.splits import parse_seeds, refuse_split
+from envs.splits import HELD_OUT_SPLITS, parse_seeds, refuse_splits
 from envs.view_bank import ViewBank, ViewBankSearchEnv
 
 __all__ = [
@@ -201,7 +201,7 @@ def _load_scenes(config: TrainConfig) -> _Scenes:
     eval_seeds = parse_seeds(config.eval_scenes)
     check_eval_seeds(eval_seeds)
     train_seeds = parse_seeds(config.train_scenes)
-    refuse_split(train_seeds, "validation", "PPO training")
+    refuse_splits(train_seeds, HELD_OUT_SPLITS, "PPO training")
     overlap = sorted(set(train_seeds) & set(eval_seeds))
     if overlap:
         raise ValueError(
