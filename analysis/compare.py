@@ -69,6 +69,7 @@ from envs.io import atomic_write, atomic_write_text, sha256_bytes
 from envs.levels import bank_path, get_level, resolve_config, results_dir
 from envs.policy import check_policy_seed, episode_seed, run_episode
 from envs.runs import (
+    WORKER_THREADS,
     command_line,
     exclusive_folder,
     file_sha256,
@@ -484,7 +485,8 @@ def run_jobs(
 
     # one episode a job: an aif-explore episode costs 100 times a grid search's, and the
     # last jobs of a few long chunks left one worker idle
-    pool = concurrent.futures.ThreadPoolExecutor(len(workers), thread_name_prefix="compare")
+    pool = concurrent.futures.ThreadPoolExecutor(len(workers), thread_name_prefix=WORKER_THREADS)
+    interrupted = False
     try:
         pending = [pool.submit(job, a, s) for a, s in todo]
         for future in pending:  # in submission order: the file grows in the table's order
@@ -493,8 +495,13 @@ def run_jobs(
             except _Stopped:  # an episode after the failed one: raise the failure itself
                 raise failed[0] from None
             yield result
-    finally:  # on an error or Ctrl-C: no new episode starts, the running ones end
-        pool.shutdown(wait=True, cancel_futures=True)
+    except KeyboardInterrupt:
+        interrupted = True
+        raise
+    finally:  # on an error: no new episode starts, the running ones end; on Ctrl-C no
+        # wait for them (an agent may never answer): run_cli ends the process at once,
+        # the rows already written kept
+        pool.shutdown(wait=not interrupted, cancel_futures=True)
 
 
 def compare(args: CompareArgs, argv: list[str] | None = None) -> tuple[pd.DataFrame, str]:

@@ -19,6 +19,7 @@ import os
 import shlex
 import subprocess
 import sys
+import threading
 import time
 import types
 import typing
@@ -268,6 +269,9 @@ class ArgParser(argparse.ArgumentParser):
         raise UserError(f"{self.prog}: {message} (see --help)")
 
 
+WORKER_THREADS = "compare"
+"""The name prefix of ``analysis.compare``'s worker threads (``--workers``)."""
+
 EXIT_INTERRUPTED = 130
 """Exit status after Ctrl-C: 128 + SIGINT, what shells report for a process it stopped."""
 
@@ -294,6 +298,13 @@ def run_cli(main: Callable[[list[str]], Any], argv: Sequence[str] | None = None)
             "(training: --resume RUN)",
             file=sys.stderr,
         )
+        if any(t.is_alive() and t.name.startswith(WORKER_THREADS) for t in threading.enumerate()):
+            # a worker thread still in an agent's decision (one that may never return):
+            # exiting normally would join it forever, so end the process here, every
+            # finished row already on disk (writes are atomic, made by this thread)
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(EXIT_INTERRUPTED)
         raise SystemExit(EXIT_INTERRUPTED) from None
     except (UserError, ValueError, OSError) as exc:  # anything else is a bug: its traceback
         if debug:

@@ -312,3 +312,65 @@ def test_training_settings_that_make_no_sense_are_refused(small_bank, tmp_path) 
     for field, value in (("reward_scale", -0.1), ("clip_range", -0.2), ("clip_range", 0.0)):
         with pytest.raises(ValueError, match=f"--{field.replace('_', '-')} {value}"):
             tiny_train_config(small_bank[1], tmp_path, **{field: value}).check()
+
+
+HANGING_AGENT = """
+import os
+import pathlib
+import time
+
+
+class Hang:
+    name = "hang"
+
+    def reset(self, target, preferred, seed):
+        pass
+
+    def act(self, obs):
+        pathlib.Path(os.environ["HANG_MARKER"]).touch()  # it is deciding now
+        while True:  # and never answers
+            time.sleep(0.5)
+
+
+def make_agent(config, options):
+    return Hang()
+"""
+
+
+def test_ctrl_c_ends_a_comparison_whose_agent_never_answers(small_bank, tmp_path) -> None:
+    """Issue #45: with ``--workers 2`` an agent that never returns kept the process alive
+    after two SIGINTs; only SIGKILL ended it. Now one Ctrl-C ends it with 130, and the
+    rows finished before it (grid's, run first) are kept."""
+    import os
+
+    _, bank = small_bank
+    (tmp_path / "hang_agent.py").write_text(HANGING_AGENT)
+    marker, out = tmp_path / "deciding", tmp_path / "cmp"
+    command = [sys.executable, "-m", "analysis.compare", "--agents", "grid"]
+    command += ["hang_agent:make_agent", "--workers", "2", "--backend", "bank"]
+    command += ["--bank", str(bank), "--scene-seeds", "10000-10003", "--out", str(out)]
+    env = {**os.environ, "HANG_MARKER": str(marker)}
+    env["PYTHONPATH"] = os.pathsep.join([str(tmp_path), env.get("PYTHONPATH", "")])
+    proc = subprocess.Popen(
+        [*command, "--no-figures"],
+        cwd=REPO_ROOT,
+        env=env,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
+    deadline = time.monotonic() + 240
+    while not marker.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert marker.exists(), proc.communicate(timeout=5)[1][-2000:]
+    time.sleep(1.0)  # both workers inside the agent's act
+    proc.send_signal(signal.SIGINT)
+    try:
+        _, stderr = proc.communicate(timeout=30)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        raise AssertionError("one Ctrl-C did not end the comparison") from None
+    assert proc.returncode == 130, stderr[-2000:]
+    assert "Traceback" not in stderr, stderr[-2000:]
+    kept = pd.read_csv(out / "episodes.csv")
+    assert set(kept["agent"]) == {"grid"} and len(kept) == 4
