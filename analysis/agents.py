@@ -18,6 +18,7 @@ import dataclasses
 import importlib
 import inspect
 import re
+import sys
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from enum import Enum
@@ -28,11 +29,11 @@ from typing import Any
 
 from aif.agent import AgentConfig
 from aif.checkpoint import DEFAULT_MODEL, GQN_MODEL
+from analysis.outside_provenance import distribution_digest, module_digest
 from baselines.ppo.policy import DEFAULT_CHECKPOINT as PPO_CHECKPOINT
 from envs.config import SearchConfig
 from envs.levels import LEVELS, get_level
 from envs.policy import Policy
-from envs.runs import file_sha256
 
 
 @dataclass(frozen=True)
@@ -683,10 +684,35 @@ reads at run time besides each view) and ``dev_tuned`` (what was chosen on dev s
 
 def get_agent(name: str) -> AgentSpec:
     """The agent called ``name``: one of ``AGENTS``, an installed package's entry point in
-    ``ENTRY_POINT_GROUP``, or ``module:attribute`` naming an ``AgentFactory``."""
+    ``ENTRY_POINT_GROUP``, or ``module:attribute`` naming an ``AgentFactory``. A name that
+    two installed packages register, or that an installed package registers over one of the
+    suite's, is refused with both origins named (one of them used to run, unsaid)."""
+    registered = _entry_points_named(tuple(sys.path)).get(name, [])
+    if name in AGENTS and registered:
+        raise ValueError(
+            f"agent {name!r} is the suite's, and {_origin(registered[0])} registers it too "
+            f"(entry point {registered[0].value}): that package must rename its agent"
+        )
+    if len(registered) > 1:
+        origins = " and ".join(f"{_origin(ep)} ({ep.value})" for ep in registered)
+        raise ValueError(f"agent {name!r} is registered twice: by {origins}")
     if name in AGENTS:
         return AGENTS[name]
     return _outside_agent(name)
+
+
+@cache
+def _entry_points_named(path: tuple[str, ...]) -> dict[str, list[Any]]:
+    """The installed agents' entry points by name (read once per ``sys.path``)."""
+    named: dict[str, list[Any]] = {}
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        named.setdefault(ep.name, []).append(ep)
+    return named
+
+
+def _origin(ep: Any) -> str:
+    dist = ep.dist
+    return f"{dist.name}=={dist.version}" if dist is not None else "an entry point"
 
 
 @cache
@@ -703,8 +729,7 @@ def _outside_agent(name: str) -> AgentSpec:
         factory = getattr(module, attribute, None)
         if factory is None:
             raise ValueError(f"agent {name!r}: module {module_name!r} has no {attribute!r}")
-        source_file = inspect.getsourcefile(module)
-        source = "sha256:" + (file_sha256(source_file) if source_file else "unknown")
+        source = module_digest(module_name)  # and every outside module it imports
     else:
         found = [ep for ep in entry_points(group=ENTRY_POINT_GROUP) if ep.name == name]
         if not found:
@@ -716,7 +741,8 @@ def _outside_agent(name: str) -> AgentSpec:
             )
         factory = found[0].load()
         dist = found[0].dist
-        source = f"{dist.name}=={dist.version}" if dist is not None else "entry point"
+        where = found[0].module
+        source = distribution_digest(dist, where) if dist is not None else module_digest(where)
     if not callable(factory):
         raise ValueError(f"agent {name!r} is not a factory: {factory!r} is not callable")
     doc = (inspect.getdoc(factory) or "an agent from outside the suite").strip().splitlines()[0]

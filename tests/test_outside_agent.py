@@ -8,6 +8,7 @@ packages; its steps on a scene are known in advance (the goal's place in its pos
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import sys
 from pathlib import Path
@@ -72,7 +73,7 @@ def test_compare_runs_a_factory_named_module_colon_attribute(outside, small_bank
     assert list(summary["agent"]) == ["grid", name]  # the suite's agents first
     assert f"| {name} | 4 |" in table
     source = json.loads((out / "provenance.json").read_text())["outside_agents"][name]
-    assert source.startswith("sha256:") and len(source) == 7 + 16
+    assert re.fullmatch(r"sha256:[0-9a-f]{16} \(1 files\)", source), source
     # an edited agent is another agent: resuming into its results is refused
     (outside / "centre_out.py").write_text((outside / "centre_out.py").read_text() + "\n# edited\n")
     from analysis import agents
@@ -123,7 +124,7 @@ def test_entry_point_agents_and_the_python_api(outside, small_bank, tmp_path, mo
 
     agents._outside_agent.cache_clear()
     spec = get_agent("centre-out")
-    assert spec.source == "centre-out-agents==0.3"
+    assert re.fullmatch(r"centre-out-agents==0\.3 sha256:[0-9a-f]{16} \(\d+ files\)", spec.source)
     assert spec.summary.startswith("Low poses from the table's centre outwards")
     _, bank = small_bank
     result = evaluate("centre-out", scene_seeds=SCENES, bank=bank, progress=False)
@@ -147,3 +148,97 @@ def test_entry_point_agents_and_the_python_api(outside, small_bank, tmp_path, mo
     ):
         get_agent("centre-in")
     del sys.modules["centre_out"]
+
+
+HELPER = "def order(config):\n    return [0, 1, 2]\n"
+AGENT_WITH_HELPER = """
+from envs.policy import Policy
+
+
+class FixedOrder:
+    name = "fixed"
+
+    def reset(self, target, preferred, seed):
+        import helper_order  # imported inside a function: provenance still hashes it
+
+        self.todo = list(helper_order.order(None)) + list(range(3, 25))
+
+    def act(self, obs):
+        return self.todo.pop(0)
+
+
+def make_agent(config, options):
+    return FixedOrder()
+"""
+
+
+def test_provenance_covers_an_imported_helper_and_refuses_a_resume_after_its_edit(
+    outside, small_bank, tmp_path
+) -> None:
+    """Issue #45: editing a helper module the agent imports, then resuming with more
+    scenes, mixed old and new episodes; the helper is now part of the agent's source."""
+    from analysis import agents
+
+    (outside / "helper_order.py").write_text(HELPER)
+    (outside / "helped.py").write_text(AGENT_WITH_HELPER)
+    agents._outside_agent.cache_clear()
+    before = get_agent("helped:make_agent").source
+    assert before.endswith("(2 files)"), before
+    _, bank = small_bank
+    out = tmp_path / "cmp"
+
+    def run(scenes: str) -> None:
+        compare(
+            CompareArgs(
+                out=out, scene_seeds=scenes, agents=["helped:make_agent"], backend="bank",
+                bank=bank, figures=False,
+            ),
+            [],
+        )  # fmt: skip
+
+    run("10000-10001")
+    (outside / "helper_order.py").write_text(HELPER.replace("[0, 1, 2]", "[2, 1, 0]"))
+    agents._outside_agent.cache_clear()
+    assert get_agent("helped:make_agent").source != before
+    with pytest.raises(ValueError, match="outside_agents"):
+        run(SCENES)
+
+
+def _fake_dist(site: Path, name: str, version: str, entries: str, files: dict[str, str]) -> None:
+    dist = site / f"{name.replace('-', '_')}-{version}.dist-info"
+    dist.mkdir(parents=True)
+    (dist / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {name}\nVersion: {version}\n")
+    (dist / "entry_points.txt").write_text(f"[{ENTRY_POINT_GROUP}]\n{entries}\n")
+    for file, text in files.items():
+        (site / file).write_text(text)
+    record = [f"{f},," for f in files] + [f"{dist.name}/METADATA,,", f"{dist.name}/RECORD,,"]
+    (dist / "RECORD").write_text("\n".join(record) + "\n")
+
+
+def test_installed_agents_edited_in_place_twice_registered_or_shadowing_are_caught(
+    tmp_path, monkeypatch
+) -> None:
+    """An installed agent edited without a new version is another source; a name two
+    packages register, or one that shadows the suite's ``random``, is refused naming both."""
+    from analysis import agents
+
+    site = tmp_path / "site"
+    site.mkdir()
+    agent = (REPO_ROOT / "docs/examples/centre_out.py").read_text()
+    _fake_dist(site, "one-agent", "1.0", "shared = one_mod:make_agent\nrandom = one_mod:make_agent",
+               {"one_mod.py": agent})  # fmt: skip
+    _fake_dist(site, "other-agent", "2.0", "shared = other_mod:make_agent\nmine = other_mod:make_agent",
+               {"other_mod.py": agent})  # fmt: skip
+    monkeypatch.syspath_prepend(str(site))
+    agents._outside_agent.cache_clear()
+    with pytest.raises(ValueError, match="'shared' is registered twice: by one-agent==1.0"):
+        get_agent("shared")
+    with pytest.raises(ValueError, match="'random' is the suite's, and one-agent==1.0"):
+        get_agent("random")
+    before = get_agent("mine").source
+    assert before.startswith("other-agent==2.0 sha256:")
+    (site / "other_mod.py").write_text(agent + "\n# edited in place, same version\n")
+    agents._outside_agent.cache_clear()
+    assert get_agent("mine").source != before
+    for module in ("one_mod", "other_mod"):
+        sys.modules.pop(module, None)
