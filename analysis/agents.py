@@ -32,6 +32,7 @@ from aif.checkpoint import DEFAULT_MODEL, GQN_MODEL
 from analysis.outside_provenance import distribution_digest, module_digest
 from baselines.ppo.policy import DEFAULT_CHECKPOINT as PPO_CHECKPOINT
 from envs.config import SearchConfig
+from envs.errors import AgentContractError
 from envs.levels import LEVELS, get_level
 from envs.policy import Policy
 
@@ -739,7 +740,13 @@ def _outside_agent(name: str) -> AgentSpec:
                 + (f", the installed {installed}" if installed else "")
                 + ", or name a factory as module:attribute"
             )
-        factory = found[0].load()
+        try:
+            factory = found[0].load()
+        except ImportError as exc:  # an entry point to a module that is not there
+            raise ValueError(
+                f"agent {name!r}: its entry point {found[0].value} ({_origin(found[0])}) "
+                f"cannot be loaded ({exc})"
+            ) from exc
         dist = found[0].dist
         where = found[0].module
         source = distribution_digest(dist, where) if dist is not None else module_digest(where)
@@ -762,7 +769,7 @@ def _outside_build(factory: AgentFactory) -> Callable[..., Policy]:
     def build(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOptions) -> Policy:
         policy = factory(config, opts)
         if not isinstance(policy, Policy):
-            raise TypeError(
+            raise AgentContractError(
                 f"agent {spec.name!r}: its factory returned {type(policy).__name__}, not an "
                 "envs.policy.Policy (name, reset(target, preferred, seed), act(obs) -> int)"
             )

@@ -22,6 +22,7 @@ from analysis.agents import AgentFactory, BuildOptions, build_policy, get_agent
 from analysis.compare import episode_row, open_env
 from analysis.regret import Limit
 from analysis.stats import summarise
+from envs.errors import AgentContractError
 from envs.levels import get_level
 from envs.policy import Policy, check_policy_seed, episode_seed, run_episode
 from envs.splits import TRAINING_SPLITS, parse_seeds, refuse_splits, target_for
@@ -71,8 +72,8 @@ def evaluate(
             label = name or str(getattr(agent, "__name__", "agent"))
             policy = agent(config, options)
         if not isinstance(policy, Policy):
-            raise TypeError(
-                f"agent {label!r} gave {type(policy).__name__}, not an envs.policy.Policy "
+            raise AgentContractError(
+                f"agent {label!r}: its factory returned {type(policy).__name__}, not an envs.policy.Policy "
                 "(name, reset(target, preferred, seed), act(obs) -> int)"
             )
         rows = []

@@ -6,7 +6,7 @@ other exception is a bug and keeps its traceback.
 
 from __future__ import annotations
 
-__all__ = ["TrainingDivergedError", "UserError"]
+__all__ = ["AgentContractError", "TrainingDivergedError", "UserError"]
 
 
 class UserError(ValueError):
@@ -16,3 +16,9 @@ class UserError(ValueError):
 class TrainingDivergedError(UserError, RuntimeError):
     """The loss or the weights became NaN or infinite: training stops, nothing is saved
     (``aif.train`` and PPO's ``FiniteTrainingCallback``)."""
+
+
+class AgentContractError(UserError, TypeError):
+    """An agent broke ``envs.policy.Policy``'s contract: its factory returned no policy, or
+    ``act`` returned something other than an integer pose index. One line, exit 2: an
+    outside agent's author can fix it (a failure *inside* the agent keeps its traceback)."""

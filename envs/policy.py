@@ -13,6 +13,7 @@ from typing import Any, NamedTuple, Protocol, runtime_checkable
 import gymnasium as gym
 import numpy as np
 
+from envs.errors import AgentContractError
 from envs.scene import pose_xy
 
 
@@ -77,6 +78,22 @@ class EpisodeResult(NamedTuple):
     target: int
 
 
+def checked_action(policy: Policy, action: object, num_poses: int) -> int:
+    """``action`` as a pose index, or an ``AgentContractError`` naming the agent and what it
+    returned: a Python or NumPy integer (not a bool) in ``0..num_poses - 1``."""
+    name = getattr(policy, "name", type(policy).__name__)
+    if isinstance(action, bool | np.bool_) or not isinstance(action, int | np.integer):
+        raise AgentContractError(
+            f"agent {name!r}: act() returned {action!r} ({type(action).__name__}); it must "
+            f"return an integer pose index in 0..{num_poses - 1}"
+        )
+    if not 0 <= int(action) < num_poses:
+        raise AgentContractError(
+            f"agent {name!r}: act() returned pose {int(action)}, off the grid (0..{num_poses - 1})"
+        )
+    return int(action)
+
+
 def run_episode(
     env: gym.Env,
     policy: Policy,
@@ -95,7 +112,7 @@ def run_episode(
     done = False
     while not done:
         t0 = time.perf_counter()
-        action = policy.act(obs)
+        action = checked_action(policy, policy.act(obs), base.search_config.num_poses)
         think_s += time.perf_counter() - t0
         obs, _, terminated, truncated, info = env.step(action)
         poses.append(int(action))

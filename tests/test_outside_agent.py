@@ -242,3 +242,47 @@ def test_installed_agents_edited_in_place_twice_registered_or_shadowing_are_caug
     assert get_agent("mine").source != before
     for module in ("one_mod", "other_mod"):
         sys.modules.pop(module, None)
+
+
+class _Returns:
+    name = "returns"
+
+    def __init__(self, action: object) -> None:
+        self.action = action
+
+    def reset(self, target, preferred, seed) -> None:
+        pass
+
+    def act(self, obs) -> object:
+        return self.action
+
+
+@pytest.mark.parametrize("action", [3.0, True, "3", None, 2**70, -1, np.float32(3)])
+def test_an_agent_that_breaks_the_contract_is_one_line(small_bank, action) -> None:
+    """Issue #45: actions of 3.0, True, "3", None or 2**70 gave tracebacks (the last said
+    "dtype object"); a factory returning None too. Now an ``AgentContractError``, a
+    ``UserError``: one line and exit 2 under ``run_cli``, naming the agent and the value."""
+    from envs.errors import AgentContractError, UserError
+
+    _, bank = small_bank
+
+    def factory(config, options):
+        return _Returns(action)
+
+    with pytest.raises(AgentContractError, match="agent 'returns': act\\(\\) returned") as error:
+        evaluate(factory, scene_seeds=SCENES, bank=bank, progress=False)
+    assert isinstance(error.value, UserError) and "\n" not in str(error.value)
+    with pytest.raises(AgentContractError, match="its factory returned NoneType"):
+        evaluate(lambda config, options: None, scene_seeds=SCENES, bank=bank, progress=False)
+
+
+def test_an_entry_point_to_a_missing_module_is_one_line(tmp_path, monkeypatch) -> None:
+    from analysis import agents
+
+    site = tmp_path / "site"
+    site.mkdir()
+    _fake_dist(site, "gone-agent", "0.1", "gone = no_such_module_here:make_agent", {})
+    monkeypatch.syspath_prepend(str(site))
+    agents._outside_agent.cache_clear()
+    with pytest.raises(ValueError, match="'gone': its entry point .* cannot be loaded"):
+        get_agent("gone")
