@@ -190,7 +190,7 @@ def seeds_table() -> str:
     from analysis.training_seeds import FULL_SEEDS
     from envs.levels import LEVELS
 
-    summary = pd.read_csv(SEEDS / "seeds_summary.csv")
+    summary = pd.read_csv(SEEDS / "seeds_summary.csv", dtype={"stuck_seeds": str})
     paired = pd.read_csv(SEEDS / "seeds_paired.csv")
     learned = {a: get_agent(a).learned for a in summary["agent"]}
     agents = [
@@ -210,6 +210,9 @@ def seeds_table() -> str:
                 continue
             if learned[agent]:
                 interval = f"[{r.seed_ci_low:.2f}, {r.seed_ci_high:.2f}] ({r.n_seeds})"
+                stuck = str(r.stuck_seeds).split() if isinstance(r.stuck_seeds, str) else []
+                if stuck:  # the interval hides the shape: the median and the stuck share too
+                    interval += f" median {r.median_of_means:.2f}, {len(stuck)}/{r.n_seeds} stuck"
             else:
                 interval = f"[{r.scene_ci_low:.2f}, {r.scene_ci_high:.2f}]"
             text = f"{r.mean_of_means:.2f} {interval}"

@@ -46,6 +46,7 @@ import pandas as pd
 
 from analysis.agents import get_agent, table_order
 from analysis.heldout import expected_regret_column, load_sweeps, sweep_commits, sweep_record
+from analysis.per_seed import per_seed_markdown, per_seed_table, with_shape
 from analysis.records import ResultRecord, merge, record_files, write_record
 from analysis.regret import Limit, limit_expected_steps
 from analysis.seed_stats import across_seeds, improvement_table, steps_matrix, two_way_difference
@@ -69,8 +70,6 @@ __all__ = [
     "check_seed_zero",
     "level_table",
     "load_seed_sweeps",
-    "per_seed_markdown",
-    "per_seed_table",
     "seed_tables",
     "write_seed_records",
 ]
@@ -225,6 +224,17 @@ def seed_tables(episodes: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
     return summary, paired
 
 
+def _per_seed_cell(r: Any) -> str:
+    """The per-seed means, and where a seed is stuck (``analysis.per_seed``) the median
+    and which seeds."""
+    if r.n_seeds < 2:
+        return ""
+    stuck = r.stuck_seeds if isinstance(r.stuck_seeds, str) else ""
+    if not stuck:
+        return str(r.seed_means)
+    return f"{r.seed_means}; median {r.median_of_means:.2f}; stuck: seed {stuck}"
+
+
 def level_table(summary: pd.DataFrame, paired: pd.DataFrame, level: str, commits: str) -> str:
     """One level's across-seed table as Markdown, with its caption."""
     rows = summary[summary["level"] == level]
@@ -247,7 +257,7 @@ def level_table(summary: pd.DataFrame, paired: pd.DataFrame, level: str, commits
         lines.append(
             f"| {r.agent} | {r.n_seeds} | {r.mean_of_means:.2f} | "
             f"{ci(r.seed_ci_low, r.seed_ci_high)} | {ci(r.scene_ci_low, r.scene_ci_high)} | "
-            f"{r.seed_means if r.n_seeds > 1 else ''} | "
+            f"{_per_seed_cell(r)} | "
             f"{r.iqm:.2f} {ci(r.iqm_ci_low, r.iqm_ci_high)} | "
             f"{'' if pd.isna(r.expected_regret) else f'{r.expected_regret:.2f}'} | "
             + (
@@ -268,7 +278,10 @@ def level_table(summary: pd.DataFrame, paired: pd.DataFrame, level: str, commits
         "table's default checkpoint); 'mean steps' is the mean over seeds of each seed's "
         "mean, 'CI across seeds' a Student-t interval over those seed means (the seeds are "
         "the independent units; blank for one seed), 'CI across scenes' a bootstrap of the "
-        "mean over scenes of the seed-averaged steps; IQM: interquartile mean of every "
+        "mean over scenes of the seed-averaged steps; where a seed is stuck (its expected "
+        "regret above 1.5 times the median seed's, or it never opens high where the median "
+        "seed does; analysis.per_seed), the median seed's mean and the stuck seeds follow "
+        "the per-seed means; IQM: interquartile mean of every "
         "(seed, scene) episode with a bootstrap resampling seeds and scenes. 'expected "
         "regret': the mean over seeds of the mean summed decision gaps Q*(b, a) - V*(b) "
         "under bayes's programme (analysis.regret). Against aif: 'Δ' with its 95% "
@@ -286,74 +299,6 @@ def level_table(summary: pd.DataFrame, paired: pd.DataFrame, level: str, commits
         "half) over every pair of the two agents' seeds (Agarwal et al. 2021). Made by "
         f"analysis.training_seeds on {time.strftime('%Y-%m-%d')} from result records "
         f"(each names its machine); episodes run at {commits}."
-    )
-    return "\n".join(lines) + "\n\n" + caption + "\n"
-
-
-def per_seed_table(episodes: pd.DataFrame) -> pd.DataFrame:
-    """Each learned agent with several training seeds, one row per (level, agent, seed):
-    scenes, mean steps, failures (episodes at the step limit without the goal), mean
-    expected regret and, on a level with high poses, the share of episodes whose first
-    pose is high (NaN elsewhere)."""
-    rows = []
-    for (level, agent, seed), mine in episodes.groupby(RUN, sort=False):
-        if not get_agent(str(agent)).learned:
-            continue
-        config = LEVELS[str(level)].config
-        first = [int(str(p).split()[0]) for p in mine["poses"]]
-        rows.append(
-            dict(
-                level=level,
-                agent=agent,
-                training_seed=int(seed),
-                n_scenes=len(mine),
-                mean_steps=float(mine["steps"].mean()),
-                failures=int((~mine["success"].astype(bool)).sum()),
-                expected_regret=float(mine["expected_regret"].mean()),
-                opening_high=(
-                    float(np.mean([config.is_high(p) for p in first]))
-                    if config.high_grid
-                    else float("nan")
-                ),
-            )
-        )
-    table = pd.DataFrame(rows)
-    several = table.groupby(["level", "agent"])["training_seed"].transform("nunique") > 1
-    table = table[several]
-    order = {a: i for i, a in enumerate(table_order(table["agent"]))}
-    table = table.assign(
-        _level=table["level"].map({lv: i for i, lv in enumerate(LEVELS)}),
-        _agent=table["agent"].map(order),
-    )
-    return (
-        table.sort_values(["_level", "_agent", "training_seed"])
-        .drop(columns=["_level", "_agent"])
-        .reset_index(drop=True)
-    )
-
-
-def per_seed_markdown(table: pd.DataFrame) -> str:
-    """``per_seed_table`` as Markdown, with its caption."""
-    lines = [
-        "| level | agent | training seed | scenes | mean steps | failures | expected regret "
-        "| opening high |",
-        "|---|---|---:|---:|---:|---:|---:|---:|",
-    ]
-    for r in table.itertuples():
-        high = "" if pd.isna(r.opening_high) else f"{r.opening_high:.0%}"
-        lines.append(
-            f"| {r.level} | {r.agent} | {r.training_seed} | {r.n_scenes} | "
-            f"{r.mean_steps:.2f} | {r.failures} | {r.expected_regret:.2f} | {high} |"
-        )
-    caption = (
-        "Each learned agent with several shipped training seeds, seed by seed, on each "
-        "level's test scenes (view bank, policy seed 0; seed 0 is the default checkpoint). "
-        "Failures: episodes that ended at the 50-step limit without the goal. Expected "
-        "regret: the mean summed decision gaps Q*(b, a) - V*(b) under bayes's programme "
-        "(analysis.regret). Opening high: the share of episodes whose first pose is a high "
-        "one (levels with high poses only). Made by analysis.training_seeds on "
-        f"{time.strftime('%Y-%m-%d')} from result records; the across-seed statistics are "
-        "in seeds_<level>.md."
     )
     return "\n".join(lines) + "\n\n" + caption + "\n"
 
@@ -492,6 +437,8 @@ def main(argv: list[str] | None = None) -> None:
     episodes = episodes[episodes["level"].isin(levels)]
     check_scene_sets(episodes)
     summary, paired = seed_tables(episodes)
+    per_seed = per_seed_table(episodes)
+    summary = with_shape(summary, per_seed)  # median and stuck seeds beside the t-interval
     args.out.mkdir(parents=True, exist_ok=True)
     # the records first: the tables are a function of them, never ahead of them
     write_seed_records(swept, provenance, records, args.out / "records")
@@ -500,7 +447,6 @@ def main(argv: list[str] | None = None) -> None:
         atomic_write_text(args.out / f"seeds_{level}.md", table)
     atomic_write(args.out / "seeds_summary.csv", lambda p: summary.to_csv(p, index=False))
     atomic_write(args.out / "seeds_paired.csv", lambda p: paired.to_csv(p, index=False))
-    per_seed = per_seed_table(episodes)
     atomic_write(args.out / "seeds_per_seed.csv", lambda p: per_seed.to_csv(p, index=False))
     atomic_write_text(args.out / "seeds_per_seed.md", per_seed_markdown(per_seed))
     print(f"{len(episodes)} episodes on {levels}: tables in {args.out}")

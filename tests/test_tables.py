@@ -265,3 +265,48 @@ def test_the_registry_says_which_agents_draw_on_the_policy_seed(name, bank_env, 
         assert any(run != runs[0] for run in runs[1:]), f"{name}: the same poses under 4 seeds"
     else:
         assert runs[1] == runs[0], f"{name} is registered deterministic but draws on the seed"
+
+
+def test_stuck_seeds_are_named_and_the_readme_shows_the_median() -> None:
+    """Issue #46: a t-interval over two clusters of seeds hides a stuck seed. The rule
+    (expected regret over 1.5 x the median seed's, or never opening high where the median
+    seed does) on a hand-made table, then the README cell of every agent with a stuck seed
+    carries the median and the stuck share, and no other cell does."""
+    import pandas as pd
+
+    from analysis.per_seed import stuck_reason, with_shape
+    from analysis.tables import SEEDS, seeds_table
+
+    assert stuck_reason(1.63, 0.46, 0.0, 0.9).startswith("expected regret 1.63 > 1.5 x")
+    assert stuck_reason(0.50, 0.46, 0.0, 0.9) == "never opens high (median seed: 90%)"
+    assert stuck_reason(0.50, 0.46, 0.0, 0.0) == "" and stuck_reason(0.6, 0.46, 1, 1) == ""
+    per_seed = pd.DataFrame(
+        dict(
+            level="zoom",
+            agent="aif",
+            training_seed=[0, 1, 2],
+            mean_steps=[2.4, 2.5, 3.6],
+            stuck=["", "", "expected regret ..."],
+        )
+    )
+    summary = pd.DataFrame(dict(level=["zoom", "zoom"], agent=["aif", "grid"]))
+    shaped = with_shape(summary, per_seed).set_index("agent")
+    assert shaped.loc["aif", "median_of_means"] == 2.5 and shaped.loc["aif", "stuck_seeds"] == "2"
+    assert pd.isna(shaped.loc["grid", "stuck_seeds"])  # not trained: no seeds to be stuck
+    shipped = pd.read_csv(SEEDS / "seeds_summary.csv", dtype={"stuck_seeds": str})
+    lines = seeds_table().splitlines()
+    levels = [c.strip() for c in lines[0].strip("|").split("|")][1:]
+    cells = {
+        (row[0].strip().strip("`"), level): cell.strip()
+        for line in lines[2:]
+        for row in [line.strip("|").split("|")]
+        for level, cell in zip(levels, row[1:], strict=True)
+    }
+    for r in shipped.itertuples():
+        cell = cells.get((r.agent, r.level), "")
+        stuck = str(r.stuck_seeds).split() if isinstance(r.stuck_seeds, str) else []
+        if stuck and cell:
+            assert f"median {r.median_of_means:.2f}, {len(stuck)}/{r.n_seeds} stuck" in cell
+        else:
+            assert "stuck" not in cell
+    assert any("stuck" in c for c in cells.values())  # zoom's and large's aif seed 2
