@@ -470,11 +470,17 @@ def test_training_seeds_tables_a_sweeps_seeds_against_its_heldout_record(
     with pytest.raises(UserError, match="lacks training seed 0"):
         training_seeds(["--sweeps", str(tmp_path / "one"), *common])
     lying = tmp_path / "heldout" / "records" / "paper__ppo.json"
-    text = lying.read_text()
-    steps = read_record(lying).episodes["steps"]
-    lying.write_text(
-        text.replace(f'"steps": {steps}'.replace("'", '"'), f'"steps": {[s + 1 for s in steps]}')
-    )
+    data = json.loads(lying.read_text())
+    steps = data["episodes"]["steps"]
+    data["episodes"]["steps"] = [s + 1 for s in steps]
+    lying.write_text(json.dumps(data))
+    with pytest.raises(UserError, match="steps \\d+ but \\d+ poses"):  # refused on read now
+        read_record(lying)
+    # a record whose episodes are valid, but not the ones its sweep ran: one step each
+    goals = data["episodes"]["goal_index"]
+    data["episodes"].update(steps=[1] * len(goals), success=[True] * len(goals))
+    data["episodes"]["poses"] = [str(g) for g in goals]
+    lying.write_text(json.dumps(data))
     assert read_record(lying).episodes["steps"] != steps
-    with pytest.raises(UserError, match="differ from its held-out record on 4 scene"):
+    with pytest.raises(UserError, match=r"differ from its held-out record on \d scene"):
         training_seeds(["--sweeps", str(tmp_path / "both"), *common])
