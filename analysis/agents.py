@@ -683,6 +683,20 @@ attributes describe it in the tables: ``told`` (``Told`` members or their values
 reads at run time besides each view) and ``dev_tuned`` (what was chosen on dev scenes)."""
 
 
+OWN_CHECKPOINT = " [own checkpoint]"
+"""How a record of a built-in agent run on other checkpoints is shown (``analysis.records``)."""
+OWN_SETTINGS = " [own settings]"
+"""How a record of a built-in agent run with overridden settings is shown."""
+
+
+def base_name(name: str) -> str:
+    """``name`` without the label a record of another run of a built-in agent carries."""
+    for label in (OWN_CHECKPOINT, OWN_SETTINGS):
+        if name.endswith(label) and name.removesuffix(label) in AGENTS:
+            return name.removesuffix(label)
+    return name
+
+
 def get_agent(name: str) -> AgentSpec:
     """The agent called ``name``: one of ``AGENTS``, an installed package's entry point in
     ``ENTRY_POINT_GROUP``, or ``module:attribute`` naming an ``AgentFactory``. A name that
@@ -699,6 +713,8 @@ def get_agent(name: str) -> AgentSpec:
         raise ValueError(f"agent {name!r} is registered twice: by {origins}")
     if name in AGENTS:
         return AGENTS[name]
+    if base_name(name) != name:  # a relabelled record's run of a built-in: describe it as that
+        return AGENTS[base_name(name)]
     return _outside_agent(name)
 
 

@@ -495,7 +495,7 @@ def run_jobs(
             except _Stopped:  # an episode after the failed one: raise the failure itself
                 raise failed[0] from None
             yield result
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, GeneratorExit):  # Ctrl-C here, or in the caller's loop
         interrupted = True
         raise
     finally:  # on an error: no new episode starts, the running ones end; on Ctrl-C no

@@ -36,8 +36,14 @@ SUITE_PACKAGES = ("envs", "aif", "baselines", "analysis")
 
 
 def _third_party_roots() -> list[Path]:
+    """The standard library's and every site-packages folder (the environment's, the base
+    interpreter's and the user's)."""
+    import site
+
     paths = sysconfig.get_paths()
     roots = {paths[k] for k in ("stdlib", "platstdlib", "purelib", "platlib") if k in paths}
+    roots.update(site.getsitepackages())
+    roots.add(site.getusersitepackages())
     return [Path(p).resolve() for p in roots]
 
 
@@ -64,25 +70,34 @@ def _imports(tree: ast.AST, package: str) -> Iterable[str]:
                     yield f"{base}.{alias.name}"
 
 
-def closure(module: str) -> list[Path]:
+def closure(module: str) -> dict[str, Path]:
     """The source files of ``module`` and of every module it imports, directly or not,
-    that are not the standard library's, an installed package's or the suite's."""
+    that are not the standard library's, an installed package's or the suite's, by module
+    name."""
     roots = _third_party_roots()
     seen: dict[str, Path] = {}
+    rejected: set[str] = set()  # not outside code (or not a module): neither its submodules
     todo = [module]
     while todo:
         name = todo.pop()
         top = name.split(".")[0]
-        if name in seen or top in sys.stdlib_module_names or top in SUITE_PACKAGES:
+        if name in seen or name in rejected or top in sys.stdlib_module_names:
             continue
-        try:
+        if top in SUITE_PACKAGES or top in rejected:
+            continue
+        if name != top and top not in seen:
+            todo += [name, top]  # decide on its top-level package first
+            continue
+        try:  # a submodule's find_spec imports its package: outside code the agent runs anyway
             spec = importlib.util.find_spec(name)
-        except (ImportError, ValueError, AttributeError):
-            continue  # a name imported from a module, not a module
+        except Exception:  # noqa: BLE001  a name imported from a module, or a broken one
+            spec = None
         if spec is None or not spec.origin or not spec.origin.endswith(".py"):
+            rejected.add(name)
             continue
         path = Path(spec.origin).resolve()
         if not _outside(path, roots):
+            rejected.add(name)
             continue
         seen[name] = path
         package = name if spec.submodule_search_locations else name.rpartition(".")[0]
@@ -93,13 +108,15 @@ def closure(module: str) -> list[Path]:
         except SyntaxError:
             continue  # the import itself will say so
         todo.extend(_imports(tree, package))
-    return sorted(set(seen.values()))
+    return seen
 
 
-def _digest(files: Iterable[Path]) -> tuple[str, int]:
+def _digest(files: Iterable[tuple[str, Path]]) -> tuple[str, int]:
+    """A hash of each (label, file): the label (a module name or a path inside its
+    distribution, the same in every checkout) and the file's bytes."""
     sha, count = hashlib.sha256(), 0
-    for path in sorted(files):
-        sha.update(str(path).encode() + b"\0")
+    for label, path in sorted(files):
+        sha.update(label.encode() + b"\0")
         sha.update(path.read_bytes() if path.is_file() else b"<missing>")
         sha.update(b"\0")
         count += 1
@@ -108,14 +125,17 @@ def _digest(files: Iterable[Path]) -> tuple[str, int]:
 
 def module_digest(module: str) -> str:
     """``sha256:<hex> (<n> files)`` over ``closure(module)``."""
-    digest, count = _digest(closure(module))
+    digest, count = _digest(closure(module).items())
     return f"sha256:{digest} ({count} files)"
 
 
 def distribution_digest(dist: Distribution, module: str) -> str:
     """``name==version sha256:<hex>`` over the files ``dist`` installed, as they are now,
     and ``closure(module)`` (an editable install's source)."""
-    installed = [Path(str(dist.locate_file(f))).resolve() for f in dist.files or []]
-    installed = [p for p in installed if p.suffix != ".pyc"]
-    digest, count = _digest([*installed, *closure(module)])
+    installed = [
+        (f"{dist.name}/{f}", Path(str(dist.locate_file(f))).resolve())
+        for f in dist.files or []
+        if not str(f).endswith(".pyc")
+    ]
+    digest, count = _digest([*installed, *closure(module).items()])
     return f"{dist.name}=={dist.version} sha256:{digest} ({count} files)"

@@ -23,7 +23,8 @@ __all__ = ["STUCK_FACTOR", "per_seed_markdown", "per_seed_table", "stuck_reason"
 
 RUN = ["level", "agent", "training_seed"]
 STUCK_FACTOR = 1.5
-"""A seed whose expected regret exceeds this many times the median seed's is stuck."""
+"""A seed whose expected regret exceeds this many times the median seed's is stuck (and
+by more than 0.05 steps: a median near 0 would make any regret "stuck")."""
 
 
 def stuck_reason(
@@ -31,7 +32,7 @@ def stuck_reason(
 ) -> str:
     """Why one seed is stuck ("" where it is not): ``STUCK_FACTOR``, or never opening high
     where the median seed does (``opening_high`` NaN on levels without high poses)."""
-    if expected_regret > STUCK_FACTOR * median_regret:
+    if expected_regret > STUCK_FACTOR * median_regret and expected_regret > median_regret + 0.05:
         return (
             f"expected regret {expected_regret:.2f} > {STUCK_FACTOR:g} x median {median_regret:.2f}"
         )
@@ -67,7 +68,8 @@ def per_seed_table(episodes: pd.DataFrame) -> pd.DataFrame:
                 ),
             )
         )
-    table = pd.DataFrame(rows)
+    table = pd.DataFrame(rows, columns=[*RUN, "n_scenes", "mean_steps", "failures",
+                                        "expected_regret", "opening_high"])  # fmt: skip
     several = table.groupby(["level", "agent"])["training_seed"].transform("nunique") > 1
     table = table[several].copy()
     groups = table.groupby(["level", "agent"])

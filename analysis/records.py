@@ -202,19 +202,34 @@ def record_files(paths: Iterable[Path]) -> list[Path]:
     return [f for p in paths for f in (sorted(p.glob("*.json")) if p.is_dir() else [p])]
 
 
-OWN_CHECKPOINT = " [own checkpoint]"
-"""What a record of a built-in agent's name run on other checkpoints is shown as."""
-
-
 def claimed_name(record: ResultRecord, path: Path) -> ResultRecord:
     """A record under a built-in agent's name must be that agent's: of source ``suite``
     (refused otherwise: rename the outside agent), and on the checkpoint the suite ships
-    for its level and training seed. One run on other files (``--model``, ``--ppo``, or a
-    record that only says so) joins the tables as ``<name> [own checkpoint]``, not as the
-    suite's agent."""
-    from analysis.agents import AGENTS, BuildOptions, checkpoint_files
+    for its level and training seed, with none of its settings overridden. One run on other
+    files (``--model``, ``--ppo``, or a record that only says so, or a checkpoint this
+    checkout lacks) joins the tables as ``<name> [own checkpoint]``, one with other settings
+    (``--num-samples``) as ``<name> [own settings]``, not as the suite's agent. A name that
+    only looks like a built-in one (case, spaces, Unicode forms) or that carries one of
+    those labels itself is refused."""
+    import unicodedata
+
+    from analysis.agents import (
+        AGENTS,
+        OWN_CHECKPOINT,
+        OWN_SETTINGS,
+        BuildOptions,
+        base_name,
+        checkpoint_files,
+    )
     from envs.runs import file_sha256
 
+    folded = unicodedata.normalize("NFKC", record.agent).strip().casefold()
+    lookalike = next((a for a in AGENTS if a.casefold() == folded), None)
+    if base_name(record.agent) != record.agent or (lookalike and lookalike != record.agent):
+        raise RecordError(
+            f"{path}: agent {record.agent!r} looks like the suite's "
+            f"{lookalike or base_name(record.agent)!r}: an outside agent needs a name of its own"
+        )
     spec = AGENTS.get(record.agent)
     if spec is None:
         return record
@@ -224,14 +239,20 @@ def claimed_name(record: ResultRecord, path: Path) -> ResultRecord:
             f"is {record.source!r}: an outside agent needs a name of its own"
         )
     options = BuildOptions(level=record.level, training_seed=record.training_seed)
-    shipped = {p.suffix.lstrip("."): file_sha256(p) for p in checkpoint_files(spec, options)}
+    files = checkpoint_files(spec, options)
+    here = all(f.is_file() for f in files)
+    shipped = {p.suffix.lstrip("."): file_sha256(p) for p in files} if here else None
     if record.checkpoint_sha256 == shipped and not record.overrides:
         return record
-    print(
-        f"{path}: {record.agent} on {record.level} ran checkpoint {record.checkpoint_sha256} "
-        f"(the suite ships {shipped}): shown as {record.agent}{OWN_CHECKPOINT}"
+    label = OWN_SETTINGS if record.checkpoint_sha256 == shipped else OWN_CHECKPOINT
+    why = (
+        f"settings {record.overrides}"
+        if label == OWN_SETTINGS
+        else f"checkpoint {record.checkpoint_sha256} (the suite ships "
+        + (f"{shipped})" if here else "none for this level and seed here)")
     )
-    return dataclasses.replace(record, agent=record.agent + OWN_CHECKPOINT)
+    print(f"{path}: {record.agent} on {record.level} ran {why}: shown as {record.agent}{label}")
+    return dataclasses.replace(record, agent=record.agent + label)
 
 
 def recompute_expected_regret(episodes: pd.DataFrame) -> pd.DataFrame:

@@ -39,7 +39,7 @@ from analysis.records import merge, record_files
 from analysis.regret import Limit, limit_expected_steps
 from baselines.bayes import decision_gaps, object_cells, replay_beliefs, scene_facts
 from envs.errors import UserError
-from envs.io import write_generated
+from envs.io import file_part, write_generated
 from envs.levels import LEVELS
 from envs.runs import ArgParser, run_cli
 from envs.scene import sample_scene
@@ -137,7 +137,8 @@ def episodes_of(levels: list[str], agents: list[str], folders: list[Path]) -> pd
     """The policy-seed-0 episodes of ``agents`` on ``levels`` in the records of ``folders``."""
     # record files are named <level>__<agent>[__...].json (analysis.records.write_record)
     names = {f: f.stem.split("__") for f in record_files(folders)}
-    files = [f for f, n in names.items() if len(n) > 1 and n[0] in levels and n[1] in agents]
+    encoded = {file_part(a) for a in agents}
+    files = [f for f, n in names.items() if len(n) > 1 and n[0] in levels and n[1] in encoded]
     if not files:
         raise UserError(f"no result records of {agents} on {levels} in {[str(f) for f in folders]}")
     episodes, _ = merge(files)

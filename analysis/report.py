@@ -90,7 +90,7 @@ def summary_rows(summary: pd.DataFrame, paired: pd.DataFrame) -> list[dict[str, 
 
 def summary_head(paired: pd.DataFrame) -> list[str]:
     """The table's column heads (the TOST's margin is the level's)."""
-    margin = float(paired["margin"].iloc[0]) if len(paired) else float("nan")
+    within = f" within ±{paired['margin'].iloc[0]:.2f}" if len(paired) else ""
     return [
         "agent",
         "n",
@@ -101,7 +101,7 @@ def summary_head(paired: pd.DataFrame) -> list[str]:
         "expected regret",
         "vs aif",
         "p (Holm)",
-        f"TOST within ±{margin:.2f}: p (Holm), power",
+        f"TOST{within}: p (Holm), power",
     ]
 
 

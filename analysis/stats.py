@@ -128,8 +128,11 @@ def tost_power(margin: float, se: float, dof: float, alpha: float = ALPHA) -> fl
     for an estimate with standard error ``se`` on a t reference with ``dof`` degrees of
     freedom: both one-sided tests reject when |estimate| < margin - t(1 - alpha) se, so
     the power is 2 T(margin / se - t(1 - alpha)) - 1 (0 where that is negative; the SE
-    taken as known). NaN where nothing varies or nothing was estimated."""
-    if not np.isfinite(se) or se <= 0 or not dof > 0:
+    taken as known). 1 where nothing varies (the difference is exact); NaN where nothing
+    was estimated."""
+    if se == 0:  # nothing varies: the difference is exact, and so is the test
+        return 1.0
+    if not np.isfinite(se) or se < 0 or not dof > 0:
         return float("nan")
     shift = margin / se - float(stats.t.ppf(1 - alpha, dof))
     return float(max(0.0, 2 * stats.t.cdf(shift, dof) - 1))
@@ -246,11 +249,11 @@ def equivalence_cell(tost_holm_p: float, power: float) -> str:
 def markdown_table(summary: pd.DataFrame, paired: pd.DataFrame, caption: str) -> str:
     """The comparison table as Markdown, with an honest caption (the family the Holm
     column corrects over is every agent of the table against aif: say so in ``caption``)."""
-    margin = float(paired["margin"].iloc[0]) if len(paired) else float("nan")
+    within = f" within ±{paired['margin'].iloc[0]:.2f}" if len(paired) else ""
     lines = [
         "| agent | n | mean steps | median | 95% CI (mean) | success | travel (m) | paper | regret "
         "| expected regret [95% CI] "
-        f"| vs aif: mean diff | Wilcoxon p | p (Holm) | TOST within ±{margin:.2f}: p (Holm), power |",
+        f"| vs aif: mean diff | Wilcoxon p | p (Holm) | TOST{within}: p (Holm), power |",
         "|---|---:|---:|---:|---|---:|---:|---:|---:|---|---:|---:|---:|---|",
     ]
     pair = paired.set_index("agent") if len(paired) else None

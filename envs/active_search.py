@@ -45,6 +45,7 @@ cube positions, steps), so ``set_state_dict`` restores the episode, not only the
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import gymnasium as gym
@@ -109,6 +110,13 @@ def coarsen(images: torch.Tensor, view_px: int) -> torch.Tensor:
     return up.round().clamp(0, 255).to(torch.uint8)
 
 
+def _same(given: Any, task: Any) -> bool:
+    try:
+        return bool(math.isclose(float(given), float(task), rel_tol=1e-9))
+    except (TypeError, ValueError):
+        return False
+
+
 def refuse_other_camera(given: Any, task: dict[str, Any]) -> None:
     """Refuse a ``sensor_configs`` width, height or field of view other than the task's
     (``SearchConfig.image_size``, ``fov_rad``): the task's views and preferred image are
@@ -117,7 +125,7 @@ def refuse_other_camera(given: Any, task: dict[str, Any]) -> None:
         raise TypeError(f"sensor_configs must be a dict, got {type(given).__name__}")
     for scope in (given, given.get(HAND_CAMERA) or {}):
         for key in ("width", "height", "fov"):
-            if key in scope and scope[key] != task[key]:
+            if key in scope and not _same(scope[key], task[key]):
                 raise ValueError(
                     f"sensor_configs {key}={scope[key]!r}: the task renders at {task[key]!r}; "
                     "set it through the search_config (image_size, fov_rad) instead"

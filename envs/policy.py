@@ -82,6 +82,8 @@ def checked_action(policy: Policy, action: object, num_poses: int) -> int:
     """``action`` as a pose index, or an ``AgentContractError`` naming the agent and what it
     returned: a Python or NumPy integer (not a bool) in ``0..num_poses - 1``."""
     name = getattr(policy, "name", type(policy).__name__)
+    if isinstance(action, np.ndarray) and action.size == 1 and action.dtype.kind in "iu":
+        action = action.reshape(()).item()  # SB3's predict: a 0-d or (1,) integer array
     if isinstance(action, bool | np.bool_) or not isinstance(action, int | np.integer):
         raise AgentContractError(
             f"agent {name!r}: act() returned {action!r} ({type(action).__name__}); it must "

@@ -286,3 +286,30 @@ def test_an_entry_point_to_a_missing_module_is_one_line(tmp_path, monkeypatch) -
     agents._outside_agent.cache_clear()
     with pytest.raises(ValueError, match="'gone': its entry point .* cannot be loaded"):
         get_agent("gone")
+
+
+def test_provenance_covers_package_helpers_and_is_the_same_in_any_checkout(tmp_path) -> None:
+    """``from mypkg import helper`` is hashed with the package's ``__init__``, and the hash
+    names modules, not paths: the same agent in two folders has one source."""
+    import importlib
+
+    from analysis.outside_provenance import closure, module_digest
+
+    digests = []
+    for where in ("one", "two"):
+        root = tmp_path / where
+        (root / "mypkg").mkdir(parents=True)
+        (root / "mypkg" / "__init__.py").write_text("")
+        (root / "mypkg" / "helper.py").write_text("ORDER = [0, 1, 2]\n")
+        (root / "pkg_agent.py").write_text("from mypkg import helper\nimport numpy\n")
+        sys.path.insert(0, str(root))
+        try:
+            importlib.invalidate_caches()
+            found = closure("pkg_agent")
+            assert set(found) == {"pkg_agent", "mypkg", "mypkg.helper"}, found  # not numpy
+            digests.append(module_digest("pkg_agent"))
+        finally:
+            sys.path.remove(str(root))
+            for name in ("pkg_agent", "mypkg", "mypkg.helper"):
+                sys.modules.pop(name, None)
+    assert digests[0] == digests[1] and digests[0].endswith("(3 files)")

@@ -278,6 +278,9 @@ HOSTILE = {
     "an extra field": (lambda d: {**d, "episodes": {**d["episodes"], "x": [1] * 4}}, "field"),
     "an infinite travel": (lambda d: _set(d, "travel_m", 0, float("inf")), "travel_m"),
     "not UTF-8": (None, "not a result record"),
+    "the suite's name in capitals": (lambda d: {**d, "agent": "GRID"}, "looks like the suite's"),
+    "the suite's name with a space": (lambda d: {**d, "agent": "grid "}, "looks like the suite's"),
+    "a reserved label": (lambda d: {**d, "agent": "grid [own checkpoint]"}, "looks like"),
     "the suite's name, another source": (
         lambda d: {**d, "source": "mypkg==1.0"},
         "needs a name of its own",
@@ -326,3 +329,23 @@ def test_the_report_recomputes_regret_and_relabels_a_borrowed_name(
     assert cells.cells[("paper", "grid", "expected_regret")] == f"{truth:.2f}"
     assert ("paper", "bayes [own checkpoint]", "n") in cells.cells
     assert ("paper", "bayes", "n") not in cells.cells
+
+
+def test_a_built_in_name_on_a_checkpoint_this_checkout_lacks_is_relabelled(
+    compared, tmp_path
+) -> None:
+    """A record of ``aif`` at a training seed that is not shipped here is shown as
+    ``aif [own checkpoint]`` (it crashed the report with a FileNotFoundError), and one
+    with overridden settings on the shipped checkpoint as ``[own settings]``."""
+    from analysis.agents import get_agent
+    from analysis.records import claimed_name
+
+    grid = read_record(compared / "records" / "paper__grid.json")
+    borrowed = dataclasses.replace(grid, agent="aif", training_seed=9, checkpoint_sha256={})
+    shown = claimed_name(borrowed, tmp_path / "r.json")
+    assert shown.agent == "aif [own checkpoint]"
+    assert get_agent(shown.agent).name == "aif"  # later tools still know what it is
+    bayes = read_record(compared / "records" / "paper__bayes.json")
+    tuned = dataclasses.replace(bayes, overrides={"num_samples": "32"})
+    assert claimed_name(tuned, tmp_path / "r.json").agent == "bayes [own settings]"
+    assert claimed_name(bayes, tmp_path / "r.json").agent == "bayes"

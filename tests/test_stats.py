@@ -48,7 +48,8 @@ def test_tost_power_matches_a_simulation_and_gates_the_claim() -> None:
     hits = np.mean([tost_p(rng.normal(0.0, sd, n), margin) < 0.05 for _ in range(2000)])
     assert power == pytest.approx(hits, abs=0.03)
     assert 0.3 < power < 0.9  # a case where it matters
-    assert tost_power(margin, 1.0, 10) == 0.0 and np.isnan(tost_power(margin, 0.0, 10))
+    assert tost_power(margin, 1.0, 10) == 0.0 and np.isnan(tost_power(margin, float("nan"), 10))
+    assert tost_power(margin, 0.0, 10) == 1.0  # nothing varies: the exact test cannot miss
     assert equivalent(0.01, 0.85) and not equivalent(0.01, 0.79) and not equivalent(0.06, 0.99)
 
 
@@ -73,7 +74,8 @@ def test_the_table_carries_holm_and_tost_columns() -> None:
     table = markdown_table(summarise(episodes, paper_level=False), paired.reset_index(), "caption")
     assert "| p (Holm) | TOST within ±0.50: p (Holm), power |" in table
     grid_line = next(line for line in table.splitlines() if line.startswith("| grid |"))
-    assert grid_line.rstrip().endswith(f"| {paired.loc['grid', 'holm_p']:.2g} | 1 |")  # no spread
+    # always 3 steps worse: exact, so full power, and never equivalent
+    assert grid_line.rstrip().endswith(f"| {paired.loc['grid', 'holm_p']:.2g} | 1, power 1.00 |")
     random_line = next(line for line in table.splitlines() if line.startswith("| random |"))
     power = paired.loc["random", "tost_power"]
     assert 0 < power < 1 and f", power {power:.2f}" in random_line
