@@ -369,7 +369,7 @@ def ecdf_figure(episodes: pd.DataFrame, caption: str) -> Any:
             where="post",
             color=colours[(2 * i) % 20 + (2 * i) // 20 % 2],
             linestyle=("-", "--", ":")[i % 3],
-            label=f"{agent} (mean {steps.mean():.2f})",
+            label=f"{str(agent).replace('$', chr(92) + '$')} (mean {steps.mean():.2f})",  # no mathtext
         )
     ax.set_xscale("log")
     ax.set_xlabel("steps to goal (log scale; failures at the step limit)")

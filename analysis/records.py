@@ -255,15 +255,21 @@ def claimed_name(record: ResultRecord, path: Path) -> ResultRecord:
     return dataclasses.replace(record, agent=record.agent + label)
 
 
-def recompute_expected_regret(episodes: pd.DataFrame) -> pd.DataFrame:
+def recompute_expected_regret(episodes: pd.DataFrame, progress: bool = True) -> pd.DataFrame:
     """``episodes`` (of ``merge``) with ``expected_regret`` recomputed from each episode's
     poses under its level's limit (``analysis.regret``), never read from the record (a
     record can say anything; seconds a record on ``large``)."""
+    from tqdm import tqdm
+
     from analysis.regret import Limit, expected_regrets
 
     out = episodes.copy()
-    for level, rows in episodes.groupby("level", sort=False):
+    runs = episodes.groupby(["level", "agent", "policy_seed", "training_seed"], sort=False)
+    bar = tqdm(total=len(episodes), desc="expected regret", unit="ep", disable=not progress)
+    for (level, *_), rows in runs:
         out.loc[rows.index, "expected_regret"] = expected_regrets(rows, Limit.of_level(str(level)))
+        bar.update(len(rows))
+    bar.close()
     return out
 
 

@@ -132,9 +132,8 @@ def ecdf_svg(episodes: pd.DataFrame, caption: str) -> str:
 
     logging.getLogger("matplotlib.font_manager").setLevel(logging.ERROR)
     buffer = io.StringIO()
-    # text as text (the browser's font); mathtext off: a name like "$\\frac$" is text
-    with plt.rc_context({"svg.fonttype": "none", "text.parse_math": False}):
-        fig = ecdf_figure(episodes, caption)
+    fig = ecdf_figure(episodes, caption)  # agent names' "$" escaped there: no mathtext
+    with plt.rc_context({"svg.fonttype": "none"}):  # text as text: the browser's font
         fig.savefig(buffer, format="svg")
     plt.close(fig)
     text = buffer.getvalue()

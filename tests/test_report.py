@@ -226,6 +226,8 @@ def test_hostile_records_run_nothing_in_headless_chromium(compared, tmp_path) ->
     assert "script" not in elements.tags
     assert not [a for a in elements.attributes if a.startswith("on")]  # no handler anywhere
     assert "$\\frac$" in dom.stdout  # the name, as text, in the table and the figure
+    shown = re.sub(r"<!--.*?-->", "", text, flags=re.S)  # matplotlib comments each source
+    assert "mathdefault" not in shown  # the log axis' tick labels are drawn, not raw mathtext
 
 
 def test_agent_names_never_share_a_record_file_or_make_a_folder(compared, tmp_path) -> None:
