@@ -91,6 +91,18 @@ def test_the_heldout_table_marks_a_failing_cell_and_gives_the_measured_reason() 
         )
 
 
+def _seeds_cells(table: str) -> dict[tuple[str, str], str]:
+    """The README's seeds table as {(agent, level): cell}."""
+    lines = table.splitlines()
+    levels = [c.strip() for c in lines[0].strip("|").split("|")][1:]
+    return {
+        (row[0].strip().strip("`"), level): cell.strip()
+        for line in lines[2:]
+        for row in [line.strip("|").split("|")]
+        for level, cell in zip(levels, row[1:], strict=True)
+    }
+
+
 def test_the_seeds_table_shows_seeds_and_untrained_agents_and_nothing_else() -> None:
     """Every learned agent with several training seeds on a level has that cell (its
     t-interval across seeds), every agent without training its one run's (its interval
@@ -102,14 +114,7 @@ def test_the_seeds_table_shows_seeds_and_untrained_agents_and_nothing_else() -> 
     from analysis.tables import SEEDS, seeds_table
 
     summary = pd.read_csv(SEEDS / "seeds_summary.csv")
-    lines = seeds_table().splitlines()
-    levels = [c.strip() for c in lines[0].strip("|").split("|")][1:]
-    cells = {
-        (row[0].strip().strip("`"), level): cell.strip()
-        for line in lines[2:]
-        for row in [line.strip("|").split("|")]
-        for level, cell in zip(levels, row[1:], strict=True)
-    }
+    cells = _seeds_cells(seeds_table())
     learned = summary["agent"].map(lambda a: AGENTS[a].learned).astype(bool)
     several = summary[learned & (summary["n_seeds"] > 1)]
     untrained = summary[~learned]
@@ -294,14 +299,7 @@ def test_stuck_seeds_are_named_and_the_readme_shows_the_median() -> None:
     assert shaped.loc["aif", "median_of_means"] == 2.5 and shaped.loc["aif", "stuck_seeds"] == "2"
     assert pd.isna(shaped.loc["grid", "stuck_seeds"])  # not trained: no seeds to be stuck
     shipped = pd.read_csv(SEEDS / "seeds_summary.csv", dtype={"stuck_seeds": str})
-    lines = seeds_table().splitlines()
-    levels = [c.strip() for c in lines[0].strip("|").split("|")][1:]
-    cells = {
-        (row[0].strip().strip("`"), level): cell.strip()
-        for line in lines[2:]
-        for row in [line.strip("|").split("|")]
-        for level, cell in zip(levels, row[1:], strict=True)
-    }
+    cells = _seeds_cells(seeds_table())
     for r in shipped.itertuples():
         cell = cells.get((r.agent, r.level), "")
         stuck = str(r.stuck_seeds).split() if isinstance(r.stuck_seeds, str) else []
