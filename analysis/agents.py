@@ -643,7 +643,7 @@ _SPECS = (
                 Kind.GIVEN,
                 "the exact prior (objects on distinct uniform cells) and perception (a view "
                 "shows which object stands on each cell of its footprint); its Bayes-optimal "
-                "plan (depth 2 on large)",
+                "plan (on large depth 2, whose decisions score 0 against the exact plan)",
             ),
         ),
         dev_tuned="",

@@ -158,15 +158,19 @@ def make_record(
     )
 
 
+def record_path(record: ResultRecord, folder: Path) -> Path:
+    """Where ``write_record`` puts ``record`` in ``folder``."""
+    seed = f"__train{record.training_seed}" if record.training_seed else ""
+    seed += f"__policy{record.policy_seed}" if record.policy_seed else ""
+    return folder / f"{record.level}__{file_part(record.agent)}{seed}.json"
+
+
 def write_record(record: ResultRecord, folder: Path) -> Path:
     """Write ``record`` as ``<folder>/<level>__<agent>.json`` (atomically; another training
     seed than 0 adds ``__train<seed>``, another policy seed ``__policy<seed>``, so a run of
     several seeds keeps each one). The agent's name is written by ``envs.io.file_part``:
     distinct agents never share a file, and no name makes a folder."""
-    safe = file_part(record.agent)
-    seed = f"__train{record.training_seed}" if record.training_seed else ""
-    seed += f"__policy{record.policy_seed}" if record.policy_seed else ""
-    path = folder / f"{record.level}__{safe}{seed}.json"
+    path = record_path(record, folder)
     data = asdict(record)
     episodes = data.pop("episodes")
     head = json.dumps(data, indent=1)[:-2]  # one field a line; each episode column on one

@@ -15,9 +15,9 @@ scenes against its expectation of 2.96, which shifted every paper regret by abou
   given the beliefs its choices led to. An episode cut at the step limit sums the gaps of
   the steps it took.
 
-On ``large`` the planner looks two steps ahead with a greedy leaf (``Level.bayes_horizon``),
-so there the gaps are its estimates and a choice it ranks below another's can score a small
-negative gap.
+Both are exact on every level: ``V*`` and ``Q*`` come from the exact planner
+(``baselines.bayes_cover`` on the 7 x 7 level, where ``bayes`` itself plans two steps ahead;
+its plan scores a gap of 0 at every decision), so no gap is negative.
 """
 
 from __future__ import annotations
@@ -36,34 +36,20 @@ from envs.splits import target_for
 
 __all__ = ["Limit", "expected_regrets", "limit_expected_steps"]
 
-GAP_HORIZON = {"large": 1}
-"""Lookahead of the planner that scores decisions, where it is not ``bayes``'s own. On
-``large`` the depth-2 programme took 0.5 s a decision (3 h for one agent set on 300 scenes);
-one step with the greedy continuation takes a tenth of that and summed 20 random decisions
-to within 0.2 steps of it on 5 validation scenes (16.60/16.01, 12.22/12.20, 14.68/14.52,
-17.37/17.30, 14.94/14.76), so there ``bayes``'s own depth-2 choices can score small gaps."""
-
 
 class Limit(NamedTuple):
-    """The programme episodes are scored against: a task configuration and a lookahead."""
+    """What episodes are scored against: the task configuration's exact Bayes-optimal plan."""
 
     config: SearchConfig
-    horizon: int | None
-    """``bayes``'s lookahead, of its expected steps (None: exact dynamic programming)."""
-    gap_horizon: int | None
-    """The lookahead that scores decisions (``GAP_HORIZON``)."""
 
     @classmethod
     def of_level(cls, level: str, config: SearchConfig | None = None) -> Limit:
         """``level``'s limit (on ``config`` when given: a comparison's explicit flags)."""
-        spec = get_level(level)
-        horizon = spec.bayes_horizon
-        return cls(config or spec.config, horizon, GAP_HORIZON.get(level, horizon))
+        return cls(config or get_level(level).config)
 
-    def planner(self, target: int, scoring: bool = True) -> BayesPlanner:
-        """The planner of ``target``'s colour: the scoring one, or ``bayes``'s own."""
-        horizon = self.gap_horizon if scoring else self.horizon
-        return planners_by_target(self.config, horizon)[target]
+    def planner(self, target: int) -> BayesPlanner:
+        """The exact planner of ``target``'s colour (shared by the process)."""
+        return planners_by_target(self.config, None)[target]
 
 
 def episode_expected_regret(limit: Limit, scene_seed: int, poses: Iterable[int]) -> float:
@@ -90,6 +76,6 @@ def limit_expected_steps(limit: Limit, scene_seeds: Iterable[int]) -> np.ndarray
     """``bayes``'s expected steps on each scene: ``V*`` of the prior for its target colour
     (its look-alike count sets the search problem; the placement does not enter)."""
     return np.array(
-        [limit.planner(target_for(int(s)), scoring=False).expected_steps() for s in scene_seeds],
+        [limit.planner(target_for(int(s))).expected_steps() for s in scene_seeds],
         dtype=float,
     )

@@ -158,11 +158,10 @@ def phase_table(episodes: pd.DataFrame, progress: bool = True) -> pd.DataFrame:
                 limit, ep.scene_seed, ep.target, [int(p) for p in str(ep.poses).split()]
             )
             if abs(gaps.total_steps - ep.expected_regret) > SUM_TOLERANCE_STEPS:
-                remedy = "analysis.heldout" if int(seed) == 0 else "analysis.training_seeds"
                 raise UserError(
                     f"{level} {agent} training seed {seed} scene {ep.scene_seed}: its phases sum "
                     f"to {gaps.total_steps:.6f}, its record holds {ep.expected_regret:.6f}; the "
-                    f"record was scored otherwise: rebuild it with {remedy}"
+                    "record was scored otherwise: rescore it (python -m analysis.rescore)"
                 )
             parts.append(gaps)
         table = np.array([[g.opening_steps, g.search_steps, g.reach_steps] for g in parts])
@@ -236,8 +235,8 @@ def markdown(table: pd.DataFrame, goals: dict[str, float]) -> str:
         "is a detour). Where a detour's first step went is pooled over the seeds' detours. "
         "Each cell: the mean over training seeds of each seed's mean over the "
         "300 test scenes, in brackets the seeds' range. Goal: issue #25's, 0.10 steps on "
-        "paper and a tenth of bayes's expected steps on the other levels. On large the gaps "
-        "are scored by a one-step lookahead with a greedy continuation (analysis.regret). "
+        "paper and a tenth of bayes's expected steps on the other levels. Q* and V* are "
+        "exact on every level (analysis.regret). "
         "Made by python -m analysis.regret_phases from the shipped result records "
         "(docs/results/records, docs/results/seeds/records).",
         "",

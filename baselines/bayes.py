@@ -33,10 +33,11 @@ colour, not yet resolved, and ``j`` the same-colour look-alikes already resolved
 **Policy.** ``V(U, K, j)``, the expected steps still to take, satisfies
 ``V = min_p [1 + P(found off the goal | p) + sum_o P(o | p) V(next(o))]`` over poses ``p``
 and the outcomes ``o`` of looking from ``p`` (a step that finds the target away from
-its goal pose costs one more step). It is solved exactly by memoised recursion where
-the state space allows (``horizon=None``). Otherwise ``horizon`` limits the lookahead
-and a leaf's value is the greedy policy's (a one-step lookahead); the gap to exact is
-measured on the paper level (``benchmarks/bayes_gap.py``).
+its goal pose costs one more step). ``horizon=None`` solves it exactly: where no view is
+colour-only (every level as shipped) by the branch and bound of ``baselines.bayes_cover``
+(the 7 x 7 level's prior in under a second), otherwise by memoised recursion. A number
+limits the lookahead instead, with the greedy policy's value (a one-step lookahead) at
+the leaves; its gap to exact is ``benchmarks/bayes_gap.py``'s.
 """
 
 from __future__ import annotations
@@ -50,6 +51,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from baselines.bayes_cover import CoverValues
 from envs.config import SearchConfig
 from envs.scene import SceneSpec, footprints, goal_indices, object_colours
 
@@ -89,11 +91,20 @@ class BayesPlanner:
         self.masks = [
             int(sum(1 << int(c) for c in np.flatnonzero(row))) for row in footprints(config)
         ]
+        self.cover = (
+            CoverValues(self.masks, self.num_cells)
+            if horizon is None and high_shows_shape
+            else None
+        )
+        """The exact solver where no view is colour-only (``baselines.bayes_cover``): the
+        belief is then the unseen cells alone, and branch and bound solves even ``large``."""
         self.value = lru_cache(maxsize=None)(self._value)
         self._greedy = lru_cache(maxsize=None)(self._greedy_value)
 
     # ------------------------------------------------------------------ the recursion
     def _value(self, unseen: int, known: int, resolved: int, depth: int = 0) -> float:
+        if self.cover is not None:
+            return self.cover.value(unseen)  # ``known`` is empty: no view is colour-only
         if self.horizon is not None and depth >= self.horizon:
             return self._greedy(unseen, known, resolved)
         return min(q for _, q in self.q_values(unseen, known, resolved, depth))
@@ -109,6 +120,9 @@ class BayesPlanner:
         self, unseen: int, known: int, resolved: int, depth: int, leaf: bool = False
     ) -> list[tuple[int, float]]:
         """(pose, Q) for every pose that can tell something (the others are dominated)."""
+        if self.cover is not None and not leaf:
+            cover = self.cover
+            return [(p, cover.q_value(unseen, p)) for p, m in enumerate(self.masks) if m & unseen]
         out = []
         # exact values do not depend on the depth: one memo entry per state, not per depth
         below = 0 if self.horizon is None else depth + 1

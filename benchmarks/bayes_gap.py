@@ -4,9 +4,9 @@
 
 Prints each level's expected steps-to-goal under the Bayes-optimal policy with perfect
 perception (over the level's prior, target red; the other colours are symmetric), exact
-where tractable, and the depth-limited expectimax at horizons 0-3 on the paper level
-(where exact is known) and on the 7 x 7 level (where exact is out of reach in Python), at
-horizons 0-1 on lookalike and zoom (against their exact values);
+on every level (the 7 x 7 one by ``baselines.bayes_cover``'s branch and bound), and the
+depth-limited expectimax at horizons 0-2 on the paper level and 0-3 on the 7 x 7 level,
+at horizons 0-1 on lookalike and zoom (each against the exact value);
 on zoom also the earlier model, a high view showing colour only ("exact colour").
 """
 
@@ -30,7 +30,7 @@ def value(
 
 def main() -> None:
     print(f"{'level':>10} {'horizon':>14} {'expected steps':>15} {'time_s':>8} {'states':>8}")
-    rows = [(name, None, True) for name in ("paper", "lookalike", "zoom")]
+    rows = [(name, None, True) for name in ("paper", "lookalike", "zoom", "large")]
     rows += [("zoom", None, False)]  # the earlier model: a high view shows colour only
     rows += [("paper", h, True) for h in (0, 1, 2)] + [("large", h, True) for h in (0, 1, 2, 3)]
     # the one-step horizon of aif's EFE, against exact where exact is known

@@ -62,6 +62,7 @@ ARGPARSE_TOOLS = {
     "analysis.levels_table": ["--no-such-flag"],
     "analysis.checkpoints": ["--no-such-flag"],
     "aif.checkpoint": ["--seal"],
+    "analysis.rescore": ["/nonexistent/records"],
 }
 """Every argparse entry point, with a mistake a user makes (issue #44/#45: these exited 1,
 some with a 29-line traceback)."""

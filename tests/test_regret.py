@@ -43,14 +43,23 @@ def play_fixed_order(limit: Limit, seed: int, order: list[int]) -> tuple[list[in
     raise AssertionError("the order never showed the target")
 
 
-@pytest.mark.parametrize("order_name", ["row by row", "shuffled once"])
-def test_steps_minus_gaps_is_the_optimum(order_name: str) -> None:
-    limit = Limit.of_level("paper")
+@pytest.mark.parametrize(
+    ("level", "order_name", "scenes", "limit_steps"),
+    [
+        ("paper", "row by row", 1500, 2.96),
+        ("paper", "shuffled once", 1500, 2.96),
+        ("large", "shuffled once", 600, 210 / 49),  # exact there too (baselines.bayes_cover)
+    ],
+)
+def test_steps_minus_gaps_is_the_optimum(
+    level: str, order_name: str, scenes: int, limit_steps: float
+) -> None:
+    limit = Limit.of_level(level)
     cells = limit.config.num_cells
     order = list(range(cells))
     if order_name == "shuffled once":
         order = [int(p) for p in np.random.default_rng(3).permutation(cells)]
-    seeds = list(range(50_000, 51_500))
+    seeds = list(range(50_000, 50_000 + scenes))
     steps, gaps = [], []
     for seed in seeds:
         poses, _ = play_fixed_order(limit, seed, order)
@@ -60,7 +69,7 @@ def test_steps_minus_gaps_is_the_optimum(order_name: str) -> None:
         gaps.append(sum(decision_gaps(limit.planner(target), facts, poses, limit.config)))
     steps_a, gaps_a = np.array(steps, float), np.array(gaps, float)
     optimum = limit_expected_steps(limit, seeds).mean()
-    assert optimum == pytest.approx(2.96, abs=1e-9)  # the paper level's limit (docs/levels.md)
+    assert optimum == pytest.approx(limit_steps, abs=1e-9)  # the level's limit (docs/levels.md)
     centred = steps_a - gaps_a
     se = centred.std(ddof=1) / np.sqrt(len(seeds))
     assert abs(centred.mean() - optimum) < 4 * se + 1e-9

@@ -107,7 +107,7 @@ def test_a_record_scored_otherwise_is_refused() -> None:
 def test_the_goal_is_a_tenth_of_bayes_expected_steps_off_paper() -> None:
     assert regret_goal("paper", [SCENE]) == 0.10
     goal = regret_goal("lookalike", [SCENE])
-    bayes = Limit.of_level("lookalike").planner(target_for(SCENE), scoring=False)
+    bayes = Limit.of_level("lookalike").planner(target_for(SCENE))
     assert goal == pytest.approx(0.1 * bayes.expected_steps())
 
 
