@@ -38,6 +38,7 @@ from aif.efe import (
 )
 from aif.model import GenerativeModel, check_map_fits_task, images_to_tensor, model_footprints
 from envs.config import COLOURS, SearchConfig
+from envs.errors import UserError
 from envs.scene import camera_poses
 
 
@@ -109,7 +110,7 @@ class ActiveInferenceAgent:
         self.config = config
         self.search_config = search_config
         if model.config.image_size != search_config.image_size:
-            raise ValueError(
+            raise UserError(
                 f"model works at {model.config.image_size} px but the task renders {search_config.image_size} px"
             )
         check_map_fits_task(model.config, search_config)
@@ -141,12 +142,10 @@ class ActiveInferenceAgent:
 
     def reset(self, target: int, preferred: np.ndarray, seed: int = 0) -> None:
         if not 0 <= int(target) < len(COLOURS):
-            raise ValueError(
-                f"unknown target colour index {target}; expected 0..{len(COLOURS) - 1}"
-            )
+            raise UserError(f"unknown target colour index {target}; expected 0..{len(COLOURS) - 1}")
         size = self.search_config.image_size
         if preferred.shape != (size, size, 3) or preferred.dtype != np.uint8:
-            raise ValueError(
+            raise UserError(
                 f"preferred observation must be uint8 ({size}, {size}, 3), got {preferred.dtype} {preferred.shape}"
             )
         self.belief = prior(self.model.config.latent_dim)
@@ -266,7 +265,7 @@ class ActiveInferenceAgent:
     def act(self, obs: dict[str, np.ndarray]) -> int:
         index = int(obs["pose_index"])
         if not 0 <= index <= self.num_poses:
-            raise ValueError(f"observation pose_index {index} is outside 0..{self.num_poses}")
+            raise UserError(f"observation pose_index {index} is outside 0..{self.num_poses}")
         if index < self.num_poses:
             self.observe(obs["image"], index)
         self.last = self.score_poses()

@@ -42,6 +42,7 @@ from torch.nn import functional as F
 
 from aif.belief import Belief, fuse_many
 from envs.config import SearchConfig
+from envs.errors import UserError
 from envs.scene import camera_poses, footprints, view_reach_m
 
 VIEWPOINT_DIM = 7
@@ -97,19 +98,19 @@ class ModelConfig:
 
     def __post_init__(self) -> None:
         if self.image_size % 16:
-            raise ValueError(f"image_size must be divisible by 16, got {self.image_size}")
+            raise UserError(f"image_size must be divisible by 16, got {self.image_size}")
         if self.architecture not in ("gqn", "spatial"):
-            raise ValueError(f"architecture must be 'gqn' or 'spatial', got {self.architecture!r}")
+            raise UserError(f"architecture must be 'gqn' or 'spatial', got {self.architecture!r}")
         if self.architecture == "spatial":
             cells = self.map_rows * self.map_cols * self.cell_dim
             if min(self.map_rows, self.map_cols, self.cell_dim) < 1 or cells != self.latent_dim:
-                raise ValueError(
+                raise UserError(
                     "a spatial model needs map_rows, map_cols, cell_dim >= 1 and latent_dim = "
                     f"map_rows * map_cols * cell_dim; got {self.map_rows} x {self.map_cols} x "
                     f"{self.cell_dim} = {cells} and latent_dim {self.latent_dim}"
                 )
         if self.high_side and (self.architecture != "spatial" or self.high_side % 2 == 0):
-            raise ValueError(
+            raise UserError(
                 f"high_side needs a spatial model and an odd side, got {self.high_side}"
             )
 
@@ -452,12 +453,12 @@ def check_map_fits_task(config: ModelConfig, task: SearchConfig) -> None:
     if config.architecture != "spatial":
         return
     if (config.map_rows, config.map_cols) != (task.grid_rows, task.grid_cols):
-        raise ValueError(
+        raise UserError(
             f"spatial model map is {config.map_rows} x {config.map_cols} cells but the task's "
             f"grid is {task.grid_rows} x {task.grid_cols}"
         )
     if task.high_grid and not config.high_side:
-        raise ValueError(
+        raise UserError(
             "this spatial model reads low views of 3 x 3 cells only; this task has high poses "
             "(the zoom level), whose views show more cells at a lower resolution: train one "
             "with --model.high-side"
@@ -468,7 +469,7 @@ def check_map_fits_task(config: ModelConfig, task: SearchConfig) -> None:
     if len(wrong):
         pose = int(wrong[0])
         side = config.high_side if bool(is_high(viewpoints[pose : pose + 1], config)[0]) else 3
-        raise ValueError(
+        raise UserError(
             f"a spatial model reads and writes the {side} x {side} cells around a view's pose; "
             f"for pose {pose} (camera {float(viewpoints[pose, 2]):.3f} m up) that is "
             f"{int(model_cells[pose].sum())} cells, but its view shows "

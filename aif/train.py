@@ -71,7 +71,7 @@ from aif.train_data import (
 from aif.train_state import CHECKPOINT_NAME, TrainingState, saved_iteration
 from envs.active_search import ENV_ID
 from envs.config import SearchConfig
-from envs.errors import TrainingDivergedError
+from envs.errors import TrainingDivergedError, UserError
 from envs.io import atomic_write_json, atomic_write_text, non_finite_counts
 from envs.levels import task_id
 from envs.runs import (
@@ -124,7 +124,7 @@ def normalised_model_config(
     norm = viewpoint_normalisation(poses, task.height_m * tan)
     if model.high_side:
         if not task.high_grid:
-            raise ValueError("--model.high-side needs a task with high poses (the zoom level)")
+            raise UserError("--model.high-side needs a task with high poses (the zoom level)")
         norm["high_above_m"] = (task.height_m + task.high_height_m) / 2
         norm["high_view_half_width"] = task.high_height_m * tan / norm["viewpoint_scale"][0]
     model = dataclasses.replace(model, **norm)
@@ -140,7 +140,7 @@ def start_state(cfg: TrainConfig, run_dir: Path, task: SearchConfig) -> Training
         state.restore(run_dir / CHECKPOINT_NAME)
         print(f"resuming {run_dir} from iteration {state.iteration}", file=sys.stderr)
     if state.iteration > cfg.iterations:
-        raise ValueError(
+        raise UserError(
             f"{run_dir} is already at iteration {state.iteration}, past the budget {cfg.iterations}"
         )
     return state
@@ -330,7 +330,7 @@ def finish(
 ) -> dict[str, Any]:
     """Write the run's model and metrics, and the exported copy with ``--export``."""
     if state.iteration < 1:
-        raise ValueError("refusing to write an untrained model (0 iterations)")
+        raise UserError("refusing to write an untrained model (0 iterations)")
     check_finite_weights(state)
     if not dev:  # resumed at the end: still report the held-out error
         dev = dev_error(state.model, banks.dev)
@@ -376,7 +376,7 @@ def resumed_config(cli: TrainConfig, run_dir: Path) -> TrainConfig:
     saved = config_from_json(read_run_config(run_dir))
     done = saved_iteration(run_dir)
     if cli.stop_at is not None and cli.stop_at < done:
-        raise ValueError(
+        raise UserError(
             f"--stop-at {cli.stop_at} is below the iteration {done} that {run_dir} was saved at"
         )
     return dataclasses.replace(
@@ -392,7 +392,7 @@ def main(argv: list[str]) -> None:
     if "--preset" in given:
         at = given.index("--preset")
         if at + 1 >= len(given) or given[at + 1] not in PRESETS:
-            raise ValueError(f"--preset takes one of {sorted(PRESETS)}")
+            raise UserError(f"--preset takes one of {sorted(PRESETS)}")
         preset = PRESETS[given[at + 1]]()
         given = given[:at] + given[at + 2 :]
     cli = parse_args(TrainConfig, given, MODULE, default=preset)
@@ -403,7 +403,7 @@ def main(argv: list[str]) -> None:
         check_config(cfg)
     else:
         if cli.stop_at is not None:
-            raise ValueError("--stop-at ends a resumed run early; use --iterations for a new run")
+            raise UserError("--stop-at ends a resumed run early; use --iterations for a new run")
         cfg = cli
         check_bank_files(cfg.train_bank, cfg.dev_bank)  # before the run folder is made
         task = task_id(ViewBank.read_config(cfg.train_bank)) if cfg.train_bank.exists() else ENV_ID

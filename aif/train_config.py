@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from aif.model import ModelConfig
+from envs.errors import UserError
 from envs.runs import from_json, to_json
 
 DEFAULT_TOLERANCE_SSE_64 = 75.0
@@ -85,19 +86,19 @@ def check_config(cfg: TrainConfig) -> None:
     """Refuse budgets, batch shapes and step sizes that cannot train (e.g. 0 iterations,
     a learning rate of 0, a NaN gradient norm)."""
     if cfg.iterations < 1:
-        raise ValueError(f"--iterations must be at least 1, got {cfg.iterations}")
+        raise UserError(f"--iterations must be at least 1, got {cfg.iterations}")
     if cfg.eval_every < 1:
-        raise ValueError(f"--eval-every must be at least 1, got {cfg.eval_every}")
+        raise UserError(f"--eval-every must be at least 1, got {cfg.eval_every}")
     if cfg.batch_scenes < 1:
-        raise ValueError(f"--batch-scenes must be at least 1, got {cfg.batch_scenes}")
+        raise UserError(f"--batch-scenes must be at least 1, got {cfg.batch_scenes}")
     if not 1 <= cfg.min_context <= cfg.max_context:
-        raise ValueError(
+        raise UserError(
             f"need 1 <= --min-context <= --max-context, got {cfg.min_context} and {cfg.max_context}"
         )
     if cfg.warmup_iterations < 0:
-        raise ValueError(f"--warmup-iterations must be >= 0, got {cfg.warmup_iterations}")
+        raise UserError(f"--warmup-iterations must be >= 0, got {cfg.warmup_iterations}")
     if cfg.stop_at is not None and cfg.stop_at < 1:
-        raise ValueError(f"--stop-at must be at least 1, got {cfg.stop_at}")
+        raise UserError(f"--stop-at must be at least 1, got {cfg.stop_at}")
     # a NaN or infinite setting trains without complaint and ends in a NaN model
     values = {f.name: getattr(cfg, f.name) for f in fields(cfg)}
     bad = [
@@ -106,15 +107,15 @@ def check_config(cfg: TrainConfig) -> None:
         if isinstance(value, float) and not math.isfinite(value)
     ]
     if bad:
-        raise ValueError(f"these options must be finite numbers: {', '.join(bad)}")
+        raise UserError(f"these options must be finite numbers: {', '.join(bad)}")
     if cfg.learning_rate <= 0:
-        raise ValueError(f"--learning-rate must be above 0, got {cfg.learning_rate}")
+        raise UserError(f"--learning-rate must be above 0, got {cfg.learning_rate}")
     if cfg.max_grad_norm is not None and cfg.max_grad_norm <= 0:
-        raise ValueError(
+        raise UserError(
             f"--max-grad-norm must be above 0 (or left unset: no clipping), got {cfg.max_grad_norm}"
         )
     if not 0 < cfg.lagrange_min <= cfg.lagrange_init <= cfg.lagrange_max:
-        raise ValueError(
+        raise UserError(
             "need 0 < --lagrange-min <= --lagrange-init <= --lagrange-max, got "
             f"{cfg.lagrange_min}, {cfg.lagrange_init} and {cfg.lagrange_max}"
         )
@@ -130,7 +131,7 @@ def config_from_json(data: dict[str, Any]) -> TrainConfig:
     for name, kept in RETIRED_FIELDS.items():
         value = data.pop(name, kept)
         if value != kept:
-            raise ValueError(
+            raise UserError(
                 f"the saved training config asks for {name}={value!r}, which was retired "
                 f"(only {name}={kept!r} is trained now)"
             )
@@ -206,7 +207,7 @@ def gqn_preset(stage: str) -> TrainConfig:
             warmup_iterations=3_000,
             export=Path("aif/checkpoints/gqn_default"),
         )
-    raise ValueError(f"unknown GQN stage {stage!r}; choose from paper, stage2, default")
+    raise UserError(f"unknown GQN stage {stage!r}; choose from paper, stage2, default")
 
 
 PRESETS: dict[str, Any] = {

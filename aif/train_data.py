@@ -86,10 +86,10 @@ def check_banks(banks: Banks, model: ModelConfig) -> None:
     banks rendered differently from each other or at another resolution than ``model``."""
     train, dev = banks
     if train.config != dev.config:
-        raise ValueError("train and dev view banks were rendered with different configurations")
+        raise UserError("train and dev view banks were rendered with different configurations")
     check_bank_splits(train.seeds.tolist(), dev.seeds.tolist())
     if train.config.image_size != model.image_size:
-        raise ValueError(
+        raise UserError(
             f"model image_size {model.image_size} != view bank image_size {train.config.image_size}"
         )
 
@@ -97,7 +97,7 @@ def check_banks(banks: Banks, model: ModelConfig) -> None:
 def load_banks(train_bank: Path, train_split: str, dev_bank: Path, model: ModelConfig) -> Banks:
     """Load (or render) and check the train and dev banks."""
     if train_split not in TRAINING_SPLITS:
-        raise ValueError(f"train_split must be one of {TRAINING_SPLITS}, got {train_split!r}")
+        raise UserError(f"train_split must be one of {TRAINING_SPLITS}, got {train_split!r}")
     banks = Banks(load_or_render(train_bank, train_split), load_or_render(dev_bank, "dev"))
     check_banks(banks, model)
     return banks

@@ -23,6 +23,7 @@ from aif.checkpoint import CheckpointError, tensors_from_bytes, tensors_to_bytes
 from aif.geco import GecoState
 from aif.model import GenerativeModel, ModelConfig
 from aif.train_config import TrainConfig
+from envs.errors import UserError
 from envs.io import refuse_non_finite
 from envs.runs import check_format
 
@@ -85,7 +86,7 @@ class TrainingState:
         model = GenerativeModel(model_config)
         if start is not None:
             if start.config != model_config:
-                raise ValueError(
+                raise UserError(
                     f"--init-from {cfg.init_from} has another architecture than this run's model config"
                 )
             model.load_state_dict(start.state_dict())

@@ -32,7 +32,7 @@ from aif.checkpoint import DEFAULT_MODEL, GQN_MODEL
 from analysis.outside_provenance import distribution_digest, module_digest
 from baselines.ppo.policy import DEFAULT_CHECKPOINT as PPO_CHECKPOINT
 from envs.config import SearchConfig
-from envs.errors import AgentContractError
+from envs.errors import AgentContractError, UserError
 from envs.levels import LEVELS, get_level
 from envs.policy import Policy
 
@@ -213,7 +213,7 @@ class AgentSpec:
         if self.checkpoint is None:
             return None
         if training_seed < 0:
-            raise ValueError(f"training seed must be non-negative, got {training_seed}")
+            raise UserError(f"training seed must be non-negative, got {training_seed}")
         folder = self.checkpoint.parent if level == "paper" else self.checkpoint.parent / level
         if training_seed == 0:
             return folder / self.checkpoint.name
@@ -287,11 +287,11 @@ def _ppo(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOptions) ->
     # (and its steps land in the other's row of the table)
     if policy.name != spec.name:
         if override is not None:
-            raise ValueError(
+            raise UserError(
                 f"--ppo {override} holds a {policy.name} model, not a {spec.name} one: --ppo "
                 f"replaces the {spec.name} agent's checkpoint only"
             )
-        raise ValueError(f"the checkpoint shipped for {spec.name} holds a {policy.name} model")
+        raise UserError(f"the checkpoint shipped for {spec.name} holds a {policy.name} model")
     return policy
 
 
@@ -303,11 +303,11 @@ def _ppo_override(spec: AgentSpec, opts: BuildOptions) -> Path | None:
 def _shipped(spec: AgentSpec, opts: BuildOptions) -> Path:
     path = spec.checkpoint_for(opts.level, opts.training_seed)
     if path is None or not spec.runs_on(opts.level):
-        raise ValueError(
+        raise UserError(
             f"{spec.name} has no checkpoint for level {opts.level!r} (it runs on {list(spec.levels)})"
         )
     if not _exists(path):
-        raise ValueError(
+        raise UserError(
             f"{spec.name} has no checkpoint of training seed {opts.training_seed} on level "
             f"{opts.level!r} ({path}; shipped seeds: {spec.training_seeds(opts.level)}); "
             "make it with python -m analysis.sweep train"
@@ -319,7 +319,7 @@ def _zoo(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOptions) ->
     from baselines.ppo.policy import load_zoo
 
     if opts.zoo_model is None:
-        raise ValueError(
+        raise UserError(
             "the zoo agent needs --zoo-model PATH (an rl-zoo PPO or RecurrentPPO model zip)"
         )
     return load_zoo(opts.zoo_model, config)
@@ -704,13 +704,13 @@ def get_agent(name: str) -> AgentSpec:
     suite's, is refused with both origins named (one of them used to run, unsaid)."""
     registered = _entry_points_named(tuple(sys.path)).get(name, [])
     if name in AGENTS and registered:
-        raise ValueError(
+        raise UserError(
             f"agent {name!r} is the suite's, and {_origin(registered[0])} registers it too "
             f"(entry point {registered[0].value}): that package must rename its agent"
         )
     if len(registered) > 1:
         origins = " and ".join(f"{_origin(ep)} ({ep.value})" for ep in registered)
-        raise ValueError(f"agent {name!r} is registered twice: by {origins}")
+        raise UserError(f"agent {name!r} is registered twice: by {origins}")
     if name in AGENTS:
         return AGENTS[name]
     if base_name(name) != name:  # a relabelled record's run of a built-in: describe it as that
@@ -739,19 +739,19 @@ def _outside_agent(name: str) -> AgentSpec:
         try:
             module = importlib.import_module(module_name)
         except ImportError as exc:
-            raise ValueError(
+            raise UserError(
                 f"agent {name!r}: cannot import module {module_name!r} ({exc}); put it on "
                 "PYTHONPATH or install its package"
             ) from exc
         factory = getattr(module, attribute, None)
         if factory is None:
-            raise ValueError(f"agent {name!r}: module {module_name!r} has no {attribute!r}")
+            raise UserError(f"agent {name!r}: module {module_name!r} has no {attribute!r}")
         source = module_digest(module_name)  # and every outside module it imports
     else:
         found = [ep for ep in entry_points(group=ENTRY_POINT_GROUP) if ep.name == name]
         if not found:
             installed = sorted(ep.name for ep in entry_points(group=ENTRY_POINT_GROUP))
-            raise ValueError(
+            raise UserError(
                 f"unknown agent {name!r}; choose from {list(AGENTS)}"
                 + (f", the installed {installed}" if installed else "")
                 + ", or name a factory as module:attribute"
@@ -759,7 +759,7 @@ def _outside_agent(name: str) -> AgentSpec:
         try:
             factory = found[0].load()
         except ImportError as exc:  # an entry point to a module that is not there
-            raise ValueError(
+            raise UserError(
                 f"agent {name!r}: its entry point {found[0].value} ({_origin(found[0])}) "
                 f"cannot be loaded ({exc})"
             ) from exc
@@ -767,7 +767,7 @@ def _outside_agent(name: str) -> AgentSpec:
         where = found[0].module
         source = distribution_digest(dist, where) if dist is not None else module_digest(where)
     if not callable(factory):
-        raise ValueError(f"agent {name!r} is not a factory: {factory!r} is not callable")
+        raise UserError(f"agent {name!r} is not a factory: {factory!r} is not callable")
     doc = (inspect.getdoc(factory) or "an agent from outside the suite").strip().splitlines()[0]
     return AgentSpec(
         name,
@@ -822,7 +822,7 @@ def build_policy(
     spec = get_agent(name)
     options = options or BuildOptions()
     if not spec.runs_on(options.level):
-        raise ValueError(
+        raise UserError(
             f"{name} does not run on level {options.level!r} (only {list(spec.levels)})"
         )
     return spec.build(spec, env, config, options)

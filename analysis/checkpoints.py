@@ -23,6 +23,7 @@ from typing import Any, NamedTuple
 import pandas as pd
 
 from analysis.agents import AGENTS
+from envs.errors import UserError
 from envs.io import write_generated
 from envs.levels import LEVELS
 from envs.runs import ArgParser, run_cli
@@ -90,7 +91,7 @@ def read_row(path: Path, agents: list[str], level: str, seed: int) -> Checkpoint
             dev_latent_var_k3=None,
             dev_mean_steps=float(meta["dev_eval"]["ppo"]["mean_steps"]),  # the trained policy
         )
-    raise ValueError(f"{_json_of(path)}: records neither a model's metrics nor a policy's dev_eval")
+    raise UserError(f"{_json_of(path)}: records neither a model's metrics nor a policy's dev_eval")
 
 
 def checkpoint_rows() -> pd.DataFrame:

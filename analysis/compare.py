@@ -65,6 +65,7 @@ from analysis.stats import (
     summarise,
 )
 from envs.config import SearchConfig
+from envs.errors import UserError
 from envs.io import atomic_write, atomic_write_text, sha256_bytes
 from envs.levels import bank_path, get_level, resolve_config, results_dir
 from envs.policy import check_policy_seed, episode_seed, run_episode
@@ -235,7 +236,7 @@ def check_provenance(out: Path, episodes: pd.DataFrame, current: dict[str, Any])
     if episodes.empty:
         return
     if not path.exists():
-        raise ValueError(
+        raise UserError(
             f"{out / 'episodes.csv'} has no provenance.json (made by an older version): "
             "use a new --out folder, or move the old one away"
         )
@@ -247,7 +248,7 @@ def check_provenance(out: Path, episodes: pd.DataFrame, current: dict[str, Any])
     if any(theirs[name] != mine[name] for name in set(theirs) & set(mine)):
         changed.append("outside_agents")
     if changed:
-        raise ValueError(
+        raise UserError(
             f"{out} holds episodes made with other {', '.join(changed)}: resuming would mix "
             "them; use a new --out folder, or move the old one away"
         )
@@ -290,7 +291,7 @@ def open_env(
 
         return gym.make(get_level(level).env_id, search_config=search)
     if backend != "bank":
-        raise ValueError(f"--backend must be live or bank, got {backend!r}")
+        raise UserError(f"--backend must be live or bank, got {backend!r}")
     from envs.view_bank import ViewBank, ViewBankSearchEnv, render_bank
 
     path = bank or bank_path(level, scene_spec)
@@ -302,7 +303,7 @@ def open_env(
         loaded = ViewBank.load(path, expect=search)
         absent = sorted(set(seeds) - set(loaded.seeds.tolist()))
         if absent:
-            raise ValueError(
+            raise UserError(
                 f"view bank {path} lacks scene seeds {absent[:5]}; render one with those seeds"
             )
     else:
@@ -515,15 +516,15 @@ def compare(args: CompareArgs, argv: list[str] | None = None) -> tuple[pd.DataFr
     agents = unique_in_order(check_agent_names(names), "--agents", agents_for(args.level))
     check_policy_seed(args.policy_seed)
     if args.workers is not None and args.workers < 1:
-        raise ValueError(f"--workers must be at least 1 (threads), got {args.workers}")
+        raise UserError(f"--workers must be at least 1 (threads), got {args.workers}")
     if args.num_samples is not None and args.num_samples < 1:
-        raise ValueError(
+        raise UserError(
             "--num-samples must be a positive integer (belief samples per candidate pose), "
             f"got {args.num_samples}"
         )
     for name in agents:
         if not get_agent(name).runs_on(args.level):
-            raise ValueError(
+            raise UserError(
                 f"{name} does not run on level {args.level!r} (no shipped checkpoint there); "
                 f"agents on it: {agents_for(args.level)}"
             )

@@ -91,14 +91,14 @@ def read_episode_file(path: Path, columns: Sequence[str]) -> pd.DataFrame:
 def _int(text: str, name: str, low: int | None = None, high: int | None = None) -> int:
     value = int(text)  # refuses '', '3.5', 'nan'
     if (low is not None and value < low) or (high is not None and value > high):
-        raise ValueError(f"{name} {value} outside [{low}, {high}]")
+        raise UserError(f"{name} {value} outside [{low}, {high}]")
     return value
 
 
 def _float(text: str, name: str) -> float:
     value = float(text)
     if not math.isfinite(value) or value < 0:
-        raise ValueError(f"{name} {text!r} is not a finite number >= 0")
+        raise UserError(f"{name} {text!r} is not a finite number >= 0")
     return value
 
 
@@ -109,13 +109,13 @@ def parse_row(row: Mapping[str, str], config: SearchConfig) -> dict[str, Any]:
     """
     n = config.num_poses
     if not row["agent"]:
-        raise ValueError("agent is empty")
+        raise UserError("agent is empty")
     values: dict[str, Any] = dict(agent=row["agent"])
     values["scene_seed"] = _int(row["scene_seed"], "scene_seed", 0)
     values["target"] = _int(row["target"], "target", 0, len(COLOURS) - 1)
     values["steps"] = _int(row["steps"], "steps", 1, config.max_steps)
     if row["success"] not in ("True", "False"):
-        raise ValueError(f"success {row['success']!r} is not True or False")
+        raise UserError(f"success {row['success']!r} is not True or False")
     values["success"] = row["success"] == "True"
     poses = [_int(p, "pose", 0, n - 1) for p in row["poses"].split()]
     values["poses"] = row["poses"]
@@ -123,22 +123,22 @@ def parse_row(row: Mapping[str, str], config: SearchConfig) -> dict[str, Any]:
     values["decision_s"] = _float(row["decision_s"], "decision_s")
     goal = values["goal_index"] = _int(row["goal_index"], "goal_index", 0, n - 1)
     if values["steps"] != len(poses):
-        raise ValueError(f"steps {values['steps']} but {len(poses)} poses")
+        raise UserError(f"steps {values['steps']} but {len(poses)} poses")
     if values["target"] != target_for(values["scene_seed"]):
-        raise ValueError(
+        raise UserError(
             f"target {values['target']} is not scene {values['scene_seed']}'s "
             f"({target_for(values['scene_seed'])})"
         )
     scene_goal = int(sample_scene(values["scene_seed"], config).goal_index[values["target"]])
     if goal != scene_goal:
-        raise ValueError(f"goal {goal} is not scene {values['scene_seed']}'s ({scene_goal})")
+        raise UserError(f"goal {goal} is not scene {values['scene_seed']}'s ({scene_goal})")
     reached = goal in poses
     if values["success"] != (poses[-1] == goal) or (
         reached and poses.index(goal) != len(poses) - 1
     ):
-        raise ValueError(f"success {values['success']} disagrees with goal {goal} and the poses")
+        raise UserError(f"success {values['success']} disagrees with goal {goal} and the poses")
     if not values["success"] and len(poses) != config.max_steps:
-        raise ValueError(f"a failure of {len(poses)} steps, short of the limit {config.max_steps}")
+        raise UserError(f"a failure of {len(poses)} steps, short of the limit {config.max_steps}")
     for name in ("level", "training_seed"):
         if name in row:
             values[name] = row[name]

@@ -17,6 +17,8 @@ from typing import Any
 
 import matplotlib
 
+from envs.errors import UserError
+
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
@@ -145,7 +147,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parse_args(FigureArgs, argv, "analysis.figures")
     aif_agents = [name for name, spec in AGENTS.items() if spec.aif is not None]
     if args.agent not in aif_agents:
-        raise ValueError(f"--agent must be an active-inference agent, one of {aif_agents}")
+        raise UserError(f"--agent must be an active-inference agent, one of {aif_agents}")
     options = BuildOptions(model=args.model, num_samples=args.samples)
     agent = build_policy(args.agent, None, args.search, options)
     assert isinstance(agent, ActiveInferenceAgent)

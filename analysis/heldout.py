@@ -112,7 +112,7 @@ def load_sweeps(folders: list[Path], every_training_seed: bool = False) -> pd.Da
     )
     if repeated.any():
         row = episodes[repeated].iloc[0]
-        raise ValueError(
+        raise UserError(
             f"{row.agent} on {row.level}, training seed {row.training_seed}, policy seed "
             f"{row.policy_seed}, scene {row.scene_seed}, is in two sweep folders"
         )
@@ -157,7 +157,7 @@ def policy_seed_spread(episodes: pd.DataFrame) -> pd.DataFrame:
             continue
         scenes = {seed: frozenset(rows_["scene_seed"]) for seed, rows_ in by_seed}
         if len(set(scenes.values())) != 1:
-            raise ValueError(f"{agent} on {level}: its policy seeds ran different scenes")
+            raise UserError(f"{agent} on {level}: its policy seeds ran different scenes")
         steps = by_seed["steps"].mean()
         regret = by_seed["expected_regret"].mean()
         rows.append(

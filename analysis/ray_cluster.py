@@ -8,12 +8,14 @@ from __future__ import annotations
 
 import os
 
+from envs.errors import UserError
+
 
 def check_num_cpus(num_cpus: int | None) -> None:
     """Refuse a local Ray instance of no CPUs: Ray starts it, then waits forever for a
     CPU to run the first task on, with no output."""
     if num_cpus is not None and num_cpus < 1:
-        raise ValueError(
+        raise UserError(
             f"--num-cpus must be at least 1 (CPUs of the local Ray instance), got {num_cpus}"
         )
 

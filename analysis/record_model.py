@@ -54,9 +54,9 @@ class EpisodeColumns(BaseModel):
     def _one_length(self) -> EpisodeColumns:
         lengths = {name: len(getattr(self, name)) for name in type(self).model_fields}
         if len(set(lengths.values())) != 1 or not lengths["scene_seed"]:
-            raise ValueError(f"episode columns of unequal or zero length {lengths}")
+            raise UserError(f"episode columns of unequal or zero length {lengths}")
         if len(set(self.scene_seed)) != len(self.scene_seed):
-            raise ValueError("a scene appears twice")
+            raise UserError("a scene appears twice")
         return self
 
 
@@ -89,7 +89,7 @@ class RecordModel(BaseModel):
     @model_validator(mode="after")
     def _known_level(self) -> RecordModel:
         if self.level not in LEVELS:
-            raise ValueError(f"unknown level {self.level!r}; levels: {list(LEVELS)}")
+            raise UserError(f"unknown level {self.level!r}; levels: {list(LEVELS)}")
         return self
 
 

@@ -43,7 +43,9 @@ def rescore(path: Path, write: bool) -> tuple[float, float, int]:
             raise UserError(
                 f"{path}: not the name of its record ({record_path(record, path.parent).name})"
             )
-        kept = [float(n) if abs(n - o) > TOLERANCE else float(o) for n, o in zip(new, old)]
+        kept = [
+            float(n) if abs(n - o) > TOLERANCE else float(o) for n, o in zip(new, old, strict=True)
+        ]
         columns = dict(record.episodes, expected_regret=kept)  # only what changed
         write_record(dataclasses.replace(record, episodes=columns), path.parent)
     return float(old.mean()), float(new.mean()), changed

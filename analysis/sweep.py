@@ -57,6 +57,7 @@ from analysis.ray_cluster import check_num_cpus, start_ray
 from analysis.regret import Limit, limit_expected_steps
 from analysis.seed_stats import across_seeds, improvement_table
 from analysis.stats import summarise
+from envs.errors import MissingFileError, UserError
 from envs.io import atomic_write, atomic_write_json, atomic_write_text, file_part
 from envs.levels import bank_path, get_level
 from envs.policy import check_policy_seed, episode_seed, run_episode
@@ -153,7 +154,7 @@ def node_bank(level: str, driver_path: str, copy: Any | None) -> Path:
     if mine.exists():
         return mine
     if copy is None:
-        raise FileNotFoundError(
+        raise MissingFileError(
             f"view bank {mine} is not on this node ({os.uname().nodename}): copy the banks "
             "there, run the sweep on Ray (nodes then fetch them), or use --backend live"
         )
@@ -167,7 +168,7 @@ def node_bank(level: str, driver_path: str, copy: Any | None) -> Path:
     try:
         atomic_write(mine, write)
     except OSError as exc:
-        raise OSError(
+        raise UserError(
             f"node {os.uname().nodename} cannot keep the driver's bank at {mine} ({exc}): "
             f"set {BANKS_ENV} to a writable folder where this node's `ray start` runs"
         ) from exc
@@ -201,7 +202,7 @@ def run_shard(
     )
     found = scene_source(getattr(env.unwrapped, "bank", None))
     if found != settings.scenes[shard.level]:
-        raise ValueError(
+        raise UserError(
             f"node {os.uname().nodename} has other views of level {shard.level} ({found}) than "
             f"the sweep was started with ({settings.scenes[shard.level]})"
         )
@@ -229,13 +230,13 @@ def run_shard(
 def plan(args: SweepArgs) -> tuple[list[tuple[str, str, int | None]], list[int]]:
     """The (level, agent, training seed) runs and the scene seeds; refuses bad input."""
     if args.shard_size < 1:
-        raise ValueError(f"--shard-size must be at least 1, got {args.shard_size}")
+        raise UserError(f"--shard-size must be at least 1, got {args.shard_size}")
     if args.address is not None and args.num_cpus is not None:
-        raise ValueError("--num-cpus caps a local Ray instance; not with --address")
+        raise UserError("--num-cpus caps a local Ray instance; not with --address")
     check_num_cpus(args.num_cpus)
     check_policy_seed(args.policy_seed)
     if args.engine not in ("ray", "local"):
-        raise ValueError(f"--engine must be ray or local, got {args.engine!r}")
+        raise UserError(f"--engine must be ray or local, got {args.engine!r}")
     levels = unique_in_order(args.levels, "--levels")
     for level in levels:
         get_level(level)
@@ -254,7 +255,7 @@ def plan(args: SweepArgs) -> tuple[list[tuple[str, str, int | None]], list[int]]
         for name in names:
             spec = get_agent(name)
             if spec.on_request:
-                raise ValueError(f"{name} needs a user's file; run it with analysis.compare")
+                raise UserError(f"{name} needs a user's file; run it with analysis.compare")
             if not spec.runs_on(level):
                 warnings.warn(f"{name} does not run on level {level!r}: skipped", stacklevel=2)
                 continue
@@ -264,7 +265,7 @@ def plan(args: SweepArgs) -> tuple[list[tuple[str, str, int | None]], list[int]]
             shipped = spec.training_seeds(level)
             have = [s for s in training_seeds if s in shipped]
             if not have:
-                raise ValueError(
+                raise UserError(
                     f"{name} on level {level!r} has no checkpoint of training seed(s) "
                     f"{training_seeds} (shipped: {shipped}); make them with python -m "
                     "analysis.sweep train"
@@ -277,7 +278,7 @@ def plan(args: SweepArgs) -> tuple[list[tuple[str, str, int | None]], list[int]]
                 )
             runs.extend((level, name, s) for s in have)
     if not runs:
-        raise ValueError("nothing to run: no agent runs on the chosen levels")
+        raise UserError("nothing to run: no agent runs on the chosen levels")
     return runs, scenes
 
 
@@ -311,13 +312,13 @@ def merge_provenance(out: Path, current: dict[str, Any]) -> dict[str, Any]:
     path = out / "provenance.json"
     saved = json.loads(path.read_text()) if path.exists() else {}
     if not path.exists() and any((out / "shards").glob("*.csv")):
-        raise ValueError(f"{out}/shards has results but no provenance.json; use a new --out")
+        raise UserError(f"{out}/shards has results but no provenance.json; use a new --out")
     changed = sorted(k for k in set(saved) & set(current) if saved[k] != current[k])
     if changed:
         fields = sorted(
             {f for k in changed for f in current[k] if saved[k].get(f) != current[k][f]}
         )
-        raise ValueError(
+        raise UserError(
             f"{out} holds episodes of {', '.join(changed[:3])} made with other "
             f"{', '.join(fields)}: resuming would mix them; use a new --out folder"
         )
@@ -412,7 +413,7 @@ def ensure_banks(
             bank = ViewBank.load(path, expect=config)
             absent = sorted(set(scenes) - set(bank.seeds.tolist()))
             if absent:
-                raise ValueError(f"view bank {path} lacks scene seeds {absent[:5]}")
+                raise UserError(f"view bank {path} lacks scene seeds {absent[:5]}")
         else:
             bank = render_bank(scenes, config, path)
         banks[level] = str(path)

@@ -42,13 +42,13 @@ def load_recipes(path: Path = RECIPES) -> dict[str, dict[str, dict[str, Any]]]:
     try:
         recipes = tomllib.loads(path.read_text())
     except (OSError, tomllib.TOMLDecodeError) as exc:
-        raise ValueError(f"cannot read training recipes {path}: {exc}") from exc
+        raise UserError(f"cannot read training recipes {path}: {exc}") from exc
     for agent, levels in recipes.items():
         for level, recipe in levels.items():
             if "command" not in recipe or "runs_dir_flag" not in recipe:
-                raise ValueError(f"{path}: [{agent}.{level}] needs command and runs_dir_flag")
+                raise UserError(f"{path}: [{agent}.{level}] needs command and runs_dir_flag")
             if "export_flag" not in recipe and "export_command" not in recipe:
-                raise ValueError(f"{path}: [{agent}.{level}] needs export_flag or export_command")
+                raise UserError(f"{path}: [{agent}.{level}] needs export_flag or export_command")
     return recipes
 
 
@@ -91,9 +91,9 @@ class TrainJob(NamedTuple):
 def plan_jobs(args: TrainSweepArgs) -> list[TrainJob]:
     """The training jobs and their exact commands; refuses what cannot run."""
     if args.engine not in ("ray", "local"):
-        raise ValueError(f"--engine must be ray or local, got {args.engine!r}")
+        raise UserError(f"--engine must be ray or local, got {args.engine!r}")
     if args.ship and args.address is not None:
-        raise ValueError(
+        raise UserError(
             "--ship writes into this checkout, but on a cluster a job runs on another node: "
             "train there without --ship, then export the run folders here"
         )
@@ -106,10 +106,10 @@ def plan_jobs(args: TrainSweepArgs) -> list[TrainJob]:
             recipe = recipes.get(agent, {}).get(level)
             if recipe is None:
                 have = [f"{a}/{lv}" for a, lvs in recipes.items() for lv in lvs]
-                raise ValueError(f"no training recipe for {agent} on {level!r}; recipes: {have}")
+                raise UserError(f"no training recipe for {agent} on {level!r}; recipes: {have}")
             for path in [a for a in recipe["command"] if a.endswith(".npz")]:
                 if not (REPO / path).exists():
-                    raise ValueError(
+                    raise UserError(
                         f"{agent} on {level!r} trains on {path}, which is missing: "
                         "render it first (make banks, make banks-levels)"
                     )
@@ -220,7 +220,7 @@ def train_sweep(args: TrainSweepArgs) -> list[str]:
 def main(argv: list[str]) -> None:
     args = parse_args(TrainSweepArgs, argv, "analysis.sweep train")
     if args.address is not None and args.num_cpus is not None:
-        raise ValueError("--num-cpus caps a local Ray instance; not with --address")
+        raise UserError("--num-cpus caps a local Ray instance; not with --address")
     check_num_cpus(args.num_cpus)
     for line in train_sweep(args):
         print(line)

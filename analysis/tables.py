@@ -255,7 +255,7 @@ def render(text: str, tables: Mapping[str, Callable[[], str]] | None = None) -> 
         end = re.compile(rf"^<!-- {re.escape(name)}:end -->$", re.MULTILINE)
         starts, ends = list(begin.finditer(text)), list(end.finditer(text))
         if len(starts) != 1 or len(ends) != 1 or ends[0].start() < starts[0].end():
-            raise ValueError(
+            raise UserError(
                 f"the {name!r} table needs one '<!-- {name}:begin -->' line and, after it, "
                 f"one '<!-- {name}:end -->' line (found {len(starts)} and {len(ends)})"
             )

@@ -36,6 +36,7 @@ from scipy import ndimage
 from baselines.bayes import BayesPlanner, object_cells, planners_by_target
 from baselines.template import TemplateHeuristic
 from envs.config import COLOURS, SearchConfig
+from envs.errors import UserError
 from envs.scene import SceneSpec, footprints, grid_xy, object_colours, pose_heights_m, pose_xy
 
 MIN_MASS = 0.2
@@ -199,7 +200,7 @@ class SizeRule:
 
     def __init__(self, config: SearchConfig) -> None:
         if config.high_grid == 0:
-            raise ValueError("the size rule needs high poses (a level such as zoom)")
+            raise UserError("the size rule needs high poses (a level such as zoom)")
         self.config = config
         self.reader = ViewReader(config)
         self.cells_xy = grid_xy(config)

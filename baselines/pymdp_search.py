@@ -126,6 +126,8 @@ from __future__ import annotations
 
 import os
 
+from envs.errors import UserError
+
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
 import time  # noqa: E402
@@ -192,7 +194,7 @@ class SearchModel:
         """Detection outcome of seeing the target's colour on ``cells`` from ``pose``."""
         slots = tuple(sorted(int(self.slot_of[pose, c]) for c in cells))
         if any(s < 0 for s in slots):
-            raise ValueError(f"cells {cells} are not all in pose {pose}'s footprint")
+            raise UserError(f"cells {cells} are not all in pose {pose}'s footprint")
         return self.outcomes.index(slots)
 
     def target_marginal(self, q_placement: np.ndarray) -> np.ndarray:
@@ -225,7 +227,7 @@ def build_model(
 ) -> SearchModel:
     """The A, B, C, D of the search (module docstring), as numpy arrays."""
     if not 0 < error_rate < 0.5:
-        raise ValueError(f"error_rate must lie in (0, 0.5), got {error_rate}")
+        raise UserError(f"error_rate must lie in (0, 0.5), got {error_rate}")
     n, p = config.num_cells, config.num_poses
     fp = footprints(config)
     slot_of = np.full((p, n), -1, dtype=np.int64)
@@ -248,7 +250,7 @@ def build_model(
     ).reshape(-1, seen)
     num_o = len(outcomes)
     if num_o * len(scenes) * (p + 1) > MAX_A_ENTRIES:
-        raise ValueError(
+        raise UserError(
             f"the detection likelihood would hold {num_o * len(scenes) * (p + 1):,} entries "
             f"({same_colour} look-alikes of the target's colour on {n} cells): too large"
         )
@@ -395,9 +397,9 @@ class PymdpSearch:
         """``track_lookalikes=None`` (auto): keep the look-alikes' cells in the state while
         the placement factor has at most ``MAX_TRACKED_STATES`` states, else sum them out."""
         if planner not in ("efe", "si"):
-            raise ValueError(f"planner must be 'efe' or 'si', got {planner!r}")
+            raise UserError(f"planner must be 'efe' or 'si', got {planner!r}")
         if planner == "si" and si_horizon < 2:
-            raise ValueError(f"sophisticated inference needs si_horizon >= 2, got {si_horizon}")
+            raise UserError(f"sophisticated inference needs si_horizon >= 2, got {si_horizon}")
         self.config = config
         self.planner = planner
         self.num_poses = config.num_poses
@@ -557,7 +559,7 @@ class PymdpSearch:
         t0 = time.perf_counter()
         pose = int(obs["pose_index"])
         if not 0 <= pose <= self.num_poses:
-            raise ValueError(f"observation pose_index {pose} is outside 0..{self.num_poses}")
+            raise UserError(f"observation pose_index {pose} is outside 0..{self.num_poses}")
         if pose < self.num_poses:
             self.visited.add(pose)
         self.observe(np.asarray(obs["image"]), pose)

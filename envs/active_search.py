@@ -60,6 +60,7 @@ from mani_skill.utils.structs.pose import Pose
 from mani_skill.utils.structs.types import SimConfig
 
 from envs.config import COLOUR_RGBA, COLOURS, SearchConfig, colour_index
+from envs.errors import UserError
 from envs.robot import ROBOT_BASE_XYZ, solve_grid_ik
 from envs.scene import (
     TILE_HALF_HEIGHT,
@@ -98,7 +99,7 @@ def _add_shape_visual(builder: Any, shape: str, half_m: float, material: Any) ->
         half = [TILE_HALF_WIDTH * half_m, TILE_HALF_WIDTH * half_m, TILE_HALF_HEIGHT * half_m]
         builder.add_box_visual(half_size=half, material=material)
     else:
-        raise ValueError(f"unknown shape {shape!r}")
+        raise UserError(f"unknown shape {shape!r}")
 
 
 def coarsen(images: torch.Tensor, view_px: int) -> torch.Tensor:
@@ -126,7 +127,7 @@ def refuse_other_camera(given: Any, task: dict[str, Any]) -> None:
     for scope in (given, given.get(HAND_CAMERA) or {}):
         for key in ("width", "height", "fov"):
             if key in scope and not _same(scope[key], task[key]):
-                raise ValueError(
+                raise UserError(
                     f"sensor_configs {key}={scope[key]!r}: the task renders at {task[key]!r}; "
                     "set it through the search_config (image_size, fov_rad) instead"
                 )
@@ -147,19 +148,19 @@ class PandaActiveSearchEnv(BaseEnv):
         **kwargs: Any,
     ) -> None:
         if robot_uids not in self.SUPPORTED_ROBOTS:
-            raise ValueError(
+            raise UserError(
                 f"{ENV_ID} supports robot_uids {self.SUPPORTED_ROBOTS} only, got {robot_uids!r}"
             )
         obs_mode = kwargs.get("obs_mode", "rgb")
         if obs_mode not in SUPPORTED_OBS_MODES:
-            raise ValueError(
+            raise UserError(
                 f"{ENV_ID} supports obs_mode {list(SUPPORTED_OBS_MODES)} only (its observation is "
                 f"the task's own dict of image, pose, target and preferred image), got {obs_mode!r}"
             )
         num_envs = kwargs.get("num_envs", 1)
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
             # ManiSkill itself would fail later, with an IndexError deep in its setup
-            raise ValueError(
+            raise UserError(
                 f"num_envs must be a positive integer (parallel environments), got {num_envs!r}"
             )
         if isinstance(search_config, dict):
@@ -328,7 +329,7 @@ class PandaActiveSearchEnv(BaseEnv):
     def _refuse_seed_count(self, seeds: list[int], what: str) -> None:
         """One seed, or one per environment: a second seed for one env was dropped."""
         if len(seeds) > 1 and len(seeds) != self.num_envs:
-            raise ValueError(
+            raise UserError(
                 f"{what} names {len(seeds)} scenes for {self.num_envs} environment(s); give "
                 "one seed, or one per environment"
             )
@@ -399,7 +400,7 @@ class PandaActiveSearchEnv(BaseEnv):
 
     def _validate_batched_action(self, action: Any) -> torch.Tensor:
         if action is None:
-            raise ValueError("PandaActiveSearch-v1 needs a pose index as action, got None")
+            raise UserError("PandaActiveSearch-v1 needs a pose index as action, got None")
         arr = (
             action.detach().cpu().numpy()
             if isinstance(action, torch.Tensor)
@@ -408,7 +409,7 @@ class PandaActiveSearchEnv(BaseEnv):
         if arr.ndim == 0 or arr.size == 1 and self.num_envs == 1:
             arr = arr.reshape(1)
         if arr.shape != (self.num_envs,):
-            raise ValueError(
+            raise UserError(
                 f"action must hold one pose index per environment, shape ({self.num_envs},); got {arr.shape}"
             )
         idx = [validate_action(a, self.num_poses) for a in arr]

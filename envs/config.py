@@ -15,6 +15,8 @@ from typing import Any, Literal
 
 import numpy as np
 
+from envs.errors import UserError
+
 COLOURS: tuple[str, ...] = ("red", "green", "blue")
 """Cube colours, in the order used by every index (target 0 is red)."""
 
@@ -103,7 +105,7 @@ class SearchConfig:
         for name in ("grid_rows", "grid_cols", "image_size", "max_steps", "high_grid"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | np.integer):
-                raise ValueError(f"SearchConfig.{name} must be an integer, got {value!r}")
+                raise UserError(f"SearchConfig.{name} must be an integer, got {value!r}")
         for name in (
             "spacing_m",
             "height_m",
@@ -119,41 +121,41 @@ class SearchConfig:
                 or not isinstance(value, int | float)
                 or not np.isfinite(value)
             ):
-                raise ValueError(f"SearchConfig.{name} must be a finite number, got {value!r}")
+                raise UserError(f"SearchConfig.{name} must be a finite number, got {value!r}")
         if self.grid_rows < 1 or self.grid_cols < 1:
-            raise ValueError(
+            raise UserError(
                 f"SearchConfig grid must be at least 1 x 1, got {self.grid_rows} x {self.grid_cols}"
             )
         if self.spacing_m <= 0:
-            raise ValueError(f"SearchConfig.spacing_m must be > 0 metres, got {self.spacing_m}")
+            raise UserError(f"SearchConfig.spacing_m must be > 0 metres, got {self.spacing_m}")
         if self.height_m <= 0:
-            raise ValueError(f"SearchConfig.height_m must be > 0 metres, got {self.height_m}")
+            raise UserError(f"SearchConfig.height_m must be > 0 metres, got {self.height_m}")
         if self.image_size < 8:
-            raise ValueError(f"SearchConfig.image_size must be >= 8 pixels, got {self.image_size}")
+            raise UserError(f"SearchConfig.image_size must be >= 8 pixels, got {self.image_size}")
         if not 0.1 < self.fov_rad < 3.0:
-            raise ValueError(f"SearchConfig.fov_rad must lie in (0.1, 3.0), got {self.fov_rad}")
+            raise UserError(f"SearchConfig.fov_rad must lie in (0.1, 3.0), got {self.fov_rad}")
         if not 0 < self.cube_half_size_m < self.height_m / 2:
-            raise ValueError(
+            raise UserError(
                 "SearchConfig.cube_half_size_m must lie in (0, height_m / 2) so the cube stands "
                 f"on the table below the camera, got {self.cube_half_size_m}"
             )
         if not 0 <= self.cell_jitter_m < self.spacing_m / 2:
-            raise ValueError(
+            raise UserError(
                 "SearchConfig.cell_jitter_m must lie in [0, spacing_m / 2) so a cube stays in its "
                 f"cell, got {self.cell_jitter_m}"
             )
         if self.placement not in ("cell", "uniform"):
-            raise ValueError(
+            raise UserError(
                 f"SearchConfig.placement must be 'cell' or 'uniform', got {self.placement!r}"
             )
         if self.placement == "cell" and self.num_cells < self.num_objects:
-            raise ValueError(
+            raise UserError(
                 f"SearchConfig: 'cell' placement needs a cell per object ({self.num_objects} "
                 f"objects, {self.num_cells} cells)"
             )
         self._check_levels_fields()
         if self.max_steps < 1:
-            raise ValueError(f"SearchConfig.max_steps must be >= 1, got {self.max_steps}")
+            raise UserError(f"SearchConfig.max_steps must be >= 1, got {self.max_steps}")
         _check_vector("workspace_center_xy", self.workspace_center_xy, 2, None)
         _check_vector("table_rgb", self.table_rgb, 3, (0.0, 1.0))
 
@@ -166,27 +168,27 @@ class SearchConfig:
         if not isinstance(self.distractors, tuple) or not all(
             isinstance(d, tuple) and len(d) == 2 for d in self.distractors
         ):
-            raise ValueError(
+            raise UserError(
                 f"SearchConfig.distractors must be (shape, colour) pairs, got {self.distractors!r}"
             )
         for shape, colour in self.distractors:
             if shape not in SHAPES or colour not in COLOUR_RGBA:
-                raise ValueError(
+                raise UserError(
                     f"SearchConfig.distractors: unknown ({shape!r}, {colour!r}); shapes "
                     f"{list(SHAPES)}, colours {list(COLOUR_RGBA)}"
                 )
             if shape == "cube" and colour in COLOURS:
-                raise ValueError(
+                raise UserError(
                     f"SearchConfig.distractors: a {colour} cube would be a second target"
                 )
         if self.high_grid < 0:
-            raise ValueError(f"SearchConfig.high_grid must be >= 0, got {self.high_grid}")
+            raise UserError(f"SearchConfig.high_grid must be >= 0, got {self.high_grid}")
         if self.high_grid and not self.height_m < self.high_height_m:
-            raise ValueError("SearchConfig.high_height_m must lie above height_m")
+            raise UserError("SearchConfig.high_height_m must lie above height_m")
         if self.high_spacing_m <= 0:
-            raise ValueError(f"SearchConfig.high_spacing_m must be > 0, got {self.high_spacing_m}")
+            raise UserError(f"SearchConfig.high_spacing_m must be > 0, got {self.high_spacing_m}")
         if not 1 <= self.high_view_px <= self.image_size or self.image_size % self.high_view_px:
-            raise ValueError(
+            raise UserError(
                 f"SearchConfig.high_view_px must divide image_size {self.image_size}, "
                 f"got {self.high_view_px}"
             )
@@ -251,11 +253,11 @@ def _check_vector(name: str, value: Any, length: int, bounds: tuple[float, float
     try:
         array = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
-        raise ValueError(f"SearchConfig.{name} must be {length} numbers, got {value!r}") from None
+        raise UserError(f"SearchConfig.{name} must be {length} numbers, got {value!r}") from None
     if array.shape != (length,) or not np.isfinite(array).all():
-        raise ValueError(f"SearchConfig.{name} must be {length} finite numbers, got {value!r}")
+        raise UserError(f"SearchConfig.{name} must be {length} finite numbers, got {value!r}")
     if bounds is not None and not ((array >= bounds[0]) & (array <= bounds[1])).all():
-        raise ValueError(
+        raise UserError(
             f"SearchConfig.{name} values must lie in [{bounds[0]}, {bounds[1]}], got {value!r}"
         )
 
@@ -264,8 +266,8 @@ def colour_index(colour: str | int) -> int:
     """Index of a colour given by name or index; raises a clear error otherwise."""
     if isinstance(colour, str):
         if colour not in COLOURS:
-            raise ValueError(f"unknown colour {colour!r}; expected one of {list(COLOURS)}")
+            raise UserError(f"unknown colour {colour!r}; expected one of {list(COLOURS)}")
         return COLOURS.index(colour)
     if isinstance(colour, bool) or int(colour) != colour or not 0 <= int(colour) < len(COLOURS):
-        raise ValueError(f"unknown colour index {colour!r}; expected 0..{len(COLOURS) - 1}")
+        raise UserError(f"unknown colour index {colour!r}; expected 0..{len(COLOURS) - 1}")
     return int(colour)

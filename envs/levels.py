@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from envs.config import SearchConfig
+from envs.errors import UserError
 
 LOOKALIKES: tuple[tuple[str, str], ...] = (
     ("sphere", "red"),
@@ -97,7 +98,7 @@ LEVELS: dict[str, Level] = {
 def get_level(name: str) -> Level:
     """The level called ``name``; a clear error naming the levels otherwise."""
     if name not in LEVELS:
-        raise ValueError(f"unknown level {name!r}; choose from {list(LEVELS)}")
+        raise UserError(f"unknown level {name!r}; choose from {list(LEVELS)}")
     return LEVELS[name]
 
 
@@ -111,7 +112,7 @@ def resolve_config(level: str, config: SearchConfig) -> SearchConfig:
     ``--search``/``--config`` on the paper level; refuses both at once."""
     chosen = get_level(level).config
     if config != SearchConfig() and level != "paper":
-        raise ValueError(
+        raise UserError(
             f"give --level {level} or explicit task configuration flags, not both "
             f"(they differ in {SearchConfig().differences(config)[:3]})"
         )

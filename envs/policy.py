@@ -13,7 +13,7 @@ from typing import Any, NamedTuple, Protocol, runtime_checkable
 import gymnasium as gym
 import numpy as np
 
-from envs.errors import AgentContractError
+from envs.errors import AgentContractError, UserError
 from envs.scene import pose_xy
 
 
@@ -42,7 +42,7 @@ def check_policy_seed(policy_seed: int) -> int:
         or not isinstance(policy_seed, int | np.integer)
         or policy_seed < 0
     ):
-        raise ValueError(f"--policy-seed must be a non-negative integer, got {policy_seed!r}")
+        raise UserError(f"--policy-seed must be a non-negative integer, got {policy_seed!r}")
     return int(policy_seed)
 
 

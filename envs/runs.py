@@ -29,7 +29,7 @@ from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any, TypeVar
 
-from envs.errors import UserError
+from envs.errors import MissingFileError, UserError
 from envs.io import atomic_write_json, atomic_write_text, sha256_bytes
 
 T = TypeVar("T")
@@ -78,11 +78,11 @@ def from_json(cls: type[T], data: dict[str, Any]) -> T:
     The suite's one dataclass-from-dict path (``SearchConfig.from_dict`` and
     ``ModelConfig.from_dict`` are this)."""
     if not isinstance(data, dict):
-        raise ValueError(f"{cls.__name__} must be a JSON object, got {type(data).__name__}")
+        raise UserError(f"{cls.__name__} must be a JSON object, got {type(data).__name__}")
     fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     unknown = sorted(set(data) - set(fields))
     if unknown:
-        raise ValueError(f"unknown {cls.__name__} fields: {unknown}")
+        raise UserError(f"unknown {cls.__name__} fields: {unknown}")
     hints = typing.get_type_hints(cls)
     return cls(**{name: _restore(hints[name], value) for name, value in data.items()})
 
@@ -105,7 +105,7 @@ def _restore(hint: Any, value: Any) -> Any:
             return tuple(_restore(args[0], v) for v in value)
         if args:  # tuple[A, B, C]
             if len(args) != len(value):
-                raise ValueError(f"expected {len(args)} values for {hint}, got {value!r}")
+                raise UserError(f"expected {len(args)} values for {hint}, got {value!r}")
             return tuple(_restore(a, v) for a, v in zip(args, value, strict=True))
         return tuple(value)
     return value
@@ -163,7 +163,7 @@ def read_run_config(run_dir: Path) -> dict[str, Any]:
     """
     path = run_dir / CONFIG_NAME
     if not path.is_file():
-        raise FileNotFoundError(f"{run_dir} is not a run folder (no {CONFIG_NAME})")
+        raise MissingFileError(f"{run_dir} is not a run folder (no {CONFIG_NAME})")
     try:
         config = json.loads(path.read_text())
     except json.JSONDecodeError as exc:
@@ -208,7 +208,7 @@ def json_sha256(data: Any, length: int = 16) -> str:
 
 
 def check_format(
-    found: Any, expected: int, what: str, remedy: str, error: type[Exception] = ValueError
+    found: Any, expected: int, what: str, remedy: str, error: type[Exception] = UserError
 ) -> None:
     """Refuse a file whose format number is not the one this code reads."""
     if found != expected:
@@ -250,7 +250,7 @@ def parse_args(spec: Any, argv: Sequence[str] | None, module: str, default: Any 
 
     tyro reports a bad option itself (its panel names the option and what it expected)
     and exits 2; ``--help`` prints tyro's help and exits 0. What the suite checks after
-    parsing raises ``UserError`` or ``ValueError``, which ``run_cli`` prints as one line.
+    parsing raises ``UserError``, which ``run_cli`` prints as one line.
     """
     import tyro
 
@@ -306,11 +306,10 @@ def run_cli(main: Callable[[list[str]], Any], argv: Sequence[str] | None = None)
             sys.stderr.flush()
             os._exit(EXIT_INTERRUPTED)
         raise SystemExit(EXIT_INTERRUPTED) from None
-    except (UserError, ValueError, OSError) as exc:  # anything else is a bug: its traceback
+    except UserError as exc:  # anything else (a numpy, torch or OS error) is a bug: its traceback
         if debug:
             raise
-        message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
-        print(f"error: {message} (rerun with --debug for the traceback)", file=sys.stderr)
+        print(f"error: {exc} (rerun with --debug for the traceback)", file=sys.stderr)
         raise SystemExit(2) from None
     if isinstance(status, int) and not isinstance(status, bool) and status:
         raise SystemExit(status)  # a command's own status (``--check``: out of date)

@@ -11,6 +11,7 @@ from typing import NamedTuple
 import numpy as np
 
 from envs.config import COLOURS, SearchConfig
+from envs.errors import UserError
 
 
 class SceneSpec(NamedTuple):
@@ -117,7 +118,7 @@ def sample_scene(seed: int, config: SearchConfig) -> SceneSpec:
     those of the paper task.
     """
     if int(seed) != seed or seed < 0:
-        raise ValueError(f"scene seed must be a non-negative integer, got {seed!r}")
+        raise UserError(f"scene seed must be a non-negative integer, got {seed!r}")
     rng = np.random.default_rng(int(seed))
     poses = grid_xy(config)
     n = config.num_objects
@@ -166,12 +167,12 @@ def validate_action(action: object, num_poses: int) -> int:
     """Turn an action into a pose index, or raise a clear error (never clamp)."""
     arr = np.asarray(action)
     if arr.size != 1:
-        raise ValueError(f"action must be a single pose index, got shape {arr.shape}")
+        raise UserError(f"action must be a single pose index, got shape {arr.shape}")
     if arr.dtype.kind not in "iu":
         raise TypeError(f"action must be an integer pose index, got dtype {arr.dtype}")
     index = int(arr.reshape(()))
     if not 0 <= index < num_poses:
-        raise ValueError(
+        raise UserError(
             f"action {index} is off the grid: valid pose indices are 0..{num_poses - 1}"
         )
     return index
@@ -195,11 +196,11 @@ def validate_scene_seeds(value: object, what: str = "scene_seed") -> list[int]:
             or not isinstance(seed, int | np.integer)
             or not 0 <= seed <= MAX_SCENE_SEED
         ):
-            raise ValueError(
+            raise UserError(
                 f"{what} must be an integer in 0..{MAX_SCENE_SEED} (or a list of them), "
                 f"got {seed!r}"
             )
         seeds.append(int(seed))
     if not seeds:
-        raise ValueError(f"{what} must name at least one scene, got {value!r}")
+        raise UserError(f"{what} must name at least one scene, got {value!r}")
     return seeds

@@ -22,6 +22,7 @@ from typing import TypeVar
 import numpy as np
 
 from envs.config import COLOURS
+from envs.errors import UserError
 
 SPLITS: dict[str, range] = {
     "train": range(0, 250),
@@ -76,7 +77,7 @@ def unique_in_order(values: Sequence[H], what: str, choices: Sequence[H] | None 
     """
     if not values:
         allowed = "" if choices is None else f"; choose from {list(choices)}"
-        raise ValueError(f"{what} names none{allowed}")
+        raise UserError(f"{what} names none{allowed}")
     kept = list(dict.fromkeys(values))
     if len(kept) < len(values):
         repeated = [v for v in kept if values.count(v) > 1]
@@ -106,13 +107,13 @@ def parse_seeds(spec: str) -> list[int]:
             else:
                 seeds.append(int(part))
         except ValueError:
-            raise ValueError(
+            raise UserError(
                 f"bad scene seed spec {part!r}: use a split name {list(SPLITS)}, 'a-b' or 'a,b,c'"
             ) from None
     if not seeds:
-        raise ValueError(f"scene seed spec {spec!r} names no seeds")
+        raise UserError(f"scene seed spec {spec!r} names no seeds")
     if any(s < 0 for s in seeds):
-        raise ValueError("scene seeds must be non-negative")
+        raise UserError("scene seeds must be non-negative")
     return unique_in_order(seeds, f"scene seed spec {spec!r}")
 
 
@@ -126,7 +127,7 @@ def refuse_split(seeds: list[int], forbidden: str, purpose: str) -> None:
     """Raise if any seed belongs to the ``forbidden`` split (e.g. train seeds for evaluation)."""
     bad = [s for s in seeds if s in SPLITS[forbidden]]
     if bad:
-        raise ValueError(
+        raise UserError(
             f"{len(bad)} scene seed(s) belong to the {forbidden!r} split and cannot be used "
             f"for {purpose} (first: {bad[:5]}); {forbidden} seeds are {SPLITS[forbidden]}"
         )

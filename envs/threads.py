@@ -21,6 +21,8 @@ import threading
 import time
 from pathlib import Path
 
+from envs.errors import UserError
+
 __all__ = [
     "GLOBAL_RANDOM_STREAM",
     "configure_threads",
@@ -156,7 +158,7 @@ def configure_threads(threads: int | None = None, render_threads: int | None = N
     """
     for name, given in (("threads", threads), ("render_threads", render_threads)):
         if given is not None and given < 1:
-            raise ValueError(f"{name} must be at least 1, got {given}")
+            raise UserError(f"{name} must be at least 1, got {given}")
     count = free_cores() if threads is None else threads
     retain_freed_memory()
     import torch

@@ -28,7 +28,7 @@ from tqdm import tqdm
 
 from envs.active_search import observation_space
 from envs.config import COLOURS, TASK_VERSION, SearchConfig, colour_index
-from envs.errors import UserError
+from envs.errors import MissingFileError, UserError
 from envs.io import atomic_write, sha256_bytes
 from envs.levels import bank_path, resolve_config
 from envs.runs import check_format, exclusive_folder, parse_args, run_cli
@@ -154,7 +154,7 @@ class ViewBank:
         """Load and verify a bank; refuse it if damaged or made for another config."""
         path = Path(path)
         if not path.exists():
-            raise FileNotFoundError(
+            raise MissingFileError(
                 f"no view bank at {path}; render one with `python -m envs.view_bank`"
             )
         try:
@@ -238,7 +238,7 @@ def render_bank(
     """
     if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1:
         # refused before the chunk folder exists, so a refusal leaves nothing behind
-        raise ValueError(
+        raise UserError(
             f"--chunk-size must be a positive integer (scenes per resumable chunk), "
             f"got {chunk_size!r}"
         )
@@ -367,7 +367,7 @@ class ViewBankSearchEnv(gym.Env):
                 or int(index) != index
                 or not 0 <= index < len(self.bank.seeds)
             ):
-                raise ValueError(
+                raise UserError(
                     f"scene_index {index!r} is outside this bank's 0..{len(self.bank.seeds) - 1}"
                 )
             self._scene = int(index)

@@ -11,6 +11,7 @@ import torch
 from gymnasium.envs.registration import EnvSpec, WrapperSpec
 from mani_skill.utils.registration import TimeLimitWrapper
 
+from envs.errors import UserError
 from envs.scene import validate_action
 
 
@@ -50,7 +51,7 @@ class SingleEnvNumpy(gym.Wrapper):
         super().__init__(env)
         base: Any = env.unwrapped
         if base.num_envs != 1:
-            raise ValueError(
+            raise UserError(
                 f"SingleEnvNumpy wraps exactly one environment, got num_envs={base.num_envs}"
             )
         self.observation_space = base.single_observation_space
@@ -150,7 +151,7 @@ def time_limited(env: gym.Env, max_episode_steps: Any, batched: bool) -> gym.Env
     if isinstance(max_episode_steps, bool) or not isinstance(max_episode_steps, int | np.integer):
         raise TypeError(f"max_episode_steps must be a positive integer, got {max_episode_steps!r}")
     if max_episode_steps < 1:
-        raise ValueError(f"max_episode_steps must be a positive integer, got {max_episode_steps}")
+        raise UserError(f"max_episode_steps must be a positive integer, got {max_episode_steps}")
     limited = SearchTimeLimit(gym.wrappers.OrderEnforcing(env), int(max_episode_steps))
     return limited if batched else SingleEnvNumpy(limited)
 

@@ -87,3 +87,31 @@ def test_every_argparse_tool_refuses_a_bad_argument_in_one_line() -> None:
         assert len(lines) == 1 and lines[0].startswith("error: "), (module, err[-2000:])
         bad = ARGPARSE_TOOLS[module][-1]
         assert bad in lines[0] or "unrecognized arguments" in lines[0], (module, lines[0])
+
+
+def test_only_a_user_error_is_one_line_a_numpy_or_os_error_keeps_its_traceback(capsys) -> None:
+    import numpy as np
+    import pytest
+
+    from envs.errors import MissingFileError, UserError
+    from envs.runs import run_cli
+
+    def refuses(argv: list[str]) -> None:
+        raise UserError("--level moon: choose from paper, lookalike, large, zoom")
+
+    with pytest.raises(SystemExit) as exit_info:
+        run_cli(refuses, [])
+    assert exit_info.value.code == 2
+    assert capsys.readouterr().err.splitlines() == [
+        "error: --level moon: choose from paper, lookalike, large, zoom "
+        "(rerun with --debug for the traceback)"
+    ]
+    with pytest.raises(SystemExit):  # a file the user named is theirs to fix
+        run_cli(lambda argv: (_ for _ in ()).throw(MissingFileError("no view bank at x")), [])
+    for bug in (
+        lambda argv: np.zeros(4).reshape(3),  # numpy's ValueError: a bug, not the user's
+        lambda argv: open("/nonexistent/dir/file"),  # an OSError no command checked for
+        lambda argv: np.linalg.inv(np.zeros((2, 2))),
+    ):
+        with pytest.raises((ValueError, OSError)):
+            run_cli(bug, [])

@@ -20,6 +20,7 @@ import tyro
 from baselines.ppo.evaluation import EvalConfig, evaluate_checkpoint
 from baselines.ppo.policy import load_ppo
 from baselines.ppo.train import CLI_MODULE, TrainConfig, TrainResult, train
+from envs.errors import MissingFileError
 from envs.io import atomic_write
 from envs.runs import parse_args
 
@@ -56,7 +57,7 @@ def export_run(config: ExportConfig) -> list[Path]:
     that has not finished (no model) or a model that does not load."""
     missing = [name for name in EXPORTED if not (config.run / name).exists()]
     if missing:
-        raise FileNotFoundError(f"{config.run} is not a finished PPO run: it lacks {missing}")
+        raise MissingFileError(f"{config.run} is not a finished PPO run: it lacks {missing}")
     load_ppo(config.run / "model.zip")  # verified before anything is written
     written = []
     for name, suffix in EXPORTED.items():

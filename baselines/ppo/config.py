@@ -13,6 +13,8 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+from envs.errors import UserError
+
 
 @dataclass
 class TrainConfig:
@@ -95,7 +97,7 @@ class TrainConfig:
             if getattr(self, name) < 1
         ]
         if bad:
-            raise ValueError(f"these options must be at least 1: {', '.join(bad)}")
+            raise UserError(f"these options must be at least 1: {', '.join(bad)}")
         # a NaN or infinite setting trains without complaint and ends in a NaN model
         non_finite = [
             f"--{f.name.replace('_', '-')} {getattr(self, f.name)}"
@@ -103,9 +105,9 @@ class TrainConfig:
             if isinstance(getattr(self, f.name), float) and not math.isfinite(getattr(self, f.name))
         ]
         if non_finite:
-            raise ValueError(f"these options must be finite numbers: {', '.join(non_finite)}")
+            raise UserError(f"these options must be finite numbers: {', '.join(non_finite)}")
         if self.max_grad_norm <= 0:
-            raise ValueError(f"--max-grad-norm must be above 0, got {self.max_grad_norm}")
+            raise UserError(f"--max-grad-norm must be above 0, got {self.max_grad_norm}")
         negative = [
             f"--{name.replace('_', '-')} {getattr(self, name)}"
             for name in ("clip_range", "reward_scale", "ent_coef", "vf_coef")
@@ -113,12 +115,12 @@ class TrainConfig:
             or (name in ("clip_range", "reward_scale") and not getattr(self, name))
         ]
         if negative:
-            raise ValueError(
+            raise UserError(
                 "need --clip-range and --reward-scale above 0, --ent-coef and --vf-coef at "
                 f"least 0, got {', '.join(negative)}"
             )
         if self.learning_rate <= 0 or not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
-            raise ValueError(
+            raise UserError(
                 f"need --learning-rate > 0, 0 < --gamma <= 1 and 0 <= --gae-lambda <= 1, got "
                 f"{self.learning_rate}, {self.gamma} and {self.gae_lambda}"
             )

@@ -14,6 +14,7 @@ import gymnasium as gym
 import numpy as np
 
 from envs.config import COLOURS, SearchConfig
+from envs.errors import UserError
 from envs.scene import footprints, grid_xy, high_grid_xy
 
 __all__ = ["MemoryCanvas", "SearchMemory", "check_cell_px", "downsample", "high_pose_cells"]
@@ -23,7 +24,7 @@ def check_cell_px(config: SearchConfig, cell_px: int) -> None:
     """Refuse a view size that cannot block-average the task's images (below 4 px, views
     are colour dots; a size that does not divide the image leaves pixels out)."""
     if cell_px < 4 or config.image_size % cell_px:
-        raise ValueError(
+        raise UserError(
             f"cell_px must be >= 4 and divide image_size {config.image_size}, got {cell_px}"
         )
 
@@ -36,7 +37,7 @@ def downsample(image: np.ndarray, cell_px: int) -> np.ndarray:
     """
     size = image.shape[0]
     if image.shape != (size, size, 3) or size % cell_px:
-        raise ValueError(
+        raise UserError(
             f"view of shape {image.shape} cannot be block-averaged to {cell_px} px: "
             f"need a square RGB image whose side is a multiple of {cell_px}"
         )
@@ -54,7 +55,7 @@ def high_pose_cells(rows: int, cols: int, num_high: int) -> list[int]:
     if num_high and (
         side * side != num_high or side > min(rows, cols) or (rows - side) % 2 or (cols - side) % 2
     ):
-        raise ValueError(f"{num_high} high poses are not a square grid over the centre cells")
+        raise UserError(f"{num_high} high poses are not a square grid over the centre cells")
     top, left = (rows - side) // 2, (cols - side) // 2
     return [(top + i) * cols + left + j for i in range(side) for j in range(side)]
 
@@ -104,7 +105,7 @@ class MemoryCanvas:
         if config.high_grid:
             centre = high_pose_cells(config.grid_rows, config.grid_cols, config.high_grid**2)
             if not np.allclose(high_grid_xy(config), grid_xy(config)[centre]):
-                raise ValueError(
+                raise UserError(
                     "PPO's canvas needs the high poses above the centre cells of the grid "
                     "(high_spacing_m = spacing_m, as on the zoom level)"
                 )
@@ -126,7 +127,7 @@ class MemoryCanvas:
     def reset(self, target: int) -> None:
         """Forget everything; remember which colour to find."""
         if not 0 <= int(target) < len(COLOURS):
-            raise ValueError(f"target must be a colour index 0..{len(COLOURS) - 1}, got {target}")
+            raise UserError(f"target must be a colour index 0..{len(COLOURS) - 1}, got {target}")
         self._canvas.fill(0)
         self._visited.fill(0.0)
         self._above.fill(0.0)
@@ -139,7 +140,7 @@ class MemoryCanvas:
         if index == self.num_poses:  # "no view yet": the all-zero reset image
             return
         if not 0 <= index < self.num_poses:
-            raise ValueError(f"pose_index {index} is outside 0..{self.num_poses}")
+            raise UserError(f"pose_index {index} is outside 0..{self.num_poses}")
         px = self.cell_px
         if index >= self.num_cells:
             self._paste_high(np.asarray(obs["image"]), index - self.num_cells)

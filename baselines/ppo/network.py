@@ -22,6 +22,7 @@ from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
 from baselines.ppo.memory import high_pose_cells
+from envs.errors import UserError
 
 
 class NetworkSettings(Protocol):
@@ -91,12 +92,12 @@ class GridMemoryExtractor(BaseFeaturesExtractor):
         n_poses = int(np.prod(observation_space["visited"].shape or ()))
         n_colours = int(np.prod(observation_space["target"].shape or ()))
         if len(canvas_shape) != 3 or canvas_shape[1] % cell_px or canvas_shape[2] % cell_px:
-            raise ValueError(f"canvas shape {canvas_shape} is not a grid of {cell_px} px cells")
+            raise UserError(f"canvas shape {canvas_shape} is not a grid of {cell_px} px cells")
         self.rows, self.cols = canvas_shape[1] // cell_px, canvas_shape[2] // cell_px
         self.num_high = n_poses - self.rows * self.cols
         self.above = "above" in observation_space.spaces
         if self.num_high < 0 or bool(self.num_high) != self.above:
-            raise ValueError(
+            raise UserError(
                 f"canvas grid {self.rows}x{self.cols} does not match {n_poses} poses "
                 f"({'with' if self.above else 'without'} high views)"
             )
@@ -180,7 +181,7 @@ def cell_head(policy: Any, lr_schedule: Schedule) -> None:
     ``GridActorCriticPolicy`` and MaskablePPO's ``MaskableGridPolicy``)."""
     extractor = policy.features_extractor
     if not isinstance(extractor, GridMemoryExtractor) or policy.mlp_extractor.policy_net:
-        raise ValueError("the per-cell head needs GridMemoryExtractor features and net_arch pi=[]")
+        raise UserError("the per-cell head needs GridMemoryExtractor features and net_arch pi=[]")
     policy.action_net = CellLogits(
         extractor.channels, extractor.rows, extractor.cols, extractor.num_high
     )

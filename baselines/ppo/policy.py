@@ -25,7 +25,7 @@ from stable_baselines3.common.utils import ConstantSchedule
 from baselines.ppo.config import TrainConfig
 from baselines.ppo.variants import Variant, get_variant
 from envs.config import SearchConfig
-from envs.errors import UserError
+from envs.errors import MissingFileError, UserError
 from envs.io import refuse_non_finite
 from envs.runs import check_format
 from envs.scene import validate_action
@@ -92,7 +92,7 @@ class PPOPolicy:
 
     def act(self, obs: dict[str, np.ndarray]) -> int:
         if int(obs["target"]) != self._target:
-            raise ValueError(
+            raise UserError(
                 f"observation asks for colour {int(obs['target'])} but reset() was given "
                 f"{self._target}: call reset() at the start of every episode"
             )
@@ -198,11 +198,11 @@ def load_ppo(
     path = Path(path)
     meta_path = path.with_suffix(".json")
     if not path.is_file():
-        raise FileNotFoundError(
+        raise MissingFileError(
             f"no PPO checkpoint at {path}; train one with `python -m baselines.ppo train`"
         )
     if not meta_path.is_file():
-        raise FileNotFoundError(f"PPO checkpoint {path} has no {meta_path.name} beside it")
+        raise MissingFileError(f"PPO checkpoint {path} has no {meta_path.name} beside it")
     try:
         meta = json.loads(meta_path.read_text())
         config = SearchConfig.from_dict(meta["search_config"])
@@ -302,7 +302,7 @@ def load_zoo(path: str | Path, config: SearchConfig) -> PPOPolicy:
     """
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"no rl-zoo model at {path} (logs/<algo>/<env>_<n>/<env>.zip)")
+        raise MissingFileError(f"no rl-zoo model at {path} (logs/<algo>/<env>_<n>/<env>.zip)")
     # the zoo files hold the training command's defaults (network, view size, clip, rate)
     defaults = TrainConfig()
     meta = dict(train_config=dataclasses.asdict(defaults))

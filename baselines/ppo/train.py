@@ -38,6 +38,7 @@ from baselines.ppo.memory import SearchMemory
 from baselines.ppo.policy import CHECKPOINT_FORMAT
 from baselines.ppo.variants import TaskViewObservation, get_variant
 from envs.config import COLOURS, SearchConfig
+from envs.errors import UserError
 from envs.io import atomic_write_json
 from envs.levels import task_id
 from envs.runs import command_line, new_run_dir, to_json, write_run_files
@@ -94,7 +95,7 @@ class RandomSceneTarget(gym.Wrapper):
     def __init__(self, env: ViewBankSearchEnv, scene_indices: Sequence[int]) -> None:
         super().__init__(env)
         if len(scene_indices) == 0:
-            raise ValueError("RandomSceneTarget needs at least one scene")
+            raise UserError("RandomSceneTarget needs at least one scene")
         self.scene_indices = np.asarray(scene_indices, dtype=np.int64)
         self._rng = np.random.default_rng(0)
 
@@ -204,7 +205,7 @@ def _load_scenes(config: TrainConfig) -> _Scenes:
     refuse_splits(train_seeds, HELD_OUT_SPLITS, "PPO training")
     overlap = sorted(set(train_seeds) & set(eval_seeds))
     if overlap:
-        raise ValueError(
+        raise UserError(
             f"{len(overlap)} scene(s) are both training and evaluation scenes (first: {overlap[:5]})"
         )
     train_bank = ViewBank.load(config.train_bank)

@@ -43,6 +43,7 @@ from baselines.ppo.memory import (
 from baselines.ppo.network import GridActorCriticPolicy, cell_head, grid_defaults
 from baselines.ppo.network import policy_kwargs as grid_policy_kwargs
 from envs.config import COLOURS, SearchConfig
+from envs.errors import UserError
 
 __all__ = [
     "VARIANTS",
@@ -91,7 +92,7 @@ class TaskView:
 
     def reset(self, target: int) -> None:
         if not 0 <= int(target) < len(COLOURS):
-            raise ValueError(f"target must be a colour index 0..{len(COLOURS) - 1}, got {target}")
+            raise UserError(f"target must be a colour index 0..{len(COLOURS) - 1}, got {target}")
         for value in self._obs.values():
             value.fill(0)
         self._obs["target"][int(target)] = 1.0
@@ -101,7 +102,7 @@ class TaskView:
     def update(self, obs: dict[str, Any]) -> None:
         index = int(obs["pose_index"])
         if not 0 <= index <= self.num_poses:
-            raise ValueError(f"pose_index {index} is outside 0..{self.num_poses}")
+            raise UserError(f"pose_index {index} is outside 0..{self.num_poses}")
         self._obs["image"][:] = downsample(np.asarray(obs["image"]), self.cell_px).transpose(
             2, 0, 1
         )
@@ -153,7 +154,7 @@ def square_layout(num_poses: int) -> tuple[int, int]:
         high = int(round((num_poses - side * side) ** 0.5))
         if high * high == num_poses - side * side and (high == 0 or (side - high) % 2 == 0):
             return side, high
-    raise ValueError(f"{num_poses} poses are not a square grid (plus a centred high grid)")
+    raise UserError(f"{num_poses} poses are not a square grid (plus a centred high grid)")
 
 
 def offset_classes(side: int, high_side: int) -> np.ndarray:
@@ -329,5 +330,5 @@ VARIANTS: dict[str, Variant] = {
 
 def get_variant(name: str) -> Variant:
     if name not in VARIANTS:
-        raise ValueError(f"unknown PPO variant {name!r}; choose from {list(VARIANTS)}")
+        raise UserError(f"unknown PPO variant {name!r}; choose from {list(VARIANTS)}")
     return VARIANTS[name]
