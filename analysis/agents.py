@@ -4,349 +4,83 @@ Adding an agent to the suite is one ``AgentSpec`` entry in ``AGENTS``; the comma
 choices, the table's order and paper column, the golden set, the figures and the
 provenance of a comparison all derive from it.
 
-Agents from outside the suite need no edit here (``get_agent``, docs/agents.md):
-``--agents mypkg.module:make_agent`` names a factory ``make_agent(config, options) ->
-Policy``, and an installed package can add named agents through the entry-point group
-``yolo_active_search.agents`` (as gymnasium's envs are added). They join the tables after
-the suite's agents, and provenance hashes their module's source or records their
-distribution's version.
+What an entry holds is ``analysis.agent_spec``'s; how each kind of agent is built,
+``analysis.agent_builders``'. Agents from outside the suite need no edit here
+(``get_agent``, ``analysis.agent_plugins``, docs/agents.md): they join the tables after
+the suite's agents.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import importlib
-import inspect
-import re
 import sys
-from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
-from enum import Enum
-from functools import cache
-from importlib.metadata import entry_points
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
 from aif.agent import AgentConfig
 from aif.checkpoint import DEFAULT_MODEL, GQN_MODEL
-from analysis.outside_provenance import distribution_digest, module_digest
+from analysis.agent_builders import (
+    aif_files,
+    build_aif,
+    build_bayes,
+    build_grid,
+    build_heuristic,
+    build_oracle,
+    build_ppo,
+    build_pymdp,
+    build_random,
+    build_template,
+    build_zoo,
+    ppo_files,
+    zoo_files,
+)
+from analysis.agent_plugins import (
+    ENTRY_POINT_GROUP,
+    AgentFactory,
+    entry_points_named,
+    origin,
+    outside_agent,
+)
+from analysis.agent_spec import (
+    AgentSpec,
+    BuildOptions,
+    Kind,
+    Structure,
+    TaskFact,
+    Told,
+    checkpoint_exists,
+)
 from baselines.ppo.policy import DEFAULT_CHECKPOINT as PPO_CHECKPOINT
 from envs.config import SearchConfig
-from envs.errors import AgentContractError, UserError
-from envs.levels import LEVELS, get_level
+from envs.errors import UserError
+from envs.levels import get_level
 from envs.policy import Policy
 
-
-@dataclass(frozen=True)
-class BuildOptions:
-    """What a caller may override when building an agent (None: the agent's own)."""
-
-    level: str = "paper"
-    """The task level it runs on (chooses its shipped checkpoint)."""
-
-    model: Path | None = None
-    """Generative model checkpoint stem for every active-inference agent."""
-    ppo: Path | None = None
-    """PPO checkpoint zip."""
-    num_samples: int | None = None
-    """Belief samples per candidate pose of the active-inference agents."""
-    zoo_model: Path | None = None
-    """An rl-baselines3-zoo PPO or RecurrentPPO model (``baselines/zoo/ppo.yml`` or
-    ``ppo_lstm.yml``) for the ``zoo`` agent."""
-    training_seed: int = 0
-    """Which training seed's shipped checkpoint a learned agent loads (0: the default
-    one; ``AgentSpec.checkpoint_for``). Agents without training ignore it."""
-
-
-class Told(Enum):
-    """What an agent may be told at run time besides each step's view (image and pose).
-
-    The observation dict repeats the target index and the preferred image at every step:
-    an agent is told them when it reads them, at ``reset`` or from the dict.
-    """
-
-    TARGET = "target colour"
-    """The target's colour index."""
-    PREFERRED = "preferred image"
-    """The preferred image (the target cube alone, centred under the camera)."""
-    PREFERRED_OFF_PAPER = "preferred image (not on paper)"
-    """The preferred image on the levels with look-alikes or high poses only (on paper
-    its detector reads the target index alone)."""
-    SCENE = "the scene (privileged)"
-    """Every object's cell and colour, the goal included."""
-    GOAL = "the goal pose (privileged)"
-    """The episode's goal pose."""
-
-    @property
-    def privileged(self) -> bool:
-        """Whether it is the answer, or part of it, rather than a statement of the task."""
-        return self in (Told.SCENE, Told.GOAL)
-
-
-class TaskFact(Enum):
-    """A fact of the task's configuration (``SearchConfig``, ``envs.scene``) an agent is
-    built from: what it knows of the task without having looked."""
-
-    POSE_COUNT = "pose count"
-    GRID = "grid layout"
-    """Rows, columns and where each cell lies (low pose ``i`` above cell ``i``)."""
-    VIEWPOINTS = "poses' viewpoints"
-    """Every pose's 7-D camera viewpoint (``envs.scene.camera_poses``)."""
-    FOOTPRINTS = "footprints"
-    """Which cells each pose's view shows (``envs.scene.footprints``)."""
-    POSE_HEIGHTS = "pose heights"
-    FOV = "field of view"
-    CUBE_SIZE = "cube size"
-    HIGH_POSES = "which poses are high"
-    LOOKALIKES = "look-alikes per colour"
-    """How many distractors share each target colour (``SearchConfig.distractors``)."""
-    LOOKALIKE_SHAPES = "look-alikes' shapes"
-    """The shapes of the distractors of each target colour (``SearchConfig.distractors``)."""
-
-
-class Kind(Enum):
-    """How a piece of the task's structure got into an agent."""
-
-    LEARNED = "model learned"
-    """Trained on train scenes."""
-    GIVEN = "model given"
-    """A generative model or world model written by hand."""
-    RULES = "rules"
-    """Hand-written decision or perception rules."""
-
-
-@dataclass(frozen=True)
-class Structure:
-    """One piece of the task's structure written into an agent."""
-
-    kind: Kind
-    what: str
-    """What it is, in a short phrase."""
-
-    def __str__(self) -> str:
-        return f"{self.kind.value}: {self.what}"
-
-
-@dataclass(frozen=True)
-class AgentSpec:
-    """One agent of the comparison, with what it is told and what is written into it.
-
-    ``told``, ``reads``, ``written_in`` and ``dev_tuned`` state what the code does
-    (tests/test_tables.py checks some of it against the agents); the README's agent
-    table is generated from them (``python -m analysis.tables``).
-    """
-
-    name: str
-    """The name ``--agents`` takes and the tables show."""
-    summary: str
-    """What it is, in a line."""
-    told: tuple[Told, ...]
-    """What it reads at run time besides each step's view and pose (empty: nothing)."""
-    build: Callable[[AgentSpec, Any, SearchConfig, BuildOptions], Policy]
-    """Builds the policy from (spec, env, task configuration, overrides)."""
-    checkpoint: Path | None = None
-    """The shipped checkpoint it uses on the paper level (stem for models, zip for PPO)."""
-    aif: AgentConfig | None = None
-    """Scoring of an active-inference agent (None for the others)."""
-    paper_steps: float | None = None
-    """Steps-to-goal the paper reports for it (Section 4.2), if any."""
-    golden: bool = False
-    """Whether its validation step counts are pinned in tests/golden (deterministic given
-    its seed, and cheap enough to rerun in every CI)."""
-    only_levels: tuple[str, ...] | None = None
-    """Levels it is limited to (None: every level; a learned agent also needs its
-    checkpoint there, ``runs_on``)."""
-    on_request: bool = False
-    """Only run when named (it needs a user's file, e.g. ``zoo``): not in the defaults."""
-    stochastic: bool = False
-    """Whether its choices draw on the episode seed (``envs.policy.episode_seed``, from the
-    scene and ``--policy-seed``): its held-out row is reported over several policy seeds."""
-    reads: tuple[TaskFact, ...] = field(kw_only=True)
-    """The facts of the task's configuration it is built from (empty: none)."""
-    written_in: tuple[Structure, ...] = field(kw_only=True)
-    """The task's structure written into it: models learned or given, rules (empty: none)."""
-    dev_tuned: str = field(kw_only=True)
-    """What of it was chosen by its results on dev scenes, as the repository records it
-    ("": nothing)."""
-    failures: tuple[tuple[str, str], ...] = field(default=(), kw_only=True)
-    """(level, measured reason) where it is known to fail the level (below 90% success):
-    each level's held-out caption and the README's table give the reason with the number."""
-    source: str = field(default="", kw_only=True)
-    """An outside agent's origin, for provenance: ``sha256:<hex>`` of its module's source
-    file, or ``<distribution>==<version>`` for an entry point ("": one of the suite's)."""
-
-    @property
-    def privileged(self) -> bool:
-        """Whether it is told part of the answer (the scene or the goal)."""
-        return any(item.privileged for item in self.told)
-
-    @property
-    def tuned_on_dev(self) -> bool:
-        """Whether anything of it was chosen by its results on dev scenes."""
-        return bool(self.dev_tuned)
-
-    def failure_on(self, level: str) -> str:
-        """The measured reason it fails ``level`` ("": none recorded)."""
-        return dict(self.failures).get(level, "")
-
-    def runs_on(self, level: str) -> bool:
-        """Whether it can run on ``level`` (allowed, and its checkpoint is shipped there)."""
-        if self.only_levels is not None and level not in self.only_levels:
-            return False
-        path = self.checkpoint_for(level)
-        return path is None or _exists(path)
-
-    @property
-    def levels(self) -> list[str]:
-        """Every level it runs on."""
-        return [name for name in LEVELS if self.runs_on(name)]
-
-    @property
-    def learned(self) -> bool:
-        """Whether it loads a trained checkpoint (and so has training seeds)."""
-        return self.checkpoint is not None
-
-    def checkpoint_for(self, level: str, training_seed: int = 0) -> Path | None:
-        """Its shipped checkpoint on ``level``: ``checkpoint`` on the paper level, the same
-        name under ``<checkpoint folder>/<level>/`` on the others; training seed ``k > 0``
-        lives beside it as ``seeds/<name>_seed<k>`` (made by ``analysis.sweep train``)."""
-        if self.checkpoint is None:
-            return None
-        if training_seed < 0:
-            raise UserError(f"training seed must be non-negative, got {training_seed}")
-        folder = self.checkpoint.parent if level == "paper" else self.checkpoint.parent / level
-        if training_seed == 0:
-            return folder / self.checkpoint.name
-        name = f"{self.checkpoint.stem}_seed{training_seed}{self.checkpoint.suffix}"
-        return folder / "seeds" / name
-
-    def training_seeds(self, level: str) -> list[int]:
-        """The training seeds whose checkpoints are shipped on ``level`` ([0, ...], sorted).
-
-        Every ``seeds/<name>_seed<k>`` counts, gaps included: seeds trained out of order
-        (seed 3 shipped before seed 2) are listed as soon as they land."""
-        if not self.runs_on(level):
-            return []
-        if self.checkpoint is None:  # nothing trained: its one "seed" is the agent itself
-            return [0]
-        seed_one = self.checkpoint_for(level, 1)
-        assert seed_one is not None
-        folder = seed_one.parent  # seeds/ beside the level's seed 0
-        # <name>_seed<k> with any one extension (.zip, .json, .pt); _exists checks each
-        pattern = re.compile(rf"{re.escape(self.checkpoint.stem)}_seed([1-9][0-9]*)(\.[a-z]+)?")
-        found = (
-            {int(m.group(1)) for f in folder.iterdir() if (m := pattern.fullmatch(f.name))}
-            if folder.is_dir()
-            else set()
-        )
-        return [0, *sorted(s for s in found if _exists(self.checkpoint_for(level, s)))]
-
-
-def _exists(path: Path | None) -> bool:
-    """Whether a checkpoint (a zip, or a model stem with its JSON) is there."""
-    return path is not None and (path.exists() or path.with_suffix(".json").exists())
-
-
-def _grid(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOptions) -> Policy:
-    from baselines.search import GridSearch
-
-    return GridSearch(config)
-
-
-def _random(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOptions) -> Policy:
-    from baselines.search import RandomSearch
-
-    return RandomSearch(config)
-
-
-def _oracle(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOptions) -> Policy:
-    from baselines.search import Oracle, privileged_goal
-
-    return Oracle(privileged_goal(env))
-
-
-def _heuristic(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOptions) -> Policy:
-    from baselines.search import ColourHeuristic
-
-    return ColourHeuristic(config)
-
-
-def _template(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOptions) -> Policy:
-    from baselines.template import TemplateHeuristic
-
-    return TemplateHeuristic(config)
-
-
-def _ppo(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOptions) -> Policy:
-    from baselines.ppo.policy import load_ppo
-
-    override = _ppo_override(spec, opts)
-    policy = load_ppo(override or _shipped(spec, opts), expect=config)
-    policy.sample = spec.stochastic  # a stochastic PPO agent draws its actions, seeded
-    # a variant's model run under another's name gets the wrong observation and masking
-    # (and its steps land in the other's row of the table)
-    if policy.name != spec.name:
-        if override is not None:
-            raise UserError(
-                f"--ppo {override} holds a {policy.name} model, not a {spec.name} one: --ppo "
-                f"replaces the {spec.name} agent's checkpoint only"
-            )
-        raise UserError(f"the checkpoint shipped for {spec.name} holds a {policy.name} model")
-    return policy
-
-
-def _ppo_override(spec: AgentSpec, opts: BuildOptions) -> Path | None:
-    """``--ppo`` replaces the checkpoint of the ``ppo`` agent only (not its variants)."""
-    return opts.ppo if spec.name == "ppo" else None
-
-
-def _shipped(spec: AgentSpec, opts: BuildOptions) -> Path:
-    path = spec.checkpoint_for(opts.level, opts.training_seed)
-    if path is None or not spec.runs_on(opts.level):
-        raise UserError(
-            f"{spec.name} has no checkpoint for level {opts.level!r} (it runs on {list(spec.levels)})"
-        )
-    if not _exists(path):
-        raise UserError(
-            f"{spec.name} has no checkpoint of training seed {opts.training_seed} on level "
-            f"{opts.level!r} ({path}; shipped seeds: {spec.training_seeds(opts.level)}); "
-            "make it with python -m analysis.sweep train"
-        )
-    return path
-
-
-def _zoo(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOptions) -> Policy:
-    from baselines.ppo.policy import load_zoo
-
-    if opts.zoo_model is None:
-        raise UserError(
-            "the zoo agent needs --zoo-model PATH (an rl-zoo PPO or RecurrentPPO model zip)"
-        )
-    return load_zoo(opts.zoo_model, config)
-
-
-def _pymdp(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOptions) -> Policy:
-    from baselines.pymdp_search import build_pymdp_policy
-
-    return build_pymdp_policy(config)
-
-
-def _bayes(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOptions) -> Policy:
-    from baselines.bayes import BayesSearch, privileged_scene
-
-    return BayesSearch(config, privileged_scene(env), get_level(opts.level).bayes_horizon)
-
-
-def _aif(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOptions) -> Policy:
-    from aif.agent import ActiveInferenceAgent
-    from aif.checkpoint import load_model
-
-    assert spec.aif is not None
-    model, _ = load_model(opts.model or _shipped(spec, opts), expect=config)
-    scoring = spec.aif
-    if opts.num_samples is not None:
-        scoring = dataclasses.replace(scoring, num_samples=opts.num_samples)
-    return ActiveInferenceAgent(model, config, scoring, spec.name)
+__all__ = [
+    "AGENTS",
+    "AGENT_NAMES",
+    "ENTRY_POINT_GROUP",
+    "GOLDEN_AGENTS",
+    "OWN_CHECKPOINT",
+    "OWN_SETTINGS",
+    "PAPER_STEPS",
+    "AgentFactory",
+    "AgentSpec",
+    "BuildOptions",
+    "Kind",
+    "Structure",
+    "TaskFact",
+    "Told",
+    "agents_for",
+    "base_name",
+    "build_policy",
+    "check_agent_names",
+    "checkpoint_exists",
+    "checkpoint_files",
+    "failure_reason",
+    "get_agent",
+    "table_order",
+]
 
 
 _MAP_MODEL = Structure(
@@ -385,7 +119,7 @@ _SPECS = (
         "active inference, Eq. 2 with a centre-weighted pixel likelihood and view memory "
         "(the suite's default)",
         (Told.PREFERRED,),
-        _aif,
+        build_aif,
         DEFAULT_MODEL,
         # the paper's clamp 0.25 (dev, GQN model: 4.88 steps; 0.05: 5.08; 0.01: 4.93);
         # reuse_unchanged, dev 40 scenes, off / on: paper 2.98 / 2.98, lookalike 3.52 / 3.40,
@@ -396,6 +130,7 @@ _SPECS = (
         paper_steps=3.7,
         golden=True,
         stochastic=True,
+        loads=aif_files,
         reads=(TaskFact.VIEWPOINTS,),
         written_in=(_MAP_MODEL, _AIF_RULES),
         dev_tuned=f"{_MAP_DEV}; the variance clamp (the paper's kept) and reuse_unchanged",
@@ -404,12 +139,13 @@ _SPECS = (
         "aif-gqn",
         "aif's scoring on the paper's GQN-like model (separates model from scoring)",
         (Told.PREFERRED,),
-        _aif,
+        build_aif,
         GQN_MODEL,
         AgentConfig(mode="centre", remember_views=True, visited_not_goal=True),
         paper_steps=3.7,
         only_levels=("paper",),
         stochastic=True,
+        loads=aif_files,
         reads=(TaskFact.VIEWPOINTS,),
         written_in=(_GQN_MODEL, _AIF_RULES),
         dev_tuned=f"{_GQN_DEV}; the variance clamp (the paper's kept)",
@@ -418,11 +154,12 @@ _SPECS = (
         "aif-no-memory",
         "aif without view memory: every pose predicted from the belief alone, as the paper",
         (Told.PREFERRED,),
-        _aif,
+        build_aif,
         DEFAULT_MODEL,
         AgentConfig(mode="centre", remember_views=False),
         only_levels=("paper",),  # an ablation of the paper level
         stochastic=True,
+        loads=aif_files,
         reads=(TaskFact.VIEWPOINTS,),
         written_in=(_MAP_MODEL,),
         dev_tuned=_MAP_DEV,
@@ -431,12 +168,13 @@ _SPECS = (
         "aif-paper",
         "faithful to the paper: Eq. 2 with its uniform pixel likelihood (Appendix A)",
         (Told.PREFERRED,),
-        _aif,
+        build_aif,
         GQN_MODEL,
         AgentConfig(mode="paper", remember_views=False),
         paper_steps=3.7,
         only_levels=("paper",),
         stochastic=True,
+        loads=aif_files,
         reads=(TaskFact.VIEWPOINTS,),
         written_in=(_GQN_MODEL,),
         dev_tuned=_GQN_DEV,
@@ -445,11 +183,12 @@ _SPECS = (
         "aif-explore",
         "epistemic term only (the paper's Section 4.1)",
         (),
-        _aif,
+        build_aif,
         GQN_MODEL,
         AgentConfig(mode="explore", remember_views=False),
         only_levels=("paper",),
         stochastic=True,
+        loads=aif_files,
         reads=(TaskFact.VIEWPOINTS,),
         written_in=(_GQN_MODEL,),
         dev_tuned=_GQN_DEV,
@@ -459,7 +198,7 @@ _SPECS = (
         "pymdp active inference on a hand-specified discrete model (target cell, pose) "
         "with a colour/shape detector; 1-step expected free energy",
         (Told.TARGET, Told.PREFERRED_OFF_PAPER),
-        _pymdp,
+        build_pymdp,
         golden=True,
         reads=(
             TaskFact.FOOTPRINTS,
@@ -492,9 +231,10 @@ _SPECS = (
         "ppo",
         "Stable-Baselines3 PPO on a memory canvas of everything seen",
         (Told.TARGET,),
-        _ppo,
+        build_ppo,
         PPO_CHECKPOINT,
         golden=True,
+        loads=ppo_files,
         reads=_PPO_READS,
         written_in=(_PPO_POLICY,),
         dev_tuned="",
@@ -503,9 +243,10 @@ _SPECS = (
         "ppo-mask",
         "sb3-contrib MaskablePPO on ppo's memory canvas, visited poses masked (action_masks())",
         (Told.TARGET,),
-        _ppo,
+        build_ppo,
         PPO_CHECKPOINT.with_name("ppo_mask_default.zip"),
         golden=True,
+        loads=ppo_files,
         reads=_PPO_READS,
         written_in=(_PPO_POLICY, Structure(Kind.RULES, "a visited pose is not the goal (masked)")),
         dev_tuned="",
@@ -515,10 +256,11 @@ _SPECS = (
         "sb3-contrib RecurrentPPO on the latest view (8 x 8 px), pose and colour: no canvas, "
         "its own memory; actions sampled from its policy, seeded",
         (Told.TARGET,),
-        _ppo,
+        build_ppo,
         PPO_CHECKPOINT.with_name("ppo_lstm_default.zip"),
         golden=True,
         stochastic=True,  # greedy, its LSTM policy repeats poses (docs/experiments.md)
+        loads=ppo_files,
         reads=(TaskFact.GRID, TaskFact.POSE_COUNT, TaskFact.HIGH_POSES),
         written_in=(
             Structure(
@@ -551,8 +293,9 @@ _SPECS = (
         "a PPO or RecurrentPPO model trained by rl-baselines3-zoo with baselines/zoo/ppo.yml "
         "or ppo_lstm.yml (--zoo-model)",
         (Told.TARGET,),
-        _zoo,
+        build_zoo,
         on_request=True,
+        loads=zoo_files,
         reads=(TaskFact.GRID, TaskFact.POSE_COUNT),
         written_in=(
             Structure(
@@ -565,7 +308,7 @@ _SPECS = (
         "random",
         "uniform over unvisited poses, seeded",
         (),
-        _random,
+        build_random,
         golden=True,
         stochastic=True,
         reads=(TaskFact.POSE_COUNT,),
@@ -576,7 +319,7 @@ _SPECS = (
         "grid",
         "the paper's systematic grid search, serpentine order",
         (),
-        _grid,
+        build_grid,
         paper_steps=12.5,
         golden=True,
         reads=(TaskFact.GRID,),
@@ -587,7 +330,7 @@ _SPECS = (
         "heuristic",
         "sweeps the poses that reveal most unseen cells; goes to the target once its colour shows",
         (Told.TARGET,),
-        _heuristic,
+        build_heuristic,
         golden=True,
         reads=(
             TaskFact.FOOTPRINTS,
@@ -611,7 +354,7 @@ _SPECS = (
         "heuristic-template",
         "colour and shape templates from the preferred image; looks from above first where it can",
         (Told.TARGET, Told.PREFERRED),
-        _template,
+        build_template,
         golden=True,
         reads=(
             TaskFact.FOOTPRINTS,
@@ -635,7 +378,7 @@ _SPECS = (
         "bayes",
         "the level's limit: perfect perception of each footprint, Bayes-optimal plan",
         (Told.TARGET, Told.SCENE),
-        _bayes,
+        build_bayes,
         golden=True,
         reads=(TaskFact.FOOTPRINTS, TaskFact.LOOKALIKES, TaskFact.GRID, TaskFact.HIGH_POSES),
         written_in=(
@@ -652,7 +395,7 @@ _SPECS = (
         "oracle",
         "knows the goal pose: 1 step",
         (Told.GOAL,),
-        _oracle,
+        build_oracle,
         golden=True,
         reads=(),
         written_in=(),
@@ -670,17 +413,6 @@ PAPER_STEPS: dict[str, float] = {
 }
 """Steps-to-goal the paper reports (Section 4.2): active inference 3.7, grid search 12.5.
 The paper's agent is our ``aif-paper``; ``aif`` and ``aif-gqn`` show it for comparison."""
-
-
-ENTRY_POINT_GROUP = "yolo_active_search.agents"
-"""The entry-point group through which an installed package adds named agents: each entry
-names an ``AgentFactory``."""
-
-AgentFactory = Callable[[SearchConfig, BuildOptions], Policy]
-"""What an outside agent is: given the level's task configuration and the build options
-(``options.level``, ``options.training_seed``), a fresh ``envs.policy.Policy``. Optional
-attributes describe it in the tables: ``told`` (``Told`` members or their values: what it
-reads at run time besides each view) and ``dev_tuned`` (what was chosen on dev scenes)."""
 
 
 OWN_CHECKPOINT = " [own checkpoint]"
@@ -702,96 +434,20 @@ def get_agent(name: str) -> AgentSpec:
     ``ENTRY_POINT_GROUP``, or ``module:attribute`` naming an ``AgentFactory``. A name that
     two installed packages register, or that an installed package registers over one of the
     suite's, is refused with both origins named (one of them used to run, unsaid)."""
-    registered = _entry_points_named(tuple(sys.path)).get(name, [])
+    registered = entry_points_named(tuple(sys.path)).get(name, [])
     if name in AGENTS and registered:
         raise UserError(
-            f"agent {name!r} is the suite's, and {_origin(registered[0])} registers it too "
+            f"agent {name!r} is the suite's, and {origin(registered[0])} registers it too "
             f"(entry point {registered[0].value}): that package must rename its agent"
         )
     if len(registered) > 1:
-        origins = " and ".join(f"{_origin(ep)} ({ep.value})" for ep in registered)
+        origins = " and ".join(f"{origin(ep)} ({ep.value})" for ep in registered)
         raise UserError(f"agent {name!r} is registered twice: by {origins}")
     if name in AGENTS:
         return AGENTS[name]
     if base_name(name) != name:  # a relabelled record's run of a built-in: describe it as that
         return AGENTS[base_name(name)]
-    return _outside_agent(name)
-
-
-@cache
-def _entry_points_named(path: tuple[str, ...]) -> dict[str, list[Any]]:
-    """The installed agents' entry points by name (read once per ``sys.path``)."""
-    named: dict[str, list[Any]] = {}
-    for ep in entry_points(group=ENTRY_POINT_GROUP):
-        named.setdefault(ep.name, []).append(ep)
-    return named
-
-
-def _origin(ep: Any) -> str:
-    dist = ep.dist
-    return f"{dist.name}=={dist.version}" if dist is not None else "an entry point"
-
-
-@cache
-def _outside_agent(name: str) -> AgentSpec:
-    if ":" in name:
-        module_name, _, attribute = name.partition(":")
-        try:
-            module = importlib.import_module(module_name)
-        except ImportError as exc:
-            raise UserError(
-                f"agent {name!r}: cannot import module {module_name!r} ({exc}); put it on "
-                "PYTHONPATH or install its package"
-            ) from exc
-        factory = getattr(module, attribute, None)
-        if factory is None:
-            raise UserError(f"agent {name!r}: module {module_name!r} has no {attribute!r}")
-        source = module_digest(module_name)  # and every outside module it imports
-    else:
-        found = [ep for ep in entry_points(group=ENTRY_POINT_GROUP) if ep.name == name]
-        if not found:
-            installed = sorted(ep.name for ep in entry_points(group=ENTRY_POINT_GROUP))
-            raise UserError(
-                f"unknown agent {name!r}; choose from {list(AGENTS)}"
-                + (f", the installed {installed}" if installed else "")
-                + ", or name a factory as module:attribute"
-            )
-        try:
-            factory = found[0].load()
-        except ImportError as exc:  # an entry point to a module that is not there
-            raise UserError(
-                f"agent {name!r}: its entry point {found[0].value} ({_origin(found[0])}) "
-                f"cannot be loaded ({exc})"
-            ) from exc
-        dist = found[0].dist
-        where = found[0].module
-        source = distribution_digest(dist, where) if dist is not None else module_digest(where)
-    if not callable(factory):
-        raise UserError(f"agent {name!r} is not a factory: {factory!r} is not callable")
-    doc = (inspect.getdoc(factory) or "an agent from outside the suite").strip().splitlines()[0]
-    return AgentSpec(
-        name,
-        doc,
-        tuple(Told(t.value if isinstance(t, Told) else t) for t in getattr(factory, "told", ())),
-        _outside_build(factory),
-        reads=(),
-        written_in=(),
-        dev_tuned=str(getattr(factory, "dev_tuned", "")),
-        source=source,
-    )
-
-
-def _outside_build(factory: AgentFactory) -> Callable[..., Policy]:
-    def build(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOptions) -> Policy:
-        policy = factory(config, opts)
-        if not isinstance(policy, Policy):
-            raise AgentContractError(
-                f"agent {spec.name!r}: its factory returned {type(policy).__name__}, not an "
-                "envs.policy.Policy (name, reset(target, preferred, seed), act(obs) -> int)"
-            )
-        return policy
-
-    return build
+    return outside_agent(name, tuple(AGENTS))
 
 
 def failure_reason(name: str, level: str) -> str:
@@ -837,16 +493,6 @@ def agents_for(level: str) -> list[str]:
 def checkpoint_files(spec: AgentSpec, options: BuildOptions | None = None) -> list[Path]:
     """The files of the checkpoint an agent would load (what decides its episodes)."""
     options = options or BuildOptions()
-    if not spec.runs_on(options.level):
+    if spec.loads is None or not spec.runs_on(options.level):
         return []
-    shipped = spec.checkpoint_for(options.level, options.training_seed)
-    if spec.aif is not None:
-        stem = Path(options.model or shipped or "")
-        stem = stem.with_suffix("") if stem.suffix in (".json", ".safetensors") else stem
-        return [stem.with_suffix(".safetensors"), stem.with_suffix(".json")]
-    if spec.build is _zoo:
-        return [] if options.zoo_model is None else [Path(options.zoo_model)]
-    if shipped is not None:
-        zip_path = Path(_ppo_override(spec, options) or shipped)
-        return [zip_path, zip_path.with_suffix(".json")]
-    return []
+    return spec.loads(spec, options)

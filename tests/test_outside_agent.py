@@ -76,9 +76,9 @@ def test_compare_runs_a_factory_named_module_colon_attribute(outside, small_bank
     assert re.fullmatch(r"sha256:[0-9a-f]{16} \(1 files\)", source), source
     # an edited agent is another agent: resuming into its results is refused
     (outside / "centre_out.py").write_text((outside / "centre_out.py").read_text() + "\n# edited\n")
-    from analysis import agents
+    from analysis import agent_plugins
 
-    agents._outside_agent.cache_clear()
+    agent_plugins.outside_agent.cache_clear()
     with pytest.raises(ValueError, match="outside_agents"):
         compare(
             CompareArgs(
@@ -120,9 +120,9 @@ def test_entry_point_agents_and_the_python_api(outside, small_bank, tmp_path, mo
         f"[{ENTRY_POINT_GROUP}]\ncentre-out = centre_out:make_agent\n"
     )
     monkeypatch.syspath_prepend(str(site))
-    from analysis import agents
+    from analysis import agent_plugins
 
-    agents._outside_agent.cache_clear()
+    agent_plugins.outside_agent.cache_clear()
     spec = get_agent("centre-out")
     assert re.fullmatch(r"centre-out-agents==0\.3 sha256:[0-9a-f]{16} \(\d+ files\)", spec.source)
     assert spec.summary.startswith("Low poses from the table's centre outwards")
@@ -177,11 +177,11 @@ def test_provenance_covers_an_imported_helper_and_refuses_a_resume_after_its_edi
 ) -> None:
     """Issue #45: editing a helper module the agent imports, then resuming with more
     scenes, mixed old and new episodes; the helper is now part of the agent's source."""
-    from analysis import agents
+    from analysis import agent_plugins
 
     (outside / "helper_order.py").write_text(HELPER)
     (outside / "helped.py").write_text(AGENT_WITH_HELPER)
-    agents._outside_agent.cache_clear()
+    agent_plugins.outside_agent.cache_clear()
     before = get_agent("helped:make_agent").source
     assert before.endswith("(2 files)"), before
     _, bank = small_bank
@@ -198,7 +198,7 @@ def test_provenance_covers_an_imported_helper_and_refuses_a_resume_after_its_edi
 
     run("10000-10001")
     (outside / "helper_order.py").write_text(HELPER.replace("[0, 1, 2]", "[2, 1, 0]"))
-    agents._outside_agent.cache_clear()
+    agent_plugins.outside_agent.cache_clear()
     assert get_agent("helped:make_agent").source != before
     with pytest.raises(ValueError, match="outside_agents"):
         run(SCENES)
@@ -220,7 +220,7 @@ def test_installed_agents_edited_in_place_twice_registered_or_shadowing_are_caug
 ) -> None:
     """An installed agent edited without a new version is another source; a name two
     packages register, or one that shadows the suite's ``random``, is refused naming both."""
-    from analysis import agents
+    from analysis import agent_plugins
 
     site = tmp_path / "site"
     site.mkdir()
@@ -230,7 +230,7 @@ def test_installed_agents_edited_in_place_twice_registered_or_shadowing_are_caug
     _fake_dist(site, "other-agent", "2.0", "shared = other_mod:make_agent\nmine = other_mod:make_agent",
                {"other_mod.py": agent})  # fmt: skip
     monkeypatch.syspath_prepend(str(site))
-    agents._outside_agent.cache_clear()
+    agent_plugins.outside_agent.cache_clear()
     with pytest.raises(ValueError, match="'shared' is registered twice: by one-agent==1.0"):
         get_agent("shared")
     with pytest.raises(ValueError, match="'random' is the suite's, and one-agent==1.0"):
@@ -238,7 +238,7 @@ def test_installed_agents_edited_in_place_twice_registered_or_shadowing_are_caug
     before = get_agent("mine").source
     assert before.startswith("other-agent==2.0 sha256:")
     (site / "other_mod.py").write_text(agent + "\n# edited in place, same version\n")
-    agents._outside_agent.cache_clear()
+    agent_plugins.outside_agent.cache_clear()
     assert get_agent("mine").source != before
     for module in ("one_mod", "other_mod"):
         sys.modules.pop(module, None)
@@ -277,13 +277,13 @@ def test_an_agent_that_breaks_the_contract_is_one_line(small_bank, action) -> No
 
 
 def test_an_entry_point_to_a_missing_module_is_one_line(tmp_path, monkeypatch) -> None:
-    from analysis import agents
+    from analysis import agent_plugins
 
     site = tmp_path / "site"
     site.mkdir()
     _fake_dist(site, "gone-agent", "0.1", "gone = no_such_module_here:make_agent", {})
     monkeypatch.syspath_prepend(str(site))
-    agents._outside_agent.cache_clear()
+    agent_plugins.outside_agent.cache_clear()
     with pytest.raises(ValueError, match="'gone': its entry point .* cannot be loaded"):
         get_agent("gone")
 
