@@ -97,6 +97,10 @@ class TaskFact(Enum):
     """How many distractors share each target colour (``SearchConfig.distractors``)."""
     LOOKALIKE_SHAPES = "look-alikes' shapes"
     """The shapes of the distractors of each target colour (``SearchConfig.distractors``)."""
+    POSE_POSITIONS = "poses' positions"
+    """Where each pose lies over the table (``envs.scene.pose_xy``)."""
+    STEP_LIMIT = "step limit"
+    """The episode's step limit (``SearchConfig.max_steps``)."""
 
 
 class Kind(Enum):

@@ -131,7 +131,13 @@ _SPECS = (
         golden=True,
         stochastic=True,
         loads=aif_files,
-        reads=(TaskFact.VIEWPOINTS,),
+        reads=(
+            TaskFact.POSE_COUNT,
+            TaskFact.GRID,
+            TaskFact.HIGH_POSES,
+            TaskFact.VIEWPOINTS,
+            TaskFact.FOOTPRINTS,
+        ),
         written_in=(_MAP_MODEL, _AIF_RULES),
         dev_tuned=f"{_MAP_DEV}; the variance clamp (the paper's kept) and reuse_unchanged",
     ),
@@ -146,7 +152,7 @@ _SPECS = (
         only_levels=("paper",),
         stochastic=True,
         loads=aif_files,
-        reads=(TaskFact.VIEWPOINTS,),
+        reads=(TaskFact.POSE_COUNT, TaskFact.VIEWPOINTS),
         written_in=(_GQN_MODEL, _AIF_RULES),
         dev_tuned=f"{_GQN_DEV}; the variance clamp (the paper's kept)",
     ),
@@ -160,7 +166,13 @@ _SPECS = (
         only_levels=("paper",),  # an ablation of the paper level
         stochastic=True,
         loads=aif_files,
-        reads=(TaskFact.VIEWPOINTS,),
+        reads=(
+            TaskFact.POSE_COUNT,
+            TaskFact.GRID,
+            TaskFact.HIGH_POSES,
+            TaskFact.VIEWPOINTS,
+            TaskFact.FOOTPRINTS,
+        ),
         written_in=(_MAP_MODEL,),
         dev_tuned=_MAP_DEV,
     ),
@@ -175,7 +187,7 @@ _SPECS = (
         only_levels=("paper",),
         stochastic=True,
         loads=aif_files,
-        reads=(TaskFact.VIEWPOINTS,),
+        reads=(TaskFact.POSE_COUNT, TaskFact.VIEWPOINTS),
         written_in=(_GQN_MODEL,),
         dev_tuned=_GQN_DEV,
     ),
@@ -189,7 +201,7 @@ _SPECS = (
         only_levels=("paper",),
         stochastic=True,
         loads=aif_files,
-        reads=(TaskFact.VIEWPOINTS,),
+        reads=(TaskFact.POSE_COUNT, TaskFact.VIEWPOINTS),
         written_in=(_GQN_MODEL,),
         dev_tuned=_GQN_DEV,
     ),
@@ -201,14 +213,16 @@ _SPECS = (
         build_pymdp,
         golden=True,
         reads=(
-            TaskFact.FOOTPRINTS,
-            TaskFact.LOOKALIKES,
-            TaskFact.LOOKALIKE_SHAPES,
+            TaskFact.POSE_COUNT,
             TaskFact.GRID,
             TaskFact.HIGH_POSES,
+            TaskFact.POSE_POSITIONS,
             TaskFact.POSE_HEIGHTS,
             TaskFact.FOV,
+            TaskFact.FOOTPRINTS,
             TaskFact.CUBE_SIZE,
+            TaskFact.LOOKALIKES,
+            TaskFact.LOOKALIKE_SHAPES,
         ),
         written_in=(
             Structure(
@@ -224,8 +238,9 @@ _SPECS = (
                 "whether the cube is the larger blob or the smaller",
             ),
         ),
-        dev_tuned="the template detector's thresholds (lookalike dev views); planning "
-        "horizon 1 (2 no better on dev)",
+        dev_tuned="the template detector's thresholds (lookalike dev views); the view "
+        "reader's SIDE_GAIN (zoom dev and validation views), MIN_MASS and SPLIT_MASS (views); "
+        "planning horizon 1 (2 no better on dev)",
     ),
     AgentSpec(
         "ppo",
@@ -261,7 +276,7 @@ _SPECS = (
         golden=True,
         stochastic=True,  # greedy, its LSTM policy repeats poses (docs/experiments.md)
         loads=ppo_files,
-        reads=(TaskFact.GRID, TaskFact.POSE_COUNT, TaskFact.HIGH_POSES),
+        reads=(TaskFact.POSE_COUNT,),
         written_in=(
             Structure(
                 Kind.LEARNED,
@@ -270,8 +285,9 @@ _SPECS = (
             ),
             Structure(
                 Kind.RULES,
-                "action head: each pose also scored by its offset from the latest view's cell "
-                "(the 3 x 3 cells around a low pose, 5 x 5 around a high one's)",
+                "action head: each pose also scored by its offset from the latest view's cell, "
+                "the footprints and a square grid written in by hand (the 3 x 3 cells around a "
+                "low pose, 5 x 5 around a high one's; the grid's side from the pose count)",
             ),
         ),
         dev_tuned="sampled, not greedy, actions (lookalike dev: 11.7 steps against 29.4)",
@@ -333,11 +349,10 @@ _SPECS = (
         build_heuristic,
         golden=True,
         reads=(
-            TaskFact.FOOTPRINTS,
             TaskFact.GRID,
-            TaskFact.HIGH_POSES,
             TaskFact.POSE_HEIGHTS,
             TaskFact.FOV,
+            TaskFact.FOOTPRINTS,
             TaskFact.CUBE_SIZE,
         ),
         written_in=(
@@ -357,11 +372,13 @@ _SPECS = (
         build_template,
         golden=True,
         reads=(
-            TaskFact.FOOTPRINTS,
+            TaskFact.POSE_COUNT,
             TaskFact.GRID,
             TaskFact.HIGH_POSES,
+            TaskFact.POSE_POSITIONS,
             TaskFact.POSE_HEIGHTS,
             TaskFact.FOV,
+            TaskFact.FOOTPRINTS,
             TaskFact.CUBE_SIZE,
         ),
         written_in=(
@@ -380,7 +397,7 @@ _SPECS = (
         (Told.TARGET, Told.SCENE),
         build_bayes,
         golden=True,
-        reads=(TaskFact.FOOTPRINTS, TaskFact.LOOKALIKES, TaskFact.GRID, TaskFact.HIGH_POSES),
+        reads=(TaskFact.POSE_COUNT, TaskFact.GRID, TaskFact.FOOTPRINTS, TaskFact.LOOKALIKES),
         written_in=(
             Structure(
                 Kind.GIVEN,

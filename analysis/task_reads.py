@@ -1,0 +1,181 @@
+"""What an agent reads of the task's configuration: recorded while it is built and acts.
+
+The agent table's "told" column lists, after ``config:``, the facts of the task each agent
+is built from (``AgentSpec.reads``). They are declared beside the agent, and this module
+records them: ``recording_reads`` hooks every read of a ``SearchConfig`` field or property
+and every call of the task's derived facts in ``envs.scene`` (``footprints``,
+``camera_poses``, ``pose_xy`` ...), wherever a module imported them, and names the
+``TaskFact`` each one is. ``tests/test_task_reads.py`` builds every agent on real renders,
+runs it, and fails when what it read and what its spec declares differ.
+
+Reads inside a derived fact are that fact (``footprints`` reads the grid, the heights and
+the field of view to compute the footprints; the agent reads the footprints). Comparing or
+hashing a configuration (``==``, ``fingerprint``: a checkpoint checks it was made for this
+task) reads no fact. Fields that are not facts an agent could be built from are not
+recorded: the image size (each view has it) and the scene generator's settings (placement,
+jitter, table colour), which no agent reads.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+import threading
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from functools import wraps
+from typing import Any
+
+from analysis.agent_spec import TaskFact
+from envs.config import SearchConfig
+
+__all__ = ["FIELD_FACTS", "FUNCTION_FACTS", "recording_reads"]
+
+FIELD_FACTS: dict[str, TaskFact | None] = {
+    "grid_rows": TaskFact.GRID,
+    "grid_cols": TaskFact.GRID,
+    "spacing_m": TaskFact.GRID,
+    "workspace_center_xy": TaskFact.GRID,
+    "num_cells": TaskFact.GRID,
+    "height_m": TaskFact.POSE_HEIGHTS,
+    "high_height_m": TaskFact.POSE_HEIGHTS,
+    "fov_rad": TaskFact.FOV,
+    "cube_half_size_m": TaskFact.CUBE_SIZE,
+    "high_grid": TaskFact.HIGH_POSES,
+    "high_spacing_m": TaskFact.HIGH_POSES,
+    "high_view_px": TaskFact.HIGH_POSES,
+    "is_high": TaskFact.HIGH_POSES,
+    "num_poses": TaskFact.POSE_COUNT,
+    "distractors": TaskFact.LOOKALIKES,
+    "num_objects": TaskFact.LOOKALIKES,
+    "max_steps": TaskFact.STEP_LIMIT,
+    "image_size": None,
+    "placement": None,
+    "cell_jitter_m": None,
+    "table_rgb": None,
+}
+"""Each field and property of ``SearchConfig``, and the fact it is (None: not a fact)."""
+
+FUNCTION_FACTS: dict[str, TaskFact | None] = {
+    "envs.scene.grid_xy": TaskFact.GRID,
+    "envs.scene.goal_indices": TaskFact.GRID,
+    "envs.scene.high_grid_xy": TaskFact.HIGH_POSES,
+    "envs.scene.pose_xy": TaskFact.POSE_POSITIONS,
+    "envs.scene.pose_heights_m": TaskFact.POSE_HEIGHTS,
+    "envs.scene.view_reach_m": TaskFact.FOV,
+    "envs.scene.footprints": TaskFact.FOOTPRINTS,
+    "envs.scene.camera_poses": TaskFact.VIEWPOINTS,
+    "envs.scene.object_colours": TaskFact.LOOKALIKES,
+    "envs.scene.object_shapes": TaskFact.LOOKALIKE_SHAPES,
+    "envs.scene.object_half_height_m": TaskFact.CUBE_SIZE,
+    "envs.scene.sample_scene": None,  # the scene itself: ``Told.SCENE``, tested on its own
+    "envs.scene.validate_action": None,
+    "baselines.ideal_observer.lookalike_shapes": TaskFact.LOOKALIKE_SHAPES,
+}
+"""Each function that derives a fact of the task from its configuration, and that fact."""
+
+_QUIET = (
+    "__eq__",
+    "__hash__",
+    "__repr__",
+    "__post_init__",
+    "fingerprint",
+    "differences",
+    "require_same",
+    "to_dict",
+)
+"""Methods that check, compare, hash or print a configuration: no fact is read through them."""
+
+
+class _Recorder(threading.local):
+    def __init__(self) -> None:
+        self.found: set[TaskFact] | None = None
+        self.depth = 0
+
+
+_STATE = _Recorder()
+
+
+def _note(fact: TaskFact | None) -> None:
+    if _STATE.found is not None and _STATE.depth == 0 and fact is not None:
+        _STATE.found.add(fact)
+
+
+@contextmanager
+def _quiet() -> Iterator[None]:
+    _STATE.depth += 1
+    try:
+        yield
+    finally:
+        _STATE.depth -= 1
+
+
+def _quietly(function: Callable[..., Any], fact: TaskFact | None) -> Callable[..., Any]:
+    """``function``, noting ``fact`` and reading nothing else while it runs."""
+
+    @wraps(function)
+    def call(*args: Any, **kwargs: Any) -> Any:
+        _note(fact)
+        with _quiet():
+            return function(*args, **kwargs)
+
+    return call
+
+
+@contextmanager
+def recording_reads() -> Iterator[set[TaskFact]]:
+    """A set that fills with the facts read of any ``SearchConfig`` in this thread while
+    the block runs (``with recording_reads() as facts: ...``); hooks are removed after."""
+    if _STATE.found is not None:
+        raise RuntimeError("recording_reads does not nest")
+    original_getattribute = SearchConfig.__getattribute__
+    saved_methods = {n: SearchConfig.__dict__[n] for n in _QUIET if n in SearchConfig.__dict__}
+    wrapped_methods = {
+        name: SearchConfig.__dict__[name] for name in ("is_high",) if name in SearchConfig.__dict__
+    }
+
+    def getattribute(self: SearchConfig, name: str) -> Any:
+        if not name.startswith("_") and name in FIELD_FACTS:
+            fact = FIELD_FACTS[name]
+            if name in wrapped_methods:
+                _note(fact)
+                with _quiet():
+                    bound = original_getattribute(self, name)
+                return _quietly(bound, None)
+            _note(fact)
+            with _quiet():  # a property's own reads are the property
+                return original_getattribute(self, name)
+        return original_getattribute(self, name)
+
+    functions = {}
+    for dotted in FUNCTION_FACTS:
+        module_name, _, name = dotted.rpartition(".")
+        functions[dotted] = getattr(importlib.import_module(module_name), name)
+    replaced: list[tuple[Any, str, Any]] = []
+    for module in list(sys.modules.values()):
+        namespace = getattr(module, "__dict__", None)
+        if not isinstance(namespace, dict):
+            continue
+        for attribute, value in list(namespace.items()):
+            for name, function in functions.items():
+                if value is function:
+                    replaced.append((module, attribute, value))
+                    setattr(module, attribute, _quietly(function, FUNCTION_FACTS[name]))
+    found: set[TaskFact] = set()
+    SearchConfig.__getattribute__ = getattribute  # type: ignore[method-assign]
+    for name, method in saved_methods.items():
+        setattr(SearchConfig, name, _quietly(method, None))
+    _STATE.found, _STATE.depth = found, 0
+    try:
+        yield found
+    finally:
+        _STATE.found = None
+        SearchConfig.__getattribute__ = original_getattribute  # type: ignore[method-assign]
+        for name, method in saved_methods.items():
+            setattr(SearchConfig, name, method)
+        for module, attribute, value in replaced:
+            setattr(module, attribute, value)
+
+
+paused = _quiet
+"""``with paused(): ...``: what runs inside is not the agent's (the environment's step)."""
