@@ -162,7 +162,7 @@ def recording_reads() -> Iterator[set[TaskFact]]:
                     replaced.append((module, attribute, value))
                     setattr(module, attribute, _quietly(function, FUNCTION_FACTS[name]))
     found: set[TaskFact] = set()
-    SearchConfig.__getattribute__ = getattribute  # type: ignore[method-assign]
+    setattr(SearchConfig, "__getattribute__", getattribute)  # noqa: B010 (a dunder hook)
     for name, method in saved_methods.items():
         setattr(SearchConfig, name, _quietly(method, None))
     _STATE.found, _STATE.depth = found, 0
@@ -170,7 +170,7 @@ def recording_reads() -> Iterator[set[TaskFact]]:
         yield found
     finally:
         _STATE.found = None
-        SearchConfig.__getattribute__ = original_getattribute  # type: ignore[method-assign]
+        setattr(SearchConfig, "__getattribute__", original_getattribute)  # noqa: B010
         for name, method in saved_methods.items():
             setattr(SearchConfig, name, method)
         for module, attribute, value in replaced:
