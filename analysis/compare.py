@@ -33,21 +33,17 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
-import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
 from analysis.agents import (
-    AGENTS,
-    AgentSpec,
-    BuildOptions,
     agents_for,
     build_policy,
     check_agent_names,
-    checkpoint_files,
     get_agent,
-    table_order,
 )
+from analysis.compare_args import CompareArgs
+from analysis.ecdf import plot_ecdf
 from analysis.episodes import (
     EPISODE_COLUMNS,
     EPISODE_FIELDS,
@@ -57,6 +53,12 @@ from analysis.episodes import (
 )
 from analysis.records import make_record, write_record
 from analysis.regret import Limit, expected_regrets
+from analysis.run_provenance import (
+    build_options,
+    check_provenance,
+    overrides_of,
+    provenance,
+)
 from analysis.stats import (
     TOST_CAPTION,
     equivalence_margin,
@@ -66,17 +68,15 @@ from analysis.stats import (
 )
 from envs.config import SearchConfig
 from envs.errors import UserError
-from envs.io import atomic_write, atomic_write_text, sha256_bytes
+from envs.io import atomic_write, atomic_write_text
 from envs.levels import bank_path, get_level, resolve_config, results_dir
 from envs.policy import check_policy_seed, episode_seed, run_episode
 from envs.runs import (
     WORKER_THREADS,
     command_line,
     exclusive_folder,
-    file_sha256,
     parse_args,
     run_cli,
-    source_closure,
 )
 from envs.splits import (
     SPLITS,
@@ -90,168 +90,6 @@ from envs.threads import GLOBAL_RANDOM_STREAM, configure_threads
 
 if TYPE_CHECKING:
     from envs.view_bank import ViewBank
-
-
-@dataclass
-class CompareArgs:
-    """Run agents on held-out scenes and tabulate steps-to-goal."""
-
-    level: str = "paper"
-    """Task level (``envs.levels.LEVELS``: paper, lookalike, large, zoom)."""
-    out: Path | None = None
-    """Output folder (episodes.csv, summary.csv, table.md, figures); default
-    ``results/validation`` on the paper level, ``results/<level>/<split>`` on the others."""
-    scene_seeds: str = "validation"
-    """Scenes: a split name (validation, dev), a range 'a-b' or a list 'a,b,c'; never train."""
-    agents: list[str] | None = None
-    """Agents to run, by name (default: every agent that runs on the level)."""
-    backend: str = "live"
-    """live: ManiSkill rendering; bank: a pre-rendered view bank (--bank)."""
-    bank: Path | None = None
-    """View bank for --backend bank (default ``envs.levels.bank_path``; where that is
-    missing, a rendered bank of the split that holds the scenes, else rendered)."""
-    policy_seed: int = 0
-    """Seed of the agents' own randomness: an episode's seed is
-    ``envs.policy.episode_seed(scene_seed, policy_seed)``, whatever the scene list."""
-    model: Path | None = None
-    """Generative model checkpoint stem for every aif agent (default: each agent's shipped
-    model, ``analysis.agents.AGENTS``)."""
-    ppo: Path | None = None
-    """PPO checkpoint zip (default: the shipped baselines/checkpoints/ppo_default.zip)."""
-    zoo_model: Path | None = None
-    """rl-baselines3-zoo model for ``--agents zoo`` (PPO or RecurrentPPO, trained with
-    baselines/zoo/ppo.yml or ppo_lstm.yml)."""
-    num_samples: int | None = None
-    """Override the active-inference agents' belief samples per candidate."""
-    workers: int | None = None
-    """Worker threads, each with its own env and one torch thread, that share the episodes
-    one at a time (1: everything in this thread, at the process's thread count). Default:
-    the command starts one per core free when it starts (``envs.threads.free_cores``:
-    beside a busy process on this 2-core machine, one, on the free core); a
-    ``compare(args)`` call from Python runs in its own thread."""
-    figures: bool = True
-    """Also write the ECDF figure."""
-    search: SearchConfig = field(default_factory=SearchConfig)
-    """Task configuration on the paper level (explicit flags; not with another --level)."""
-
-
-def provenance(args: CompareArgs, env: Any) -> dict[str, Any]:
-    """What the episodes of ``args.out`` depend on besides the scene and agent names.
-
-    A resumed comparison must not mix episodes made with other checkpoints, agent
-    settings, task configuration, view bank or renderer, so this is stored beside
-    ``episodes.csv`` and checked on every resume.
-    """
-    options = build_options(args)
-    outside = {name: get_agent(name).source for name in args.agents or () if name not in AGENTS}
-    return dict(
-        level=args.level,
-        search_fingerprint=args.search.fingerprint(),
-        backend=args.backend,
-        scenes=scene_source(getattr(getattr(env, "unwrapped", None), "bank", None)),
-        policy_seed=args.policy_seed,
-        num_samples=args.num_samples,
-        checkpoint_sha256={
-            name: sha for name, spec in AGENTS.items() if (sha := checkpoint_sha256(spec, options))
-        },
-        aif_agents={
-            name: dataclasses.asdict(spec.aif) for name, spec in AGENTS.items() if spec.aif
-        },
-        policy_code_sha256=policy_code_sha256(),
-        # only when there are some: folders made before outside agents existed still resume
-        **({"outside_agents": outside} if outside else {}),
-    )
-
-
-def scene_source(bank: Any | None) -> dict[str, str]:
-    """Where episodes' views come from: a ``ViewBank``'s checksum (two banks of one
-    configuration may hold other scenes or goals), or, with no bank, the live renderer's
-    versions (its code is in ``policy_code_sha256``)."""
-    if bank is not None:
-        return dict(bank_sha256=bank.checksum()[:16])
-    from importlib.metadata import version
-
-    return {package: version(package) for package in ("mani_skill", "sapien")}
-
-
-def overrides_of(args: CompareArgs, agent: str) -> dict[str, str]:
-    """What this comparison replaced of ``agent``'s own settings (for its result record)."""
-    spec = get_agent(agent)
-    found: dict[str, str] = {}
-    if spec.aif is not None and args.model is not None:
-        found["model"] = str(args.model)
-    if spec.aif is not None and args.num_samples is not None:
-        found["num_samples"] = str(args.num_samples)
-    if agent == "ppo" and args.ppo is not None:
-        found["ppo"] = str(args.ppo)
-    if agent == "zoo" and args.zoo_model is not None:
-        found["zoo_model"] = str(args.zoo_model)
-    return found
-
-
-def checkpoint_sha256(spec: AgentSpec, options: BuildOptions) -> dict[str, str]:
-    """SHA-256 of each file of the checkpoint ``spec`` would load (empty: none)."""
-    return {path.suffix.lstrip("."): file_sha256(path) for path in checkpoint_files(spec, options)}
-
-
-def build_options(args: CompareArgs) -> BuildOptions:
-    return BuildOptions(
-        level=args.level,
-        model=args.model,
-        ppo=args.ppo,
-        num_samples=args.num_samples,
-        zoo_model=args.zoo_model,
-    )
-
-
-POLICY_ROOTS = ("analysis.agents",)
-"""Where the code that decides an episode's poses starts: the agent registry, which imports
-every agent's module; ``policy_sources`` follows the imports from there."""
-
-
-def policy_sources() -> list[Path]:
-    """Source files that decide an episode's poses: the task (``envs/*.py``) and everything
-    the agent registry imports within the suite, directly or not (``envs.runs.source_closure``:
-    derived from the imports, so a new agent module is covered without a list to keep)."""
-    root = Path(__file__).resolve().parent.parent
-    found = set(source_closure(POLICY_ROOTS, ("envs", "aif", "baselines", "analysis")))
-    return sorted(found | set((root / "envs").glob("*.py")))
-
-
-def policy_code_sha256() -> str:
-    """Hash of ``policy_sources``: a code change that could alter episodes blocks a resume.
-
-    Conservative (an edited comment counts too), because mixed episodes would be silent.
-    """
-    root = Path(__file__).resolve().parent.parent
-    files = policy_sources()
-    return sha256_bytes(*(f.relative_to(root).as_posix().encode() + f.read_bytes() for f in files))[
-        :16
-    ]
-
-
-def check_provenance(out: Path, episodes: pd.DataFrame, current: dict[str, Any]) -> None:
-    """Refuse to resume into episodes made under other conditions (nothing is deleted)."""
-    path = out / "provenance.json"
-    if episodes.empty:
-        return
-    if not path.exists():
-        raise UserError(
-            f"{out / 'episodes.csv'} has no provenance.json (made by an older version): "
-            "use a new --out folder, or move the old one away"
-        )
-    saved = json.loads(path.read_text())
-    # outside agents are checked one by one: a folder may gain or drop some between runs
-    theirs, mine = saved.pop("outside_agents", {}), current.get("outside_agents", {})
-    ours = {k: v for k, v in current.items() if k != "outside_agents"}
-    changed = sorted(k for k in set(saved) | set(ours) if saved.get(k) != ours.get(k))
-    if any(theirs[name] != mine[name] for name in set(theirs) & set(mine)):
-        changed.append("outside_agents")
-    if changed:
-        raise UserError(
-            f"{out} holds episodes made with other {', '.join(changed)}: resuming would mix "
-            "them; use a new --out folder, or move the old one away"
-        )
 
 
 def load_episodes(path: Path, config: SearchConfig) -> pd.DataFrame:
@@ -350,44 +188,6 @@ def episode_fields(agent: str, scene_seed: int, result: Any) -> dict[str, Any]:
         decision_s=round(result.decision_s, 6),
         goal_index=result.goal_index,
     )
-
-
-def ecdf_figure(episodes: pd.DataFrame, caption: str) -> Any:
-    """The steps-to-goal ECDF of every agent of ``episodes`` (a matplotlib figure)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(8, 4))
-    tab20 = plt.get_cmap("tab20")  # 15+ agents: ten colours would repeat
-    colours = [tab20(i) for i in range(20)]
-    for i, agent in enumerate(table_order(episodes["agent"])):
-        steps = np.sort(episodes[episodes["agent"] == agent]["steps"].to_numpy())
-        ax.step(
-            steps,
-            np.arange(1, len(steps) + 1) / len(steps),
-            where="post",
-            color=colours[(2 * i) % 20 + (2 * i) // 20 % 2],
-            linestyle=("-", "--", ":")[i % 3],
-            label=f"{str(agent).replace('$', chr(92) + '$')} (mean {steps.mean():.2f})",  # no mathtext
-        )
-    ax.set_xscale("log")
-    ax.set_xlabel("steps to goal (log scale; failures at the step limit)")
-    ax.set_ylabel("fraction of scenes")
-    ax.set_title(caption, fontsize=8)
-    ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    return fig
-
-
-def plot_ecdf(episodes: pd.DataFrame, path: Path, caption: str) -> None:
-    import matplotlib.pyplot as plt
-
-    fig = ecdf_figure(episodes, caption)
-    atomic_write(path, lambda p: fig.savefig(p, format="png", dpi=110))
-    plt.close(fig)
 
 
 @dataclass

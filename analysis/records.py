@@ -76,7 +76,7 @@ class ResultRecord:
     scenes: str
     """The scene list as given (a split name, a range)."""
     scene_source: dict[str, str]
-    """Where the views came from (``analysis.compare.scene_source``)."""
+    """Where the views came from (``analysis.run_provenance.scene_source``)."""
     agent: str
     source: str
     """``suite`` for the suite's own agents; an outside agent's module hash or distribution."""

@@ -128,7 +128,7 @@ def ecdf_svg(episodes: pd.DataFrame, caption: str) -> str:
 
     import matplotlib.pyplot as plt
 
-    from analysis.compare import ecdf_figure
+    from analysis.ecdf import ecdf_figure
 
     logging.getLogger("matplotlib.font_manager").setLevel(logging.ERROR)
     buffer = io.StringIO()

@@ -38,13 +38,7 @@ import pandas as pd
 from tqdm import tqdm
 
 from analysis.agents import BuildOptions, agents_for, build_policy, check_agent_names, get_agent
-from analysis.compare import (
-    checkpoint_sha256,
-    episode_fields,
-    open_env,
-    policy_code_sha256,
-    scene_source,
-)
+from analysis.compare import episode_fields, open_env
 from analysis.episodes import (
     SWEEP_COLUMNS,
     SWEEP_FIELDS,
@@ -55,6 +49,7 @@ from analysis.episodes import (
 )
 from analysis.ray_cluster import check_num_cpus, start_ray
 from analysis.regret import Limit, limit_expected_steps
+from analysis.run_provenance import checkpoint_sha256, policy_code_sha256, scene_source
 from analysis.seed_stats import across_seeds, improvement_table
 from analysis.stats import summarise
 from envs.errors import MissingFileError, UserError
@@ -130,7 +125,7 @@ class ShardSettings:
     scene_spec: str
     policy_seed: int
     scenes: dict[str, dict[str, str]]
-    """Per level, where the views must come from (``analysis.compare.scene_source``): a
+    """Per level, where the views must come from (``analysis.run_provenance.scene_source``): a
     node whose bank or renderer differs from the driver's is refused."""
     sys_path: tuple[str, ...] = ()
     """The driver's import path, put first in each worker's: an agent from outside the
@@ -287,7 +282,7 @@ def provenance(
 ) -> dict[str, Any]:
     """What each (level, agent, training seed) run's episodes depend on, keyed by run:
     the task, checkpoints, agent settings, code, and where the views come from
-    (``scenes``: per level, ``analysis.compare.scene_source``)."""
+    (``scenes``: per level, ``analysis.run_provenance.scene_source``)."""
     code = policy_code_sha256()
     out: dict[str, Any] = {}
     for level, name, seed in runs:
@@ -397,7 +392,7 @@ def ensure_banks(
 ) -> tuple[dict[str, str], dict[str, dict[str, str]]]:
     """Each level's view bank of the scenes, rendered here once if missing (absolute paths,
     so Ray workers find them whatever their working folder), and each level's
-    ``analysis.compare.scene_source`` (the bank's checksum, or the live renderer's versions)."""
+    ``analysis.run_provenance.scene_source`` (the bank's checksum, or the live renderer's versions)."""
     if args.backend != "bank":
         return {}, {level: scene_source(None) for level in levels}
     from envs.view_bank import ViewBank, render_bank

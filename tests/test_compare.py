@@ -57,10 +57,10 @@ def test_compare_refuses_to_resume_under_other_conditions(
     with pytest.raises(ValueError, match="other policy_seed"):
         compare(args)
     assert (tmp_path / "cmp" / "episodes.csv").read_text() == before  # nothing lost
-    import analysis.compare as compare_module
+    import analysis.run_provenance as provenance_module
 
-    edited = compare_module.policy_code_sha256()[::-1]  # as if agent code had changed
-    monkeypatch.setattr(compare_module, "policy_code_sha256", lambda: edited)
+    edited = provenance_module.policy_code_sha256()[::-1]  # as if agent code had changed
+    monkeypatch.setattr(provenance_module, "policy_code_sha256", lambda: edited)
     with pytest.raises(ValueError, match="other policy_code_sha256"):
         compare(_args(tmp_path, path, ["random"]))
     assert (tmp_path / "cmp" / "episodes.csv").read_text() == before

@@ -75,7 +75,7 @@ def test_no_import_circles_in_the_four_packages() -> None:
 def test_policy_sources_follow_the_imports() -> None:
     """Provenance's "code that decides an episode" is derived from the agent registry's
     imports: every agent's module, the models and the task, and no training loop."""
-    from analysis.compare import policy_sources
+    from analysis.run_provenance import policy_sources
 
     root = Path(__file__).resolve().parents[1]
     files = {p.relative_to(root).as_posix() for p in policy_sources()}

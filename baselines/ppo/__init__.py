@@ -24,6 +24,6 @@ Modules: ``memory`` (the observation), ``network`` (the SB3 policy class),
 ``callbacks`` and ``train`` (``TrainConfig``, ``train``), ``cli`` (the command
 line). Import from those modules: this package imports none of them, so running a
 checkpoint (``policy``) does not load the training loop, and the provenance of an
-episode (``analysis.compare.policy_sources``, read from the imports) leaves it out.
+episode (``analysis.run_provenance.policy_sources``, read from the imports) leaves it out.
 ``load_ppo`` rebuilds every object SB3 would unpickle, so no checkpoint needs a name here.
 """
