@@ -18,11 +18,12 @@ from typing import Any
 import gymnasium as gym
 from mani_skill.utils.registration import REGISTERED_ENVS, register_env
 
-from envs.active_search import ENV_ID, PandaActiveSearchEnv, observation_space
+from envs.active_search import ENV_ID, PandaActiveSearchEnv
 from envs.config import COLOURS, SearchConfig, colour_index
 from envs.levels import LEVELS, get_level
 from envs.scene import SceneSpec, camera_poses, goal_indices, grid_xy, sample_scene
 from envs.splits import SPLITS, parse_seeds, split_of, target_for
+from envs.views import observation_space
 from envs.wrappers import REGISTERED_WRAPPERS, SingleEnvNumpy, time_limited
 
 # register_env gave gymnasium ManiSkill's raw form under each level's id; keep those specs

@@ -45,7 +45,6 @@ cube positions, steps), so ``set_state_dict`` restores the episode, not only the
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import gymnasium as gym
@@ -63,74 +62,28 @@ from envs.config import COLOUR_RGBA, COLOURS, SearchConfig, colour_index
 from envs.errors import UserError
 from envs.robot import ROBOT_BASE_XYZ, solve_grid_ik
 from envs.scene import (
-    TILE_HALF_HEIGHT,
-    TILE_HALF_WIDTH,
     SceneSpec,
     camera_poses,
     object_colours,
     object_shapes,
     sample_scene,
-    validate_action,
+    validate_actions,
     validate_scene_seeds,
 )
 from envs.splits import SPLITS, UNSEEDED_RESET_SPLIT, target_for
+from envs.views import (
+    HAND_CAMERA,
+    add_shape_visual,
+    coarsen,
+    observation_space,
+    refuse_other_camera,
+)
 
 ENV_ID = "PandaActiveSearch-v1"
 SUPPORTED_OBS_MODES = ("rgb",)
 """The task's observation is its own dict (image, pose, target, preferred), rendered in RGB."""
-HAND_CAMERA = "hand_camera"
 PARKED_XYZ = (0.0, 0.0, -5.0)
 """Where cubes go when they must be out of every view (below the floor)."""
-
-
-def _add_shape_visual(builder: Any, shape: str, half_m: float, material: Any) -> None:
-    """One object's visual: a cube, a sphere, an upright cylinder or a flat tile."""
-    if shape == "cube":
-        builder.add_box_visual(half_size=[half_m] * 3, material=material)
-    elif shape == "sphere":
-        builder.add_sphere_visual(radius=half_m, material=material)
-    elif shape == "cylinder":
-        # SAPIEN's cylinders lie along x: turn it upright about y
-        upright = sapien.Pose(q=[np.cos(np.pi / 4), 0.0, np.sin(np.pi / 4), 0.0])
-        builder.add_cylinder_visual(
-            pose=upright, radius=half_m, half_length=half_m, material=material
-        )
-    elif shape == "tile":
-        half = [TILE_HALF_WIDTH * half_m, TILE_HALF_WIDTH * half_m, TILE_HALF_HEIGHT * half_m]
-        builder.add_box_visual(half_size=half, material=material)
-    else:
-        raise UserError(f"unknown shape {shape!r}")
-
-
-def coarsen(images: torch.Tensor, view_px: int) -> torch.Tensor:
-    """(B, H, W, 3) uint8 images seen at ``view_px`` x ``view_px``: block means, scaled back up."""
-    b, h, w, c = images.shape
-    k = h // view_px
-    blocks = images.float().reshape(b, view_px, k, view_px, k, c).mean(dim=(2, 4))
-    up = blocks.repeat_interleave(k, dim=1).repeat_interleave(k, dim=2)
-    return up.round().clamp(0, 255).to(torch.uint8)
-
-
-def _same(given: Any, task: Any) -> bool:
-    try:
-        return bool(math.isclose(float(given), float(task), rel_tol=1e-9))
-    except (TypeError, ValueError):
-        return False
-
-
-def refuse_other_camera(given: Any, task: dict[str, Any]) -> None:
-    """Refuse a ``sensor_configs`` width, height or field of view other than the task's
-    (``SearchConfig.image_size``, ``fov_rad``): the task's views and preferred image are
-    made at its own, so another would be silently ignored."""
-    if not isinstance(given, dict):
-        raise TypeError(f"sensor_configs must be a dict, got {type(given).__name__}")
-    for scope in (given, given.get(HAND_CAMERA) or {}):
-        for key in ("width", "height", "fov"):
-            if key in scope and not _same(scope[key], task[key]):
-                raise UserError(
-                    f"sensor_configs {key}={scope[key]!r}: the task renders at {task[key]!r}; "
-                    "set it through the search_config (image_size, fov_rad) instead"
-                )
 
 
 @register_env(ENV_ID, max_episode_steps=SearchConfig().max_steps)
@@ -233,7 +186,7 @@ class PandaActiveSearchEnv(BaseEnv):
         ):
             builder = self.scene.create_actor_builder()
             material = sapien.render.RenderMaterial(base_color=list(COLOUR_RGBA[colour]), **matte)
-            _add_shape_visual(builder, shape, cfg.cube_half_size_m, material)
+            add_shape_visual(builder, shape, cfg.cube_half_size_m, material)
             builder.initial_pose = sapien.Pose(p=[0.0, 0.0, -1.0 - k])
             self.objects.append(builder.build_kinematic(name=f"{colour}_{shape}_{k}"))
         self.cubes = self.objects[: len(COLOURS)]
@@ -399,20 +352,9 @@ class PandaActiveSearchEnv(BaseEnv):
         return indices
 
     def _validate_batched_action(self, action: Any) -> torch.Tensor:
-        if action is None:
-            raise UserError("PandaActiveSearch-v1 needs a pose index as action, got None")
-        arr = (
-            action.detach().cpu().numpy()
-            if isinstance(action, torch.Tensor)
-            else np.asarray(action)
-        )
-        if arr.ndim == 0 or arr.size == 1 and self.num_envs == 1:
-            arr = arr.reshape(1)
-        if arr.shape != (self.num_envs,):
-            raise UserError(
-                f"action must hold one pose index per environment, shape ({self.num_envs},); got {arr.shape}"
-            )
-        idx = [validate_action(a, self.num_poses) for a in arr]
+        if isinstance(action, torch.Tensor):
+            action = action.detach().cpu().numpy()
+        idx = validate_actions(action, self.num_envs, self.num_poses)
         return torch.as_tensor(idx, dtype=torch.long, device=self.device)
 
     def evaluate(self) -> dict[str, torch.Tensor]:
@@ -551,16 +493,3 @@ class PandaActiveSearchEnv(BaseEnv):
         space = gym.vector.utils.batch_space(self.single_observation_space, self.num_envs)
         assert isinstance(space, gym.spaces.Dict)
         return space
-
-
-def observation_space(config: SearchConfig) -> gym.spaces.Dict:
-    """The unbatched observation space shared by the live task and the view bank."""
-    size = config.image_size
-    image = gym.spaces.Box(0, 255, (size, size, 3), dtype=np.uint8)
-    return gym.spaces.Dict(
-        image=image,
-        pose=gym.spaces.Box(-2.0, 2.0, (7,), dtype=np.float32),
-        pose_index=gym.spaces.Discrete(config.num_poses + 1),
-        target=gym.spaces.Discrete(len(COLOURS)),
-        preferred=gym.spaces.Box(0, 255, (size, size, 3), dtype=np.uint8),
-    )

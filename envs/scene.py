@@ -182,6 +182,20 @@ MAX_SCENE_SEED = 2**32 - 1
 """The largest scene seed: ManiSkill seeds each episode's ``np.random.RandomState`` with it."""
 
 
+def validate_actions(action: object, num_envs: int, num_poses: int) -> list[int]:
+    """One pose index per environment of a batched task (``validate_action`` each)."""
+    if action is None:
+        raise UserError("PandaActiveSearch-v1 needs a pose index as action, got None")
+    arr = np.asarray(action)
+    if arr.ndim == 0 or arr.size == 1 and num_envs == 1:
+        arr = arr.reshape(1)
+    if arr.shape != (num_envs,):
+        raise UserError(
+            f"action must hold one pose index per environment, shape ({num_envs},); got {arr.shape}"
+        )
+    return [validate_action(a, num_poses) for a in arr]
+
+
 def validate_scene_seeds(value: object, what: str = "scene_seed") -> list[int]:
     """One scene seed, or a list (array, tensor) of them, as ints; anything else is refused.
 

@@ -26,7 +26,6 @@ import gymnasium as gym
 import numpy as np
 from tqdm import tqdm
 
-from envs.active_search import observation_space
 from envs.config import COLOURS, TASK_VERSION, SearchConfig, colour_index
 from envs.errors import MissingFileError, UserError
 from envs.io import atomic_write, sha256_bytes
@@ -34,6 +33,7 @@ from envs.levels import bank_path, resolve_config
 from envs.runs import check_format, exclusive_folder, parse_args, run_cli
 from envs.scene import camera_poses, goal_indices, validate_action, validate_scene_seeds
 from envs.splits import parse_seeds, target_for
+from envs.views import observation_space
 from envs.wrappers import episode_over
 
 BANK_FORMAT = 2
