@@ -234,7 +234,7 @@ def test_agent_names_never_share_a_record_file_or_make_a_folder(compared, tmp_pa
     """Issue #45: ``mod_x:f`` and ``mod:x_f`` wrote one file (one record lost); ``team/agent``
     wrote into a folder of its own. Now each name has its own file in the folder, and a
     sweep's shard files are named the same way."""
-    from analysis.sweep import Shard
+    from analysis.sweep_shards import Shard
 
     grid = read_record(compared / "records" / "paper__grid.json")
     names = ["mod_x:f", "mod:x_f", "mod_x_f", "team/agent", "../up", "grid"]

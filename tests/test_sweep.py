@@ -26,7 +26,8 @@ from analysis.seed_stats import (
     steps_matrix,
     two_way_bootstrap,
 )
-from analysis.sweep import BANKS_ENV, SweepArgs, plan, sweep
+from analysis.sweep import SweepArgs, plan, sweep
+from analysis.sweep_shards import BANKS_ENV
 from envs.view_bank import ViewBank
 
 SCENES = "10000-10003"
