@@ -51,7 +51,8 @@ from tqdm import tqdm
 
 from aif.checkpoint import load_model, save_model
 from aif.geco import geco_update
-from aif.model import ModelConfig, check_map_fits_task, viewpoint_normalisation
+from aif.model import ModelConfig, check_map_fits_task
+from aif.model_config import viewpoint_normalisation
 from aif.train_config import (
     PRESETS,
     TrainConfig,

@@ -14,20 +14,15 @@ import torch
 from aif.belief import Belief, fuse, fuse_many, kl_divergence, kl_to_standard_normal, prior
 from aif.checkpoint import DEFAULT_MODEL, GQN_MODEL, CheckpointError, load_model, save_model, seal
 from aif.geco import GecoState, geco_update
-from aif.model import (
-    FAST_LAYOUT,
-    OUT_OF_VIEW_VAR,
-    GenerativeModel,
-    ModelConfig,
+from aif.layers import (
     add_coordinate_response,
-    check_map_fits_task,
     coordinate_channels,
-    neighbourhood_cells,
     sub_pixel_image,
     upsample2x,
     upsampled_conv,
-    viewpoint_normalisation,
 )
+from aif.model import GenerativeModel, check_map_fits_task, neighbourhood_cells
+from aif.model_config import FAST_LAYOUT, OUT_OF_VIEW_VAR, ModelConfig, viewpoint_normalisation
 from aif.train_data import batch_loss, sample_batch
 from envs.config import SearchConfig
 from envs.scene import camera_poses
