@@ -97,7 +97,7 @@ typecheck:
 	$(PY) -m mypy envs aif baselines analysis
 
 ## The generated tables: the README's and docs/results.md's (analysis.tables; the agent
-## table from analysis/agents.py), the shipped checkpoints' training table
+## table from analysis/agent_entries.py), the shipped checkpoints' training table
 ## (docs/results/checkpoints.md) and the expected regret by phase
 ## (docs/results/seeds/regret_phases.md); tests fail while they are out of date.
 tables:

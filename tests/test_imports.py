@@ -81,6 +81,8 @@ def test_policy_sources_follow_the_imports() -> None:
     files = {p.relative_to(root).as_posix() for p in policy_sources()}
     for needed in (
         "analysis/agents.py",
+        "analysis/agent_entries.py",
+        "analysis/agent_builders.py",
         "aif/agent.py",
         "aif/model.py",
         "aif/efe.py",
