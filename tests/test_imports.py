@@ -100,3 +100,14 @@ def test_policy_sources_follow_the_imports() -> None:
     # PPO's training loop, its callbacks and command line: a checkpoint decides the episode
     for training in ("train", "callbacks", "cli", "evaluation"):
         assert f"baselines/ppo/{training}.py" not in files, training
+
+
+def test_every_module_of_the_four_packages_is_under_500_lines() -> None:
+    """One responsibility a module (issue #44): a module that outgrows 500 lines is split."""
+    long = {
+        path.relative_to(REPO_ROOT).as_posix(): n
+        for package in ("envs", "aif", "baselines", "analysis")
+        for path in (REPO_ROOT / package).rglob("*.py")
+        if (n := len(path.read_text().splitlines())) > 500
+    }
+    assert not long, long
