@@ -73,12 +73,20 @@ seeds-test:
 
 ## Every agent on every level's 300 test scenes (view banks, default checkpoints), then the
 ## tables under docs/results/ (analysis.heldout) and every generated table (make tables).
-HELDOUT_AGENTS := aif aif-gqn aif-no-memory aif-pymdp ppo ppo-mask ppo-lstm random grid heuristic \
-	heuristic-template bayes oracle
+## The stochastic agents (registry: stochastic) run policy seeds 1 and 2 as well; the tables are
+## rebuilt from the shipped records with these sweeps' runs replacing theirs (tests/test_recipes.py
+## checks both lists against the registry).
+HELDOUT_AGENTS := aif aif-gqn aif-no-memory aif-paper aif-explore aif-pymdp ppo ppo-mask ppo-lstm \
+	random grid heuristic heuristic-template bayes oracle
+STOCHASTIC_AGENTS := aif aif-gqn aif-no-memory aif-paper aif-explore ppo-lstm random
 heldout:
 	$(SETUP) && $(PY) -m analysis.sweep --levels paper $(LEVELS) --training-seeds 0 --scene-seeds test \
 		--agents $(HELDOUT_AGENTS) --out results/sweeps/test
-	$(PY) -m analysis.heldout --sweeps results/sweeps/test
+	for p in 1 2; do $(PY) -m analysis.sweep --levels paper $(LEVELS) --training-seeds 0 \
+		--scene-seeds test --agents $(STOCHASTIC_AGENTS) --policy-seed $$p \
+		--out results/sweeps/test_policy$$p || exit 1; done
+	$(PY) -m analysis.heldout --records docs/results/records --sweeps results/sweeps/test \
+		results/sweeps/test_policy1 results/sweeps/test_policy2
 	$(MAKE) tables
 
 ## One static HTML page of every result record (docs/results/records, results/) -> results/report/index.html
