@@ -148,9 +148,7 @@ def spatial_preset(level: str) -> TrainConfig:
 
     config = get_level(level).config
     rows, cols = config.grid_rows, config.grid_cols
-    train_bank = bank_path(level, "train-large")
-    if level == "paper":
-        train_bank = Path("data/banks/train_large.npz")
+    train_bank = bank_path(level, "train-large")  # paper's: train_large.npz (Level.bank_files)
     return TrainConfig(
         iterations=20_000 if level == "zoom" else 10_000,
         warmup_iterations=3_000,
@@ -181,12 +179,14 @@ def gqn_preset(stage: str) -> TrainConfig:
     - ``default``: ``gqn_default``, stage 2 with an autoencoding re-warm-up and GECO at
       tolerance 50, 8,000 steps, seed 1 (about 11 min).
     """
+    from envs.levels import bank_path
+
     if stage == "paper":
         return TrainConfig(threads=1, iterations=30_000, export=Path("aif/checkpoints/gqn_paper"))
     fine_tuned = dict(
         threads=1,
         train_split="train-large",
-        train_bank=Path("data/banks/train_large.npz"),
+        train_bank=bank_path("paper", "train-large"),
         tolerance_per_value=0.0040690104,  # 50 / (64 * 64 * 3), as the shipped runs recorded it
         max_grad_norm=100_000.0,
     )

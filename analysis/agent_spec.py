@@ -218,7 +218,7 @@ class AgentSpec:
             return None
         if training_seed < 0:
             raise UserError(f"training seed must be non-negative, got {training_seed}")
-        folder = self.checkpoint.parent if level == "paper" else self.checkpoint.parent / level
+        folder = self.checkpoint.parent / LEVELS[level].subfolder
         if training_seed == 0:
             return folder / self.checkpoint.name
         name = f"{self.checkpoint.stem}_seed{training_seed}{self.checkpoint.suffix}"

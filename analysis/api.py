@@ -89,5 +89,7 @@ def evaluate(
     finally:
         env.close()
     episodes = pd.DataFrame(rows)
-    summary = summarise(episodes, paper_level=level == "paper", limit=Limit.of_level(level))
+    summary = summarise(
+        episodes, paper_level=get_level(str(level)).paper_figures, limit=Limit.of_level(level)
+    )
     return Evaluation(episodes, summary)

@@ -376,7 +376,7 @@ def _compare(
     ]
     limit = Limit.of_level(args.level, args.search)
     episodes = episodes.assign(expected_regret=expected_regrets(episodes, limit))
-    summary = summarise(episodes, paper_level=args.level == "paper", limit=limit)
+    summary = summarise(episodes, paper_level=get_level(args.level).paper_figures, limit=limit)
     margin = equivalence_margin(limit, seeds)
     paired = paired_against(episodes, "aif", margin=margin)
     caption = (

@@ -34,11 +34,7 @@ GOLDEN = GOLDEN_DIR / "validation_steps.json"
 
 def golden_path(level: str) -> Path:
     """Where a level's golden step counts live."""
-    return (
-        GOLDEN
-        if level == "paper"
-        else GOLDEN_DIR / f"{get_level(level).name}_validation_steps.json"
-    )
+    return GOLDEN_DIR / get_level(level).golden
 
 
 def golden_agents(level: str) -> tuple[str, ...]:

@@ -47,7 +47,7 @@ from analysis.stats import (
 )
 from envs.errors import UserError
 from envs.io import atomic_write, atomic_write_text
-from envs.levels import LEVELS
+from envs.levels import LEVELS, get_level
 from envs.runs import ArgParser, git_commit, run_cli
 from envs.splits import parse_seeds
 from envs.threads import free_cores
@@ -211,7 +211,7 @@ def level_tables(
     limit = Limit.of_level(level)
     if "expected_regret" not in mine:
         mine = mine.assign(expected_regret=expected_regrets(mine, limit))
-    summary = summarise(mine, paper_level=level == "paper", limit=limit)
+    summary = summarise(mine, paper_level=get_level(str(level)).paper_figures, limit=limit)
     margin = equivalence_margin(limit, mine["scene_seed"].astype(int).unique())
     paired = paired_against(mine, "aif", margin=margin)
     return summary, paired, markdown_table(summary, paired, caption)

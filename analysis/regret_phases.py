@@ -40,7 +40,7 @@ from analysis.regret import Limit, limit_expected_steps
 from baselines.bayes import decision_gaps, object_cells, replay_beliefs, scene_facts
 from envs.errors import UserError
 from envs.io import file_part, write_generated
-from envs.levels import LEVELS
+from envs.levels import LEVELS, get_level
 from envs.runs import ArgParser, run_cli
 from envs.scene import sample_scene
 
@@ -58,10 +58,9 @@ HELDOUT_RECORDS = Path("docs/results/records")
 SEED_RECORDS = Path("docs/results/seeds/records")
 OUT = Path("docs/results/seeds")
 DEFAULT_AGENTS = ("aif", "ppo", "heuristic-template")
-PAPER_GOAL_STEPS = 0.10
-"""Issue #25's expected-regret goal on ``paper``, in steps."""
 GOAL_SHARE_OF_LIMIT = 0.10
-"""... and on the other levels, as a share of ``bayes``'s expected steps there."""
+"""Issue #25's expected-regret goal as a share of ``bayes``'s expected steps, on a level
+without a fixed goal (``Level.regret_goal_steps``: paper's is 0.10 steps)."""
 SUM_TOLERANCE_STEPS = 1e-9
 """How far an episode's phases may sum from its recorded expected regret (rounding only)."""
 
@@ -127,8 +126,9 @@ def phase_gaps(limit: Limit, scene_seed: int, target: int, poses: list[int]) -> 
 
 def regret_goal(level: str, scene_seeds: list[int]) -> float:
     """Issue #25's expected-regret goal on ``level`` over ``scene_seeds``, in steps."""
-    if level == "paper":
-        return PAPER_GOAL_STEPS
+    fixed = get_level(level).regret_goal_steps
+    if fixed is not None:
+        return fixed
     bayes = limit_expected_steps(Limit.of_level(level), scene_seeds)
     return GOAL_SHARE_OF_LIMIT * float(np.mean(bayes))
 

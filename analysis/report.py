@@ -292,7 +292,7 @@ def report_html(
         # one table per scene set and seeds: test and validation never pool
         mine = groups.get_group((level, scene_set, policy_seed, training_seed))
         limit = Limit.of_level(level)
-        summary = summarise(mine, paper_level=level == "paper", limit=limit)
+        summary = summarise(mine, paper_level=get_level(str(level)).paper_figures, limit=limit)
         margin = equivalence_margin(limit, mine["scene_seed"].astype(int).unique())
         paired = paired_against(mine, "aif", margin=margin)
         scenes = sorted(set(mine["scene_seed"]))

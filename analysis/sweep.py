@@ -358,7 +358,9 @@ def gather(
     for (level, _agent, seed), group in episodes.groupby(
         ["level", "agent", "training_seed"], dropna=False, sort=False
     ):
-        row = summarise(group, paper_level=level == "paper", limit=Limit.of_level(level))
+        row = summarise(
+            group, paper_level=get_level(str(level)).paper_figures, limit=Limit.of_level(level)
+        )
         summaries.append(row.assign(level=level, training_seed=seed))
     summary = pd.concat(summaries, ignore_index=True)
     optimum = {  # bayes's expected steps on the scenes (analysis.regret), per level

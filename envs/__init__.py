@@ -31,7 +31,7 @@ from envs.wrappers import REGISTERED_WRAPPERS, SingleEnvNumpy, time_limited
 # the NumPy single-env form as the default.
 MANISKILL_SPECS: dict[str, Any] = {}
 for _level in LEVELS.values():
-    if _level.name != "paper":  # the paper task is registered by its class decorator
+    if _level.env_id != ENV_ID:  # the paper task is registered by its class decorator
         register_env(
             _level.env_id,
             max_episode_steps=_level.config.max_steps,

@@ -55,14 +55,45 @@ class Level:
     """What makes it hard, in a line."""
     bayes_horizon: int | None = None
     """Lookahead of the ``bayes`` reference agent's plan: None is exact dynamic
-    programming; a number is depth-limited expectimax with a greedy leaf (used where
-    the exact state space is too large; see ``baselines.bayes``)."""
+    programming; a number is depth-limited expectimax with a greedy leaf (its decisions
+    are scored against the exact plan all the same: ``analysis.regret``)."""
+    folder: str | None = None
+    """Its subfolder under ``data/banks``, ``results`` and each checkpoint folder (None: its
+    name; "" for the paper level, whose files predate the levels)."""
+    bank_files: tuple[tuple[str, str], ...] = ()
+    """(split, file name) where a view bank is not ``<split>.npz``."""
+    golden_file: str | None = None
+    """Its golden step counts under ``tests/golden`` (None: ``<name>_validation_steps.json``)."""
+    regret_goal_steps: float | None = None
+    """Issue #25's expected-regret goal in steps (None: a tenth of ``bayes``'s expected steps)."""
+    paper_figures: bool = False
+    """Whether the paper's reported steps (Section 4.2) are of this task: tables show them."""
+
+    @property
+    def subfolder(self) -> str:
+        """``folder``, or its name."""
+        return self.name if self.folder is None else self.folder
+
+    @property
+    def golden(self) -> str:
+        """The golden file's name."""
+        return self.golden_file or f"{self.name}_validation_steps.json"
 
 
 LEVELS: dict[str, Level] = {
     level.name: level
     for level in (
-        Level("paper", "PandaActiveSearch-v1", SearchConfig(), "the paper's task"),
+        Level(
+            "paper",
+            "PandaActiveSearch-v1",
+            SearchConfig(),
+            "the paper's task",
+            folder="",
+            bank_files=(("train-large", "train_large.npz"),),
+            golden_file="validation_steps.json",
+            regret_goal_steps=0.10,
+            paper_figures=True,
+        ),
         Level(
             "lookalike",
             "PandaActiveSearch-Lookalike-v1",
@@ -108,33 +139,31 @@ def level_of(config: SearchConfig) -> str | None:
 
 
 def resolve_config(level: str, config: SearchConfig) -> SearchConfig:
-    """The task configuration a command runs: its ``--level``'s, or an explicit
-    ``--search``/``--config`` on the paper level; refuses both at once."""
+    """The task configuration a command runs: its ``--level``'s, or explicit
+    ``--search``/``--config`` flags on the level that is the default task (the paper's);
+    refuses both at once."""
     chosen = get_level(level).config
-    if config != SearchConfig() and level != "paper":
-        raise UserError(
-            f"give --level {level} or explicit task configuration flags, not both "
-            f"(they differ in {SearchConfig().differences(config)[:3]})"
-        )
-    return config if level == "paper" else chosen
+    if chosen != SearchConfig():
+        if config != SearchConfig():
+            raise UserError(
+                f"give --level {level} or explicit task configuration flags, not both "
+                f"(they differ in {SearchConfig().differences(config)[:3]})"
+            )
+        return chosen
+    return config
 
 
 def bank_path(level: str, split: str) -> Path:
     """Where a level's view bank of ``split`` lives by default."""
-    name = split.replace(",", "_")
-    root = Path("data/banks") if level == "paper" else Path("data/banks") / get_level(level).name
-    return root / f"{name}.npz"
+    spec = get_level(level)
+    name = dict(spec.bank_files).get(split, f"{split.replace(',', '_')}.npz")
+    return Path("data/banks") / spec.subfolder / name
 
 
 def results_dir(level: str, split: str = "validation") -> Path:
-    """Where ``analysis.compare`` writes a level's table by default: ``results/<split>`` on
-    the paper level (as before the levels), ``results/<level>/<split>`` on the others."""
-    name = split.replace(",", "_")
-    return (
-        Path("results") / name
-        if level == "paper"
-        else Path("results") / get_level(level).name / name
-    )
+    """Where ``analysis.compare`` writes a level's table by default:
+    ``results/<level folder>/<split>`` (``results/<split>`` on the paper level)."""
+    return Path("results") / get_level(level).subfolder / split.replace(",", "_")
 
 
 def task_id(config: SearchConfig) -> str:

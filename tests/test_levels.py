@@ -174,3 +174,23 @@ def test_ppo_canvas_projects_a_high_view_onto_the_cells_it_shows(tmp_path) -> No
             memory.observation()["canvas"][:, 8:16, 16:24], lows[7].astype(np.uint8)
         )
     assert CellLogits(4, 5, 5, num_high=9).high_cells == [6, 7, 8, 11, 12, 13, 16, 17, 18]
+
+
+def test_a_level_s_files_follow_its_fields(monkeypatch) -> None:
+    """Where a level's banks, results, checkpoints and goldens live is data of its ``Level``
+    (no branch on its name): giving the paper level the others' layout is one edit."""
+    import dataclasses
+
+    from analysis.agents import AGENTS
+    from analysis.golden import golden_path
+    from envs.levels import LEVELS, bank_path, results_dir
+
+    assert bank_path("paper", "train-large").as_posix() == "data/banks/train_large.npz"
+    assert bank_path("zoom", "train-large").as_posix() == "data/banks/zoom/train-large.npz"
+    laid_out = dataclasses.replace(LEVELS["paper"], folder=None, bank_files=(), golden_file=None)
+    monkeypatch.setitem(LEVELS, "paper", laid_out)
+    assert bank_path("paper", "train-large").as_posix() == "data/banks/paper/train-large.npz"
+    assert results_dir("paper").as_posix() == "results/paper/validation"
+    aif = AGENTS["aif"].checkpoint_for("paper")
+    assert aif is not None and aif.parent.name == "paper"
+    assert golden_path("paper").name == "paper_validation_steps.json"
