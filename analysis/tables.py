@@ -228,7 +228,41 @@ def seeds_table() -> str:
     return "\n".join(rows)
 
 
+def headline() -> str:
+    """The README's one-sentence finding, from the across-seed comparisons against ``aif``
+    (``seeds_paired.csv``: Holm p of the two-way test, ``mean_diff`` = the agent's steps
+    minus ``aif``'s)."""
+    import pandas as pd
+
+    from envs.levels import LEVELS
+
+    paired = pd.read_csv(SEEDS / "seeds_paired.csv")
+    versus = {(r.level, r.agent): r for r in paired.itertuples()}
+
+    def levels_where(agent: str, aif_fewer: bool) -> list[str]:
+        found = []
+        for level in LEVELS:
+            v = versus.get((level, agent))
+            if v is not None and v.two_way_holm_p < 0.05 and (v.mean_diff > 0) == aif_fewer:
+                found.append(level)
+        return found
+
+    def count(levels: list[str]) -> str:
+        return f"{len(levels)} of {len(LEVELS)} levels" + (
+            f" ({', '.join(levels)})" if levels else ""
+        )
+
+    return (
+        "**Finding.** Over five training seeds on 300 test scenes a level, the learned `aif` "
+        f"takes fewer steps than `ppo` on {count(levels_where('ppo', True))}, and more than the "
+        f"limit `bayes` on {count(levels_where('bayes', False))}; the hand-specified "
+        f"`aif-pymdp` takes fewer than `aif` on {count(levels_where('aif-pymdp', False))}; "
+        "each at Holm p < 0.05 (the across-seed table below)."
+    )
+
+
 TABLES: dict[str, Callable[[], str]] = {
+    "headline": headline,
     "agents": agents_table,
     "heldout": heldout_table,
     "heldout-claims": heldout_claims,
@@ -237,7 +271,7 @@ TABLES: dict[str, Callable[[], str]] = {
 """Every generated table, by the name its markers carry."""
 
 PAGES: dict[Path, tuple[str, ...]] = {
-    README: ("agents", "heldout", "seeds"),
+    README: ("headline", "agents", "heldout", "seeds"),
     RESULTS_PAGE: ("heldout-claims",),  # seed 0's sentences: the README leads with the seeds'
 }
 """Each page with generated tables, and the tables it holds."""

@@ -308,3 +308,10 @@ def test_stuck_seeds_are_named_and_the_readme_shows_the_median() -> None:
         else:
             assert "stuck" not in cell
     assert any("stuck" in c for c in cells.values())  # zoom's and large's aif seed 2
+
+
+def test_the_readme_stays_short_and_leads_with_its_generated_finding() -> None:
+    """At most 150 lines (issue #44), the one-sentence finding generated from the results."""
+    text = README.read_text()
+    assert len(text.splitlines()) <= 150
+    assert "**Finding.**" in TABLES["headline"]() and TABLES["headline"]() in text
