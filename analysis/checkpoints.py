@@ -53,6 +53,29 @@ class CheckpointRow(NamedTuple):
     """Models: the latent's mean variance after 3 dev views."""
     dev_mean_steps: float | None
     """PPO policies: mean steps on the dev scenes, greedy, as their training evaluated them."""
+    curve_change: float | None
+    """PPO policies: the relative change of the mean training episode length from the
+    next-to-last to the last ``WINDOW_STEPS`` of training (``curve_change``); flat within
+    ``FLAT_CHANGE``."""
+
+
+WINDOW_STEPS = 100_000
+"""The training windows a learning curve's flatness is judged on (issue #46)."""
+FLAT_CHANGE = 0.02
+"""A curve whose last two windows' mean episode lengths differ by less than this is flat."""
+
+
+def curve_change(log: Path) -> float:
+    """``(last - previous) / previous`` of the mean ``ep_len_mean`` over the last two
+    ``WINDOW_STEPS``-step windows of a PPO training log (negative: still falling)."""
+    table = pd.read_csv(log)
+    end = int(table["timesteps"].max())
+    last = table[table["timesteps"] > end - WINDOW_STEPS]["ep_len_mean"].mean()
+    window = (table["timesteps"] > end - 2 * WINDOW_STEPS) & (
+        table["timesteps"] <= end - WINDOW_STEPS
+    )
+    previous = table[window]["ep_len_mean"].mean()
+    return float((last - previous) / previous)
 
 
 def _json_of(path: Path) -> Path:
@@ -80,6 +103,7 @@ def read_row(path: Path, agents: list[str], level: str, seed: int) -> Checkpoint
             tolerance_sse=float(m["tolerance_sse"]),
             dev_latent_var_k3=float(m["dev_latent_var_k3"]) if "dev_latent_var_k3" in m else None,
             dev_mean_steps=None,
+            curve_change=None,
         )
     if "dev_eval" in meta:
         return CheckpointRow(
@@ -90,6 +114,7 @@ def read_row(path: Path, agents: list[str], level: str, seed: int) -> Checkpoint
             tolerance_sse=None,
             dev_latent_var_k3=None,
             dev_mean_steps=float(meta["dev_eval"]["ppo"]["mean_steps"]),  # the trained policy
+            curve_change=curve_change(path.with_name(f"{path.stem}_train_log.csv")),
         )
     raise UserError(f"{_json_of(path)}: records neither a model's metrics nor a policy's dev_eval")
 
@@ -117,19 +142,25 @@ def _number(value: Any, digits: int) -> str:
     return "" if value is None or pd.isna(value) else f"{value:,.{digits}f}"
 
 
+def _curve(change: Any) -> str:
+    if change is None or pd.isna(change):
+        return ""
+    return f"{change:+.1%}" + (" flat" if abs(change) < FLAT_CHANGE else "")
+
+
 def markdown(table: pd.DataFrame) -> str:
     """The table as Markdown, with its caption."""
     lines = [
         "| level | checkpoint | agents | seed | budget | training (s) | dev SSE (tolerance) "
-        "| latent var, 3 views | dev mean steps |",
-        "|---|---|---|---:|---:|---:|---:|---:|---:|",
+        "| latent var, 3 views | dev mean steps | last 100k vs the 100k before |",
+        "|---|---|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in table.itertuples():
         sse = "" if pd.isna(r.dev_sse) else f"{r.dev_sse:.1f} ({r.tolerance_sse:.0f})"
         lines.append(
             f"| {r.level} | `{r.checkpoint}` | {r.agents} | {r.training_seed} | {r.budget:,} "
             f"| {_number(r.train_time_s, 0)} | {sse} | {_number(r.dev_latent_var_k3, 3)} "
-            f"| {_number(r.dev_mean_steps, 2)} |"
+            f"| {_number(r.dev_mean_steps, 2)} | {_curve(r.curve_change)} |"
         )
     caption = (
         "What each shipped checkpoint's JSON records of its training (made by python -m "
@@ -140,7 +171,10 @@ def markdown(table: pd.DataFrame) -> str:
         "model's mean summed squared error of an unseen view at 64 x 64, predicted from 3-10 "
         "context views of a dev scene, with its GECO tolerance. Latent var: the model latent's mean variance after "
         "3 dev views. Dev mean steps: the PPO policy's greedy actions on the 40 dev scenes, as its "
-        "training evaluated it (ppo-lstm runs sampled in the comparisons). Seed 0 is the "
+        "training evaluated it (ppo-lstm runs sampled in the comparisons). Last 100k vs the "
+        "100k before: the change of the PPO policy's mean training episode length between its "
+        f"last two {WINDOW_STEPS:,}-step windows, 'flat' within {FLAT_CHANGE:.0%} (issue #46's "
+        "rule for a trained-to-convergence peer); a negative change is still learning. Seed 0 is the "
         "default checkpoint; seeds 1-4 live under `seeds/`."
     )
     return "\n".join(lines) + "\n\n" + caption + "\n"

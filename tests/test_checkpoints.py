@@ -59,3 +59,23 @@ def test_a_json_recording_no_training_is_refused(tmp_path: Path) -> None:
     (tmp_path / "model.json").write_text(json.dumps({"format": 1}))
     with pytest.raises(ValueError, match="neither a model's metrics nor a policy's dev_eval"):
         read_row(tmp_path / "model", ["aif"], "paper", 0)
+
+
+def test_curve_change_compares_the_last_two_100k_windows(tmp_path) -> None:
+    """Episode length 10 up to 800k steps, 9 in the last 100k: -10%, not flat; then flat."""
+    import pandas as pd
+    import pytest
+
+    from analysis.checkpoints import FLAT_CHANGE, curve_change
+
+    steps = list(range(2048, 1_000_001, 2048))
+    log = tmp_path / "log.csv"
+    pd.DataFrame(
+        {
+            "timesteps": steps,
+            "ep_len_mean": [9.0 if s > steps[-1] - 100_000 else 10.0 for s in steps],
+        }
+    ).to_csv(log, index=False)
+    assert curve_change(log) == pytest.approx(-0.1)
+    pd.DataFrame({"timesteps": steps, "ep_len_mean": [8.0] * len(steps)}).to_csv(log, index=False)
+    assert abs(curve_change(log)) < FLAT_CHANGE
