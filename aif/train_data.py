@@ -30,15 +30,17 @@ class Banks(NamedTuple):
 
 
 def bank_level(path: Path, split: str) -> str | None:
-    """The level whose default bank of ``split`` is ``path`` (``envs.levels.bank_path``; the
-    paper level's ``train-large`` bank is also found under its older name
-    ``train_large.npz``), or None."""
+    """The level whose default bank of ``split`` is ``path`` (``envs.levels.bank_path``; a
+    bank's ``-`` and ``_`` spellings are one name: the paper level's ``train-large`` bank is
+    ``train_large.npz``, ``Level.bank_files``), or None."""
     from envs.levels import LEVELS, bank_path
 
     here = Path(path).resolve()
     for level in LEVELS:
         default = bank_path(level, split)
-        names = {default, default.with_name(default.name.replace("-", "_"))}
+        names = {default} | {
+            default.with_name(default.name.replace(a, b)) for a, b in (("-", "_"), ("_", "-"))
+        }
         if here in {n.resolve() for n in names}:
             return level
     return None

@@ -18,7 +18,7 @@ from typing import Any
 from aif.agent import AgentConfig
 from envs.config import SearchConfig
 from envs.errors import UserError
-from envs.levels import LEVELS
+from envs.levels import LEVELS, get_level
 from envs.policy import Policy
 
 __all__ = [
@@ -218,7 +218,7 @@ class AgentSpec:
             return None
         if training_seed < 0:
             raise UserError(f"training seed must be non-negative, got {training_seed}")
-        folder = self.checkpoint.parent / LEVELS[level].subfolder
+        folder = self.checkpoint.parent / get_level(level).subfolder
         if training_seed == 0:
             return folder / self.checkpoint.name
         name = f"{self.checkpoint.stem}_seed{training_seed}{self.checkpoint.suffix}"

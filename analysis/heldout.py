@@ -46,7 +46,7 @@ from analysis.stats import (
     summarise,
 )
 from envs.errors import UserError
-from envs.io import atomic_write, atomic_write_text
+from envs.io import atomic_write, atomic_write_text, read_json
 from envs.levels import LEVELS, get_level
 from envs.runs import ArgParser, git_commit, run_cli
 from envs.splits import parse_seeds
@@ -82,9 +82,9 @@ def load_sweeps(folders: list[Path], every_training_seed: bool = False) -> pd.Da
     frames = []
     for folder in folders:
         frame = load_done(folder)
-        provenance = json.loads((folder / "provenance.json").read_text())
+        provenance = read_json(folder / "provenance.json", "sweep provenance")
         commits = folder / "commits.json"
-        ran = json.loads(commits.read_text()) if commits.exists() else {}
+        ran = read_json(commits, "sweep commit list") if commits.exists() else {}
         keys = [
             _run_key(*row)
             for row in zip(frame["level"], frame["agent"], frame["training_seed"], strict=True)

@@ -22,6 +22,7 @@ from tqdm import tqdm
 from analysis.records import read_record, record_files, record_path, write_record
 from analysis.regret import Limit, expected_regrets
 from envs.errors import UserError
+from envs.levels import get_level
 from envs.runs import ArgParser, run_cli
 
 __all__ = ["rescore"]
@@ -34,6 +35,13 @@ def rescore(path: Path, write: bool) -> tuple[float, float, int]:
     """Old mean, new mean and number of changed episodes of the record at ``path``;
     ``write``: rewrite the record when any episode changed."""
     record = read_record(path)
+    config = get_level(record.level).config
+    if record.level_fingerprint != config.fingerprint():
+        raise UserError(
+            f"{path}: made under another task configuration than level {record.level!r}'s "
+            f"(fingerprint {record.level_fingerprint}, the level's {config.fingerprint()}): "
+            "its limit is not this level's, so it is not rescored"
+        )
     episodes = pd.DataFrame(record.episodes)
     old = episodes["expected_regret"].to_numpy(dtype=float)
     new = expected_regrets(episodes, Limit.of_level(record.level))

@@ -17,7 +17,7 @@ import pandas as pd
 
 from analysis.agents import AGENTS, AgentSpec, BuildOptions, checkpoint_files, get_agent
 from analysis.compare_args import CompareArgs
-from envs.errors import UserError
+from envs.errors import MissingFileError, UserError
 from envs.io import sha256_bytes
 from envs.runs import file_sha256, source_closure
 
@@ -89,8 +89,13 @@ def overrides_of(args: CompareArgs, agent: str) -> dict[str, str]:
 
 
 def checkpoint_sha256(spec: AgentSpec, options: BuildOptions) -> dict[str, str]:
-    """SHA-256 of each file of the checkpoint ``spec`` would load (empty: none)."""
-    return {path.suffix.lstrip("."): file_sha256(path) for path in checkpoint_files(spec, options)}
+    """SHA-256 of each file of the checkpoint ``spec`` would load (empty: none); a file
+    that is not there (``--model``, ``--ppo``, ``--zoo-model`` or a shipped one) is refused."""
+    files = checkpoint_files(spec, options)
+    for path in files:
+        if not path.is_file():
+            raise MissingFileError(f"{spec.name}: no checkpoint file {path}")
+    return {path.suffix.lstrip("."): file_sha256(path) for path in files}
 
 
 def build_options(args: CompareArgs) -> BuildOptions:

@@ -15,6 +15,7 @@ from scipy import stats
 
 from analysis.agents import table_order
 from analysis.stats import bootstrap_ci
+from envs.errors import UserError
 
 SEED_COLUMNS = [
     "level",
@@ -90,7 +91,7 @@ def steps_matrix(
         scenes = sorted(int(c) for c in table.columns[table.notna().all(axis=0)])
     missing = [s for s in scenes if s not in table.columns or table[s].isna().any()]
     if missing:
-        raise ValueError(f"some training seed lacks scene(s) {missing[:5]}")
+        raise UserError(f"some training seed lacks scene(s) {missing[:5]}: finish its sweep")
     return table[scenes].to_numpy(dtype=float), [int(s) for s in table.index], scenes
 
 

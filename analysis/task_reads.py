@@ -122,12 +122,31 @@ def _quietly(function: Callable[..., Any], fact: TaskFact | None) -> Callable[..
     return call
 
 
+_HOOKED = threading.Lock()
+"""The hooks are the process's: one recording at a time."""
+
+SUITE_PACKAGES = ("envs", "aif", "baselines", "analysis")
+
+
+def _clear_suite_caches() -> None:
+    """Empty the module-level caches of the suite (``functools.cache``): a value cached
+    before the block (``planners_by_target``'s planners) is computed, and read, again."""
+    for name, module in list(sys.modules.items()):
+        if name.split(".")[0] not in SUITE_PACKAGES or module is None:
+            continue
+        for value in list(vars(module).values()):
+            clear = getattr(value, "cache_clear", None)
+            if callable(clear) and getattr(value, "__module__", None) == name:
+                clear()
+
+
 @contextmanager
 def recording_reads() -> Iterator[set[TaskFact]]:
-    """A set that fills with the facts read of any ``SearchConfig`` in this thread while
-    the block runs (``with recording_reads() as facts: ...``); hooks are removed after."""
-    if _STATE.found is not None:
-        raise RuntimeError("recording_reads does not nest")
+    """A set that fills with the facts read of any ``SearchConfig`` while the block runs
+    (``with recording_reads() as facts: ...``), starting from empty suite caches; every
+    hook is removed after, whatever happens. One recording at a time in the process."""
+    if not _HOOKED.acquire(blocking=False):
+        raise RuntimeError("recording_reads runs once at a time (it hooks the process)")
     original_getattribute = SearchConfig.__getattribute__
     saved_methods = {n: SearchConfig.__dict__[n] for n in _QUIET if n in SearchConfig.__dict__}
     wrapped_methods = {
@@ -147,26 +166,27 @@ def recording_reads() -> Iterator[set[TaskFact]]:
                 return original_getattribute(self, name)
         return original_getattribute(self, name)
 
-    functions = {}
-    for dotted in FUNCTION_FACTS:
-        module_name, _, name = dotted.rpartition(".")
-        functions[dotted] = getattr(importlib.import_module(module_name), name)
     replaced: list[tuple[Any, str, Any]] = []
-    for module in list(sys.modules.values()):
-        namespace = getattr(module, "__dict__", None)
-        if not isinstance(namespace, dict):
-            continue
-        for attribute, value in list(namespace.items()):
-            for name, function in functions.items():
-                if value is function:
-                    replaced.append((module, attribute, value))
-                    setattr(module, attribute, _quietly(function, FUNCTION_FACTS[name]))
     found: set[TaskFact] = set()
-    setattr(SearchConfig, "__getattribute__", getattribute)  # noqa: B010 (a dunder hook)
-    for name, method in saved_methods.items():
-        setattr(SearchConfig, name, _quietly(method, None))
-    _STATE.found, _STATE.depth = found, 0
     try:
+        functions = {}
+        for dotted in FUNCTION_FACTS:
+            module_name, _, name = dotted.rpartition(".")
+            functions[dotted] = getattr(importlib.import_module(module_name), name)
+        for module in list(sys.modules.values()):
+            namespace = getattr(module, "__dict__", None)
+            if not isinstance(namespace, dict):
+                continue
+            for attribute, value in list(namespace.items()):
+                for name, function in functions.items():
+                    if value is function:
+                        replaced.append((module, attribute, value))
+                        setattr(module, attribute, _quietly(function, FUNCTION_FACTS[name]))
+        setattr(SearchConfig, "__getattribute__", getattribute)  # noqa: B010 (a dunder hook)
+        for name, method in saved_methods.items():
+            setattr(SearchConfig, name, _quietly(method, None))
+        _clear_suite_caches()
+        _STATE.found, _STATE.depth = found, 0
         yield found
     finally:
         _STATE.found = None
@@ -175,6 +195,7 @@ def recording_reads() -> Iterator[set[TaskFact]]:
             setattr(SearchConfig, name, method)
         for module, attribute, value in replaced:
             setattr(module, attribute, value)
+        _HOOKED.release()
 
 
 paused = _quiet

@@ -36,7 +36,6 @@ console. ``--records DIR`` rebuilds from other records than ``<out>/records``.
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 from typing import Any
@@ -60,7 +59,7 @@ from analysis.stats import (
     tost_power,
 )
 from envs.errors import UserError
-from envs.io import atomic_write, atomic_write_text
+from envs.io import atomic_write, atomic_write_text, read_json
 from envs.levels import LEVELS
 from envs.runs import ArgParser, run_cli
 from envs.threads import free_cores
@@ -332,7 +331,7 @@ def load_seed_sweeps(
     swept = swept.assign(training_seed=seed[swept.index].astype(int))
     provenance: dict[tuple[str, str, int], dict[str, Any]] = {}
     for folder in sorted(set(swept["sweep"])):
-        runs = json.loads((Path(folder) / "provenance.json").read_text())
+        runs = read_json(Path(folder) / "provenance.json", "sweep provenance")
         for key, value in runs.items():
             level, agent, training_seed = key.split("/")
             if value.get("backend") != "bank":

@@ -28,8 +28,8 @@ The minimum is found by depth-first branch and bound with a memo of exact values
 
 Both keep the value exact (they only skip poses that cannot be strictly better). On the
 7 x 7 level the prior's value (210 / 49 = 4.2857 steps) takes under a second; the paper
-level's is 74 / 25 = 2.96, as the general recursion gives (``tests/test_limit.py`` checks
-both against each other, and the solver against brute force on small grids).
+level's is 74 / 25 = 2.96, as the general recursion gives (``tests/test_bayes_cover.py``
+checks both against each other, and the solver against brute force).
 """
 
 from __future__ import annotations

@@ -57,6 +57,18 @@ def write_generated(files: Mapping[Path, str], check: bool, command: str) -> int
     return 1 if check and stale else 0
 
 
+def read_json(path: Path, what: str) -> Any:
+    """The JSON in ``path``; a missing or damaged file is refused in one line naming it."""
+    from envs.errors import MissingFileError, UserError
+
+    if not path.is_file():
+        raise MissingFileError(f"{path}: no {what} there")
+    try:
+        return json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise UserError(f"{path}: a damaged {what} ({exc})") from None
+
+
 def file_part(name: str) -> str:
     """``name`` as one part of a file name, reversibly: ASCII letters, digits, ``-`` and
     ``.`` stay, every other character (``_``, ``:``, ``/``, ``%``, spaces, non-ASCII) becomes

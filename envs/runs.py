@@ -228,6 +228,8 @@ def exclusive_folder(folder: str | Path, what: str = "output folder") -> Iterato
     killed process never leaves a stale lock behind.
     """
     folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise UserError(f"{what} {folder} is a file, not a folder: name another")
     folder.mkdir(parents=True, exist_ok=True)
     fd = os.open(folder / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
     try:

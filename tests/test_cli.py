@@ -115,3 +115,25 @@ def test_only_a_user_error_is_one_line_a_numpy_or_os_error_keeps_its_traceback(c
     ):
         with pytest.raises((ValueError, OSError)):
             run_cli(bug, [])
+
+
+def test_a_missing_checkpoint_or_an_output_file_in_the_way_is_a_user_error(tmp_path) -> None:
+    """Refused in one line where it used to reach a bare FileNotFoundError/FileExistsError."""
+    from pathlib import Path
+
+    import pytest
+
+    from analysis.agents import AGENTS, BuildOptions
+    from analysis.run_provenance import checkpoint_sha256
+    from envs.errors import UserError
+    from envs.runs import exclusive_folder
+
+    with pytest.raises(UserError, match="no checkpoint file"):
+        checkpoint_sha256(AGENTS["aif"], BuildOptions(model=Path("/nonexistent/model")))
+    with pytest.raises(UserError, match="no checkpoint file"):
+        checkpoint_sha256(AGENTS["ppo"], BuildOptions(ppo=Path("/nonexistent/ppo.zip")))
+    blocker = tmp_path / "out"
+    blocker.write_text("a file")
+    with pytest.raises(UserError, match="is a file"), exclusive_folder(blocker):
+        pass
+    assert blocker.read_text() == "a file"

@@ -48,3 +48,15 @@ def test_the_shipped_records_are_scored_as_this_suite_scores() -> None:
     files = [p for f in folders for p in sorted(f.glob("*.json")) if not p.name.startswith("large")]
     assert len(files) > 50
     main([*map(str, files), "--check", "--no-progress"])
+
+
+def test_a_record_of_another_task_configuration_is_not_rescored(tmp_path: Path) -> None:
+    """Its limit is not the level's: refused, the file as it was."""
+    path = tmp_path / SHIPPED.name
+    data = json.loads(SHIPPED.read_text())
+    data["level_fingerprint"] = "0" * len(data["level_fingerprint"])
+    path.write_text(json.dumps(data))
+    before = path.read_bytes()
+    with pytest.raises(UserError, match="another task configuration"):
+        main([str(path), "--no-progress"])
+    assert path.read_bytes() == before

@@ -92,3 +92,23 @@ def test_the_recorder_sees_a_derived_fact_a_field_and_nothing_else(tmp_path: Pat
     assert facts == {TaskFact.HIGH_POSES, TaskFact.POSE_COUNT}
     _ = config.grid_rows  # outside the block: hooks are gone
     assert facts == {TaskFact.HIGH_POSES, TaskFact.POSE_COUNT}
+
+
+def test_a_cached_planner_is_read_again_and_the_hooks_are_always_removed() -> None:
+    """Reads behind a process-wide cache count in every recording (the test order does not
+    matter), and neither a failure inside nor a second recording leaves a hook behind."""
+    import envs.scene
+    from baselines.bayes import planners_by_target
+
+    original = envs.scene.footprints
+    for _ in range(2):
+        with recording_reads() as facts:
+            planners_by_target(SearchConfig())
+        assert TaskFact.FOOTPRINTS in facts
+    with pytest.raises(ZeroDivisionError), recording_reads():
+        _ = 1 / 0
+    with recording_reads(), pytest.raises(RuntimeError, match="once at a time"):
+        with recording_reads():
+            pass
+    assert envs.scene.footprints is original
+    assert SearchConfig.__getattribute__ is object.__getattribute__
