@@ -57,8 +57,8 @@ _PPO_READS = (
 _PPO_POLICY = Structure(
     Kind.LEARNED,
     "policy trained for 1 M steps on the level's train scenes (250; zoom: the 3,000 of "
-    "train-large), over a hand-built canvas: each view pasted at its pose's cell (high views "
-    "projected)",
+    "train-large; aif's 3,000 are untried for PPO on the other levels), over a hand-built "
+    "canvas: each view pasted at its pose's cell (high views projected)",
 )
 
 SPECS: tuple[AgentSpec, ...] = (
@@ -229,7 +229,8 @@ SPECS: tuple[AgentSpec, ...] = (
             Structure(
                 Kind.LEARNED,
                 "policy trained for 1 M steps on the level's train scenes (250; zoom: the 3,000 "
-                "of train-large); its LSTM is its only memory",
+                "of train-large), a budget at which it is still learning "
+                "(docs/results/checkpoints.md); its LSTM is its only memory",
             ),
             Structure(
                 Kind.RULES,
