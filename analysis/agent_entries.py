@@ -186,9 +186,9 @@ SPECS: tuple[AgentSpec, ...] = (
                 "whether the cube is the larger blob or the smaller",
             ),
         ),
-        dev_tuned="the template detector's thresholds (lookalike dev views); the view "
-        "reader's SIDE_GAIN (zoom dev and validation views), MIN_MASS and SPLIT_MASS (views); "
-        "planning horizon 1 (2 no better on dev)",
+        dev_tuned="the template detector's area_ratio and max_compactness (lookalike dev "
+        "views); the view reader's SIDE_GAIN (zoom dev and validation views), MIN_MASS and "
+        "SPLIT_MASS (views); planning horizon 1 (2 no better on dev)",
     ),
     AgentSpec(
         "ppo",
@@ -338,7 +338,7 @@ SPECS: tuple[AgentSpec, ...] = (
                 "candidate next",
             ),
         ),
-        dev_tuned="shape thresholds (area ratio, squareness; lookalike dev views)",
+        dev_tuned="shape thresholds area_ratio and max_compactness (lookalike dev views)",
     ),
     AgentSpec(
         "bayes",

@@ -24,6 +24,7 @@ import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from functools import wraps
+from pathlib import Path
 from typing import Any
 
 from analysis.agent_spec import TaskFact
@@ -196,6 +197,47 @@ def recording_reads() -> Iterator[set[TaskFact]]:
         for module, attribute, value in replaced:
             setattr(module, attribute, value)
         _HOOKED.release()
+
+
+@contextmanager
+def recording_code() -> Iterator[set[str]]:
+    """A set that fills with the suite's modules whose code runs in this thread while the
+    block runs (``sys.setprofile``): which modules' ``TUNED_ON_DEV`` constants an agent's
+    choices rest on (``tuned_on_dev``)."""
+    roots = {str(Path(importlib.import_module(p).__file__ or "").parent) for p in SUITE_PACKAGES}
+    found: set[str] = set()
+    seen: dict[str, str | None] = {}
+
+    def profile(frame: Any, event: str, arg: Any) -> None:
+        if event != "call":
+            return
+        filename = frame.f_code.co_filename
+        if filename not in seen:
+            seen[filename] = (
+                frame.f_globals.get("__name__")
+                if any(filename.startswith(root) for root in roots)
+                else None
+            )
+        module = seen[filename]
+        if module is not None:
+            found.add(module)
+
+    previous = sys.getprofile()
+    sys.setprofile(profile)
+    try:
+        yield found
+    finally:
+        sys.setprofile(previous)
+
+
+def tuned_on_dev(modules: set[str]) -> dict[str, str]:
+    """``module.NAME`` -> how it was chosen, for every ``TUNED_ON_DEV`` entry of ``modules``."""
+    out = {}
+    for name in sorted(modules):
+        module = sys.modules.get(name)
+        for constant, how in getattr(module, "TUNED_ON_DEV", {}).items():
+            out[f"{name}.{constant}"] = how
+    return out
 
 
 paused = _quiet

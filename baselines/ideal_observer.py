@@ -52,6 +52,14 @@ SIDE_GAIN = 0.5
 Chosen on the zoom dev and validation centre high views: the size rule misjudges 1 of 70
 green pairs at 0.5 and at 0.75, 2 at 0.25 and at 1, 6 at 0 (the raw masses)."""
 
+TUNED_ON_DEV = {
+    "SIDE_GAIN": "zoom dev and validation centre high views",
+    "MIN_MASS": "low views' blob masses",
+    "SPLIT_MASS": "high views' merged blobs",
+}
+"""This module's constants chosen by looking at views (``analysis.task_reads``: every agent
+whose code runs here names them in its ``dev_tuned``)."""
+
 SMALLER_THAN_A_CUBE = {"sphere": True, "cylinder": True, "tile": False}
 """Whether each look-alike shape shows less target-colour mass than a cube from above (a
 sphere's and a cylinder's disc is pi/4 of a cube's square, the tile is 1.6 cubes wide)."""

@@ -30,6 +30,13 @@ from scipy import ndimage
 from envs.config import SearchConfig
 from envs.scene import footprints, grid_xy, pose_heights_m, pose_xy
 
+TUNED_ON_DEV = {
+    "area_ratio": "lookalike dev views' blob areas",
+    "max_compactness": "lookalike dev views' blob squareness",
+}
+"""``TemplateHeuristic``'s thresholds chosen on views (module doc): every agent whose code
+runs here names them in its ``dev_tuned`` (``analysis.task_reads``)."""
+
 
 def chromaticity(image: np.ndarray) -> np.ndarray:
     """(H, W, 3) float chromaticity of a uint8 image (each pixel's rgb over its sum)."""

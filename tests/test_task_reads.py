@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from analysis.agents import AGENTS, BuildOptions, TaskFact, build_policy
-from analysis.task_reads import paused, recording_reads
+from analysis.task_reads import paused, recording_code, recording_reads, tuned_on_dev
 from envs.config import SearchConfig
 from envs.levels import get_level
 from envs.policy import episode_seed
@@ -36,11 +36,18 @@ def level_envs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, ViewBankSe
     return envs
 
 
-def _reads(name: str, level: str, env: ViewBankSearchEnv) -> set[TaskFact]:
+_RECORDED: dict[tuple[str, str], tuple[set[TaskFact], set[str]]] = {}
+
+
+def _reads(name: str, level: str, env: ViewBankSearchEnv) -> tuple[set[TaskFact], set[str]]:
+    """The facts ``name`` reads and the suite modules whose code runs, built and acting on
+    ``level`` (recorded once per agent and level for this module's tests)."""
+    if (name, level) in _RECORDED:
+        return _RECORDED[name, level]
     spec = AGENTS[name]
     obs, _ = env.reset(seed=SCENE)
     decisions = 3 if spec.aif is not None else env.search_config.max_steps
-    with recording_reads() as facts:
+    with recording_reads() as facts, recording_code() as modules:
         policy = build_policy(name, env, env.search_config, BuildOptions(level=level))
         policy.reset(int(obs["target"]), obs["preferred"], seed=episode_seed(SCENE, 0))
         for _ in range(decisions):
@@ -49,7 +56,8 @@ def _reads(name: str, level: str, env: ViewBankSearchEnv) -> set[TaskFact]:
                 obs, _, terminated, truncated, _ = env.step(pose)
             if terminated or truncated:
                 break
-    return facts
+    _RECORDED[name, level] = (set(facts), set(modules))
+    return _RECORDED[name, level]
 
 
 @pytest.mark.parametrize("name", [n for n, s in AGENTS.items() if not s.on_request])
@@ -57,11 +65,25 @@ def test_an_agent_reads_what_its_entry_declares(name: str, level_envs) -> None:
     read: set[TaskFact] = set()
     for level, env in level_envs.items():
         if AGENTS[name].runs_on(level):
-            read |= _reads(name, level, env)
+            read |= _reads(name, level, env)[0]
     declared = set(AGENTS[name].reads)
     undeclared = sorted(f.value for f in read - declared)
     unread = sorted(f.value for f in declared - read)
     assert not undeclared and not unread, f"{name} reads {undeclared} undeclared; {unread} unread"
+
+
+@pytest.mark.parametrize("name", [n for n, s in AGENTS.items() if not s.on_request])
+def test_an_agent_names_every_constant_chosen_on_views_that_its_code_runs(
+    name: str, level_envs
+) -> None:
+    """Its ``dev_tuned`` names each ``TUNED_ON_DEV`` constant of every module whose code
+    ran while it was built and acted (the dev-tuned column, recorded like the told one)."""
+    ran: set[str] = set()
+    for level, env in level_envs.items():
+        if AGENTS[name].runs_on(level):
+            ran |= _reads(name, level, env)[1]
+    unnamed = [c for c in tuned_on_dev(ran) if c.rsplit(".", 1)[1] not in AGENTS[name].dev_tuned]
+    assert not unnamed, f"{name}'s dev_tuned does not name {unnamed}"
 
 
 class _ReadsFootprints:
