@@ -46,6 +46,17 @@ _AIF_RULES = Structure(
 )
 _MAP_DEV = "the map model (3.16 dev steps against 3.79-4.23 for the others)"
 _GQN_DEV = "the model's training recipe (dev SSE and steps)"
+_MAP_READS = (
+    TaskFact.POSE_COUNT,
+    TaskFact.GRID,
+    TaskFact.HIGH_POSES,
+    TaskFact.VIEWPOINTS,
+    TaskFact.FOOTPRINTS,
+)
+"""What the map-model agents read (the map's check that it fits the task reads the grid,
+the high poses and the footprints)."""
+_GQN_READS = (TaskFact.POSE_COUNT, TaskFact.VIEWPOINTS)
+"""What the GQN-model agents read."""
 _PPO_READS = (
     TaskFact.GRID,
     TaskFact.POSE_COUNT,
@@ -79,13 +90,7 @@ SPECS: tuple[AgentSpec, ...] = (
         golden=True,
         stochastic=True,
         loads=aif_files,
-        reads=(
-            TaskFact.POSE_COUNT,
-            TaskFact.GRID,
-            TaskFact.HIGH_POSES,
-            TaskFact.VIEWPOINTS,
-            TaskFact.FOOTPRINTS,
-        ),
+        reads=_MAP_READS,
         written_in=(_MAP_MODEL, _AIF_RULES),
         dev_tuned=f"{_MAP_DEV}; the variance clamp (the paper's kept) and reuse_unchanged",
     ),
@@ -100,7 +105,7 @@ SPECS: tuple[AgentSpec, ...] = (
         only_levels=("paper",),
         stochastic=True,
         loads=aif_files,
-        reads=(TaskFact.POSE_COUNT, TaskFact.VIEWPOINTS),
+        reads=_GQN_READS,
         written_in=(_GQN_MODEL, _AIF_RULES),
         dev_tuned=f"{_GQN_DEV}; the variance clamp (the paper's kept)",
     ),
@@ -114,13 +119,7 @@ SPECS: tuple[AgentSpec, ...] = (
         only_levels=("paper",),  # an ablation of the paper level
         stochastic=True,
         loads=aif_files,
-        reads=(
-            TaskFact.POSE_COUNT,
-            TaskFact.GRID,
-            TaskFact.HIGH_POSES,
-            TaskFact.VIEWPOINTS,
-            TaskFact.FOOTPRINTS,
-        ),
+        reads=_MAP_READS,
         written_in=(_MAP_MODEL,),
         dev_tuned=_MAP_DEV,
     ),
@@ -135,7 +134,7 @@ SPECS: tuple[AgentSpec, ...] = (
         only_levels=("paper",),
         stochastic=True,
         loads=aif_files,
-        reads=(TaskFact.POSE_COUNT, TaskFact.VIEWPOINTS),
+        reads=_GQN_READS,
         written_in=(_GQN_MODEL,),
         dev_tuned=_GQN_DEV,
     ),
@@ -149,7 +148,7 @@ SPECS: tuple[AgentSpec, ...] = (
         only_levels=("paper",),
         stochastic=True,
         loads=aif_files,
-        reads=(TaskFact.POSE_COUNT, TaskFact.VIEWPOINTS),
+        reads=_GQN_READS,
         written_in=(_GQN_MODEL,),
         dev_tuned=_GQN_DEV,
     ),
