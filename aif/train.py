@@ -282,6 +282,30 @@ def record_dev_error(
     return dev
 
 
+SNAPSHOTS = "snapshots"
+
+
+def snapshot_stem(run_dir: Path, iteration: int) -> Path:
+    """Where a run keeps its model at ``iteration`` (``TrainConfig.snapshot_every``)."""
+    return run_dir / SNAPSHOTS / f"model_{iteration:06d}"
+
+
+def keep_snapshot(
+    cfg: TrainConfig, state: TrainingState, task: SearchConfig, run_dir: Path
+) -> None:
+    """Save the model as a selection candidate where ``snapshot_every`` asks for one: every
+    N iterations past the warm-up, and at the end of the budget."""
+    it = state.iteration
+    every = cfg.snapshot_every
+    if every is None or it <= cfg.warmup_iterations:
+        return
+    if it % every == 0 or it == cfg.iterations:
+        extra = dict(train_config=config_to_json(cfg), metrics=dict(iteration=it))
+        stem = snapshot_stem(run_dir, it)
+        stem.parent.mkdir(exist_ok=True)
+        save_model(stem, state.model, task, extra)
+
+
 def run_loop(
     cfg: TrainConfig, state: TrainingState, banks: Banks, run_dir: Path, progress: bool
 ) -> dict[str, float]:
@@ -319,6 +343,7 @@ def run_loop(
             if step % cfg.eval_every == 0 or step == cfg.iterations:
                 state.elapsed_s = time.perf_counter() - t0
                 dev = record_dev_error(state, banks, run_dir, tol, losses, window.take(), writer)
+                keep_snapshot(cfg, state, banks.train.config, run_dir)
     finally:  # also when training diverged: its error then starts a line of its own
         bar.close()
         writer.close()

@@ -55,6 +55,10 @@ class TrainConfig:
     """torch CPU threads; None: the cores free when training starts (``envs.threads``)."""
     eval_every: int = 500
     """Iterations between held-out dev evaluations (and checkpoints)."""
+    snapshot_every: int | None = None
+    """Also keep the model every N iterations past the warm-up, and the final one, as
+    ``<run>/snapshots/model_<iteration>``: the candidates ``analysis.selection`` scores
+    (a multiple of ``eval_every``; None: the final model only)."""
     train_bank: Path = Path("data/banks/train.npz")
     """View bank to train on (rendered from ``train_split`` if missing)."""
     train_split: str = "train"
@@ -94,6 +98,13 @@ def check_config(cfg: TrainConfig) -> None:
     if not 1 <= cfg.min_context <= cfg.max_context:
         raise UserError(
             f"need 1 <= --min-context <= --max-context, got {cfg.min_context} and {cfg.max_context}"
+        )
+    if cfg.snapshot_every is not None and (
+        cfg.snapshot_every < 1 or cfg.snapshot_every % cfg.eval_every
+    ):
+        raise UserError(
+            f"--snapshot-every must be a positive multiple of --eval-every {cfg.eval_every}, "
+            f"got {cfg.snapshot_every}"
         )
     if cfg.warmup_iterations < 0:
         raise UserError(f"--warmup-iterations must be >= 0, got {cfg.warmup_iterations}")
@@ -143,14 +154,17 @@ def spatial_preset(level: str) -> TrainConfig:
     ``aif-no-memory`` load): 10,000 GECO steps at tolerance 35 (SSE at 64 x 64), on the
     level's ``train-large`` bank (all 3,000 scenes), gradient norms clipped at 1e5.
     ``zoom`` trains 20,000 steps: its high branch was still learning at 10,000 (dev SSE
-    105.6 for the 10,000-step run, 69.0 after 20,000; docs/experiments.md)."""
+    105.6 for the 10,000-step run, 69.0 after 20,000; docs/experiments.md). It keeps a
+    snapshot every fifth of its budget: the candidates ``analysis.selection`` scores."""
     from envs.levels import bank_path, get_level
 
     config = get_level(level).config
     rows, cols = config.grid_rows, config.grid_cols
     train_bank = bank_path(level, "train-large")  # paper's: train_large.npz (Level.bank_files)
+    iterations = 20_000 if level == "zoom" else 10_000
     return TrainConfig(
-        iterations=20_000 if level == "zoom" else 10_000,
+        iterations=iterations,
+        snapshot_every=iterations // 5,  # the candidates of analysis.selection's rule
         warmup_iterations=3_000,
         train_split="train-large",
         train_bank=train_bank,

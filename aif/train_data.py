@@ -20,7 +20,7 @@ from aif.belief import kl_to_standard_normal
 from aif.belief import sample as sample_belief
 from aif.model import GenerativeModel, ModelConfig, encode_context, images_to_tensor
 from envs.errors import UserError
-from envs.splits import HELD_OUT_SPLITS, SPLITS, TRAINING_SPLITS, refuse_splits
+from envs.splits import HELD_OUT_SPLITS, SELECTION_SPLITS, SPLITS, TRAINING_SPLITS, refuse_splits
 from envs.view_bank import ViewBank
 
 
@@ -65,7 +65,7 @@ def load_or_render(path: Path, split: str) -> ViewBank:
     return ViewBank.load(path)
 
 
-TRAIN_BANK_REFUSES = (*HELD_OUT_SPLITS, "dev")
+TRAIN_BANK_REFUSES = (*HELD_OUT_SPLITS, *SELECTION_SPLITS)
 DEV_BANK_REFUSES = (*TRAINING_SPLITS, *HELD_OUT_SPLITS)
 
 

@@ -5,6 +5,10 @@
   on 250 scenes it overfits (measured: train SSE 30 against held-out dev SSE 73 at
   30k iterations), so the default model trains on 12x more scenes.
 - ``dev``: seeds 10_000..10_039, for model selection and training-time evaluation.
+- ``select``: seeds 40_000..40_299, the selection split: 300 scenes on which a trained
+  model's checkpoints are scored by the task's own measure (``aif``'s expected regret,
+  ``analysis.selection``) and stuck runs are found. Never trained on; tables never
+  score it.
 - ``validation``: seeds 20_000..20_029, the 30 held-out scenes of the final table,
   used for nothing else. Each has a fixed target colour drawn from ``VALIDATION_TARGET_SEED``.
 - ``test``: seeds 30_000..30_299, the 300 scenes of the multi-seed tables
@@ -30,6 +34,7 @@ SPLITS: dict[str, range] = {
     "dev": range(10_000, 10_040),
     "validation": range(20_000, 20_030),
     "test": range(30_000, 30_300),
+    "select": range(40_000, 40_300),
 }
 TRAINING_SPLITS = ("train", "train-large")
 """Splits whose scenes some shipped model has trained on: never evaluated on."""
@@ -40,6 +45,8 @@ UNSEEDED_RESET_SPLIT = "train-large"
 """Scenes an unseeded ``reset()`` of the live task draws from: training scenes only, so a
 standard RL pipeline (``make_vec_env``, rl-zoo) trains on many scenes and never on an
 evaluation one."""
+SELECTION_SPLITS = ("dev", "select")
+"""Splits that choose models and hyperparameters: never trained on, never scoring a table."""
 VALIDATION_TARGET_SEED = 7_031
 """Seed of the generator that draws each validation scene's target colour."""
 

@@ -370,7 +370,7 @@ def test_presets_are_the_shipped_models_recipes(name: str, level: str, agent: st
     shipped = json.loads(stem.with_suffix(".json").read_text())["train_config"]
     preset = json.loads(json.dumps(dataclasses.asdict(PRESETS[name]()), default=str))
     # where and how it ran (init_from: the stage-2 folder is a run folder, not shipped)
-    where = ("runs_dir", "export", "threads", "resume", "stop_at", "init_from")
+    where = ("runs_dir", "export", "threads", "resume", "stop_at", "init_from", "snapshot_every")
     differ = {
         k: (shipped.get(k), v)
         for k, v in preset.items()

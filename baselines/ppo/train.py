@@ -202,7 +202,7 @@ def _load_scenes(config: TrainConfig) -> _Scenes:
     eval_seeds = parse_seeds(config.eval_scenes)
     check_eval_seeds(eval_seeds)
     train_seeds = parse_seeds(config.train_scenes)
-    refuse_splits(train_seeds, HELD_OUT_SPLITS, "PPO training")
+    refuse_splits(train_seeds, (*HELD_OUT_SPLITS, "select"), "PPO training")
     overlap = sorted(set(train_seeds) & set(eval_seeds))
     if overlap:
         raise UserError(
