@@ -68,8 +68,8 @@ def build_ppo(spec: AgentSpec, env: Any, config: SearchConfig, opts: BuildOption
 
 
 def ppo_override(spec: AgentSpec, opts: BuildOptions) -> Path | None:
-    """``--ppo`` replaces the checkpoint of the ``ppo`` agent only (not its variants)."""
-    return opts.ppo if spec.name == "ppo" else None
+    """``--ppo`` replaces the checkpoint of an agent that takes it (``ppo``; not its variants)."""
+    return opts.ppo if "ppo" in spec.options else None
 
 
 def shipped_checkpoint(spec: AgentSpec, opts: BuildOptions) -> Path:

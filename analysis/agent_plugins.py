@@ -1,14 +1,18 @@
-"""Agents from outside the suite: a ``module:attribute`` factory or an installed entry point.
+"""Agents from outside the suite: a ``module:attribute`` or an installed entry point.
 
-``--agents mypkg.module:make_agent`` names a factory ``make_agent(config, options) ->
-Policy``, and an installed package can add named agents through the entry-point group
-``yolo_active_search.agents`` (as gymnasium's envs are added). ``outside_agent`` imports
+``--agents mypkg.module:SPEC`` names an ``AgentSpec`` the module registered with
+``register_agent``, as the suite's own agents are (checkpoints per level and training seed,
+``stochastic``, ``only_levels``, what is written into it); ``--agents mypkg.module:make_agent``
+names the short form, a factory ``make_agent(config, options) -> Policy``. An installed
+package adds named agents through the entry-point group ``yolo_active_search.agents`` (as
+gymnasium's envs are added), each naming either. ``outside_agent`` imports
 one and describes it as an ``AgentSpec``, with its origin for provenance: the hash of its
 module and every outside module it imports, or its distribution's files.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import inspect
 from collections.abc import Callable
@@ -16,7 +20,7 @@ from functools import cache
 from importlib.metadata import entry_points
 from typing import Any
 
-from analysis.agent_spec import AgentSpec, BuildOptions, Told
+from analysis.agent_spec import AgentSpec, BuildOptions, Told, register_agent
 from analysis.outside_provenance import distribution_digest, module_digest
 from envs.config import SearchConfig
 from envs.errors import AgentContractError, UserError
@@ -86,6 +90,12 @@ def outside_agent(name: str, builtin: tuple[str, ...]) -> AgentSpec:
         dist = found[0].dist
         where = found[0].module
         source = distribution_digest(dist, where) if dist is not None else module_digest(where)
+    if isinstance(factory, AgentSpec):  # registered with register_agent, as the suite's
+        if ":" not in name and factory.name != name:
+            raise UserError(
+                f"agent {name!r}: its entry point names an agent registered as {factory.name!r}"
+            )
+        return dataclasses.replace(register_agent(factory), name=name, source=source)
     if not callable(factory):
         raise UserError(f"agent {name!r} is not a factory: {factory!r} is not callable")
     doc = (inspect.getdoc(factory) or "an agent from outside the suite").strip().splitlines()[0]

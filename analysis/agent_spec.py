@@ -22,6 +22,7 @@ from envs.levels import LEVELS, get_level
 from envs.policy import Policy
 
 __all__ = [
+    "OPTION_NAMES",
     "AgentSpec",
     "BuildOptions",
     "Kind",
@@ -29,6 +30,8 @@ __all__ = [
     "TaskFact",
     "Told",
     "checkpoint_exists",
+    "register_agent",
+    "registered_agents",
 ]
 
 
@@ -178,6 +181,10 @@ class AgentSpec:
     )
     """The files it would load under given options, whose hashes decide its episodes
     (``checkpoint_files``; None: none)."""
+    options: tuple[str, ...] = field(default=(), kw_only=True)
+    """The ``BuildOptions`` overrides it honours (of ``OPTION_NAMES``): what a comparison's
+    ``--model``, ``--num-samples``, ``--ppo`` or ``--zoo-model`` replaces of it, recorded in
+    its result as its overrides."""
 
     @property
     def privileged(self) -> bool:
@@ -249,3 +256,57 @@ class AgentSpec:
 def checkpoint_exists(path: Path | None) -> bool:
     """Whether a checkpoint (a zip, or a model stem with its JSON) is there."""
     return path is not None and (path.exists() or path.with_suffix(".json").exists())
+
+
+OPTION_NAMES = ("model", "num_samples", "ppo", "zoo_model")
+"""The ``BuildOptions`` fields an agent may honour (``AgentSpec.options``)."""
+
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._:-]{0,99}")
+_REGISTRY: dict[str, AgentSpec] = {}
+
+
+def register_agent(spec: AgentSpec) -> AgentSpec:
+    """Register an agent: the one call the suite's agents (``analysis.agent_entries``) and
+    an outside package's make alike, beside their code. Returns ``spec``, checked:
+
+    - its name is one word of letters, digits and ``._:-``, registered once;
+    - ``told``, ``reads`` and ``written_in`` hold ``Told``, ``TaskFact`` and ``Structure``
+      members; ``only_levels`` names levels; ``options`` names ``OPTION_NAMES``;
+    - ``build`` and ``loads`` are callables ``build(spec, env, config, options) -> Policy``
+      and ``loads(spec, options) -> [paths]``.
+
+    A learned agent declares ``checkpoint``, its shipped file on the paper level: the file of
+    the same name under ``<folder>/<level>/`` is its checkpoint on another level, and
+    ``seeds/<name>_seed<k>`` beside that one the checkpoint of training seed ``k``
+    (``AgentSpec.checkpoint_for``, ``training_seeds``).
+    """
+    if not isinstance(spec, AgentSpec):
+        raise UserError(f"register_agent takes an AgentSpec, got {type(spec).__name__}")
+    if not isinstance(spec.name, str) or not _NAME.fullmatch(spec.name):
+        raise UserError(f"agent name {spec.name!r} must be one word of letters, digits and ._:-")
+    checks: tuple[tuple[str, tuple[Any, ...], type], ...] = (
+        ("told", spec.told, Told),
+        ("reads", spec.reads, TaskFact),
+        ("written_in", spec.written_in, Structure),
+    )
+    for what, values, kind in checks:
+        if not isinstance(values, tuple) or not all(isinstance(v, kind) for v in values):
+            raise UserError(f"agent {spec.name!r}: {what} must be a tuple of {kind.__name__}")
+    unknown = [lv for lv in spec.only_levels or () if lv not in LEVELS]
+    if unknown:
+        raise UserError(f"agent {spec.name!r}: unknown levels {unknown}; levels are {list(LEVELS)}")
+    bad = [o for o in spec.options if o not in OPTION_NAMES]
+    if bad:
+        raise UserError(f"agent {spec.name!r}: unknown options {bad}; choose from {OPTION_NAMES}")
+    if not callable(spec.build) or (spec.loads is not None and not callable(spec.loads)):
+        raise UserError(f"agent {spec.name!r}: build and loads must be callables")
+    held = _REGISTRY.get(spec.name)
+    if held is not None and held != spec:
+        raise UserError(f"agent {spec.name!r} is registered twice, with different entries")
+    _REGISTRY[spec.name] = spec
+    return spec
+
+
+def registered_agents() -> dict[str, AgentSpec]:
+    """Every registered agent by name, in registration order (the suite's first)."""
+    return dict(_REGISTRY)

@@ -33,6 +33,8 @@ from analysis.agent_spec import (
     TaskFact,
     Told,
     checkpoint_exists,
+    register_agent,
+    registered_agents,
 )
 from envs.config import SearchConfig
 from envs.errors import UserError
@@ -62,6 +64,8 @@ __all__ = [
     "checkpoint_files",
     "failure_reason",
     "get_agent",
+    "register_agent",
+    "registered_agents",
     "table_order",
 ]
 

@@ -42,7 +42,8 @@ def provenance(args: CompareArgs, env: Any) -> dict[str, Any]:
     ``episodes.csv`` and checked on every resume.
     """
     options = build_options(args)
-    outside = {name: get_agent(name).source for name in args.agents or () if name not in AGENTS}
+    named = {name: get_agent(name) for name in args.agents or () if name not in AGENTS}
+    outside = {name: spec.source for name, spec in named.items()}
     return dict(
         level=args.level,
         search_fingerprint=args.search.fingerprint(),
@@ -51,7 +52,9 @@ def provenance(args: CompareArgs, env: Any) -> dict[str, Any]:
         policy_seed=args.policy_seed,
         num_samples=args.num_samples,
         checkpoint_sha256={
-            name: sha for name, spec in AGENTS.items() if (sha := checkpoint_sha256(spec, options))
+            name: sha
+            for name, spec in {**AGENTS, **named}.items()
+            if (sha := checkpoint_sha256(spec, options))
         },
         aif_agents={
             name: dataclasses.asdict(spec.aif) for name, spec in AGENTS.items() if spec.aif
@@ -76,16 +79,8 @@ def scene_source(bank: Any | None) -> dict[str, str]:
 def overrides_of(args: CompareArgs, agent: str) -> dict[str, str]:
     """What this comparison replaced of ``agent``'s own settings (for its result record)."""
     spec = get_agent(agent)
-    found: dict[str, str] = {}
-    if spec.aif is not None and args.model is not None:
-        found["model"] = str(args.model)
-    if spec.aif is not None and args.num_samples is not None:
-        found["num_samples"] = str(args.num_samples)
-    if agent == "ppo" and args.ppo is not None:
-        found["ppo"] = str(args.ppo)
-    if agent == "zoo" and args.zoo_model is not None:
-        found["zoo_model"] = str(args.zoo_model)
-    return found
+    given = {name: getattr(args, name) for name in spec.options}  # AgentSpec.options
+    return {name: str(value) for name, value in given.items() if value is not None}
 
 
 def checkpoint_sha256(spec: AgentSpec, options: BuildOptions) -> dict[str, str]:

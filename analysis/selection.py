@@ -53,6 +53,7 @@ STUCK_FACTOR = 1.5
 """A run is stuck above this multiple of the median of the level's first runs."""
 FIRST_RUNS = 5
 """How many runs a level ships, and how many first runs (seeds 0..4) set the median."""
+REPO = Path(__file__).resolve().parent.parent
 SCORES = Path("docs/results/selection/scores.csv")
 REPORT = Path("docs/results/selection/selection.md")
 COLUMNS = [
@@ -229,6 +230,12 @@ class Judge:
     """Levels to judge (those with scores)."""
 
 
+def repo_relative(stem: str | Path) -> str:
+    """A checkpoint stem as the scores file names it: relative to the repository when in it."""
+    path = Path(stem).resolve()
+    return str(path.relative_to(REPO)) if path.is_relative_to(REPO) else str(path)
+
+
 def read_scores(path: Path) -> pd.DataFrame:
     if not path.exists():
         return pd.DataFrame(columns=COLUMNS)
@@ -259,7 +266,7 @@ def score(args: Score) -> pd.DataFrame:
                 training_seed=args.training_seed,
                 iteration=iteration,
                 budget=budget,
-                candidate=str(stem),
+                candidate=repo_relative(stem),
                 weights_sha256=file_sha256(stem.with_suffix(".safetensors")),
                 scenes=scenes,
                 expected_regret=round(regret, 6),
@@ -273,6 +280,7 @@ def score(args: Score) -> pd.DataFrame:
         old = old[~replaced]
     merged = pd.concat([old, new] if len(old) else [new], ignore_index=True)
     merged = merged.sort_values(key, kind="stable")
+    merged["candidate"] = merged["candidate"].map(repo_relative)
     args.scores.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(args.scores, merged.to_csv(index=False))
     return new

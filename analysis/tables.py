@@ -11,13 +11,16 @@ entry in each, and its two marker lines in the page. ``--check`` changes nothing
 from __future__ import annotations
 
 import re
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from envs.errors import UserError
 from envs.io import atomic_write_text
 from envs.runs import ArgParser, run_cli
+
+if TYPE_CHECKING:
+    from analysis.agent_spec import AgentSpec
 
 REPO = Path(__file__).resolve().parent.parent
 README = REPO / "README.md"
@@ -37,10 +40,11 @@ def _repo_path(path: Path) -> str:
         return path.as_posix()
 
 
-def agents_table() -> str:
-    """The agent registry (``analysis.agents.AGENTS``): what each agent is, what it is told
-    at run time and of the task's configuration, what structure of the task is written into
-    it, what was chosen on dev scenes, and its shipped checkpoint on the paper level."""
+def agents_table(specs: Iterable[AgentSpec] | None = None) -> str:
+    """The agent registry (``analysis.agents.AGENTS``, or ``specs``: outside agents' rows
+    too): what each agent is, what it is told at run time and of the task's configuration,
+    what structure of the task is written into it, what was chosen on dev scenes, and its
+    shipped checkpoint on the paper level."""
     from analysis.agents import AGENTS, Kind
 
     rows = [
@@ -48,7 +52,7 @@ def agents_table() -> str:
         "| chosen on dev | checkpoint |",
         "|---|---|---|---|---|---|",
     ]
-    for spec in AGENTS.values():
+    for spec in AGENTS.values() if specs is None else specs:
         told = ", ".join(item.value for item in spec.told) or "nothing"
         if spec.reads:
             told += "; config: " + ", ".join(fact.value for fact in spec.reads)
