@@ -40,12 +40,13 @@ banks:
 	$(SETUP) && $(PY) -m envs.view_bank --split train --out data/banks/train.npz
 	$(PY) -m envs.view_bank --split train-large --out data/banks/train_large.npz --chunk-size 100
 	$(PY) -m envs.view_bank --split dev --out data/banks/dev.npz
+	$(PY) -m envs.view_bank --split select --out data/banks/select.npz
 	$(PY) -m envs.view_bank --split test --out data/banks/test.npz
 
-## View banks of the task levels (data/banks/<level>/): dev and validation for every level,
+## View banks of the task levels (data/banks/<level>/): dev, select and validation for every level,
 ## train for PPO, and the map model's training scenes (train-large).
 banks-levels:
-	$(SETUP) && for l in $(LEVELS); do for s in dev validation; do \
+	$(SETUP) && for l in $(LEVELS); do for s in dev select validation; do \
 		$(PY) -m envs.view_bank --level $$l --split $$s || exit 1; done; done
 	for l in lookalike large; do $(PY) -m envs.view_bank --level $$l --split train || exit 1; done
 	for l in $(LEVELS); do $(PY) -m envs.view_bank --level $$l --split train-large \

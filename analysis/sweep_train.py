@@ -17,39 +17,23 @@ from __future__ import annotations
 import subprocess
 import sys
 import time
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 from tqdm import tqdm
 
 from analysis.agents import AGENTS
 from analysis.ray_cluster import check_num_cpus, start_ray
+from analysis.recipes import RECIPES, Recipe, load_recipes
 from envs.errors import UserError
-from envs.levels import get_level
+from envs.levels import Level, get_level
 from envs.runs import parse_args
 from envs.splits import parse_seeds, unique_in_order
 
-RECIPES = Path(__file__).with_name("recipes.toml")
 PYTHON = "{python}"
 """Stands for the interpreter of the process that runs a job (a cluster node's own)."""
 REPO = Path(__file__).resolve().parent.parent
-
-
-def load_recipes(path: Path = RECIPES) -> dict[str, dict[str, dict[str, Any]]]:
-    """``{agent: {level: recipe}}`` from the recipes file (a bad file is one clear error)."""
-    try:
-        recipes = tomllib.loads(path.read_text())
-    except (OSError, tomllib.TOMLDecodeError) as exc:
-        raise UserError(f"cannot read training recipes {path}: {exc}") from exc
-    for agent, levels in recipes.items():
-        for level, recipe in levels.items():
-            if "command" not in recipe or "runs_dir_flag" not in recipe:
-                raise UserError(f"{path}: [{agent}.{level}] needs command and runs_dir_flag")
-            if "export_flag" not in recipe and "export_command" not in recipe:
-                raise UserError(f"{path}: [{agent}.{level}] needs export_flag or export_command")
-    return recipes
 
 
 @dataclass
@@ -98,24 +82,28 @@ def plan_jobs(args: TrainSweepArgs) -> list[TrainJob]:
             "train there without --ship, then export the run folders here"
         )
     recipes = load_recipes(args.recipes)
+    unknown = sorted(set(recipes) - set(AGENTS))
+    if unknown:
+        raise UserError(f"{args.recipes}: recipes for agents the registry lacks: {unknown}")
     seeds = parse_seeds(args.training_seeds)
     jobs = []
-    for level in unique_in_order(args.levels, "--levels"):
-        get_level(level)
+    for name in unique_in_order(args.levels, "--levels"):
+        level = get_level(name)  # where a level's name enters
         for agent in unique_in_order(args.agents, "--agents", choices=list(recipes)):
             recipe = recipes.get(agent, {}).get(level)
             if recipe is None:
-                have = [f"{a}/{lv}" for a, lvs in recipes.items() for lv in lvs]
-                raise UserError(f"no training recipe for {agent} on {level!r}; recipes: {have}")
-            for path in [a for a in recipe["command"] if a.endswith(".npz")]:
+                have = [f"{a}/{lv.name}" for a, lvs in recipes.items() for lv in lvs]
+                raise UserError(f"no training recipe for {agent} on {name!r}; recipes: {have}")
+            named = [Path(a) for a in recipe.command if a.endswith(".npz")]
+            for path in [*named, *recipe.bank_files(level)]:
                 if not (REPO / path).exists():
                     raise UserError(
-                        f"{agent} on {level!r} trains on {path}, which is missing: "
+                        f"{agent} on {name!r} trains on {path}, which is missing: "
                         "render it first (make banks, make banks-levels)"
                     )
             spec = AGENTS[agent]
             for seed in seeds:
-                target = spec.checkpoint_for(level, seed)
+                target = spec.checkpoint_for(name, seed)
                 assert target is not None  # a recipe exists only for learned agents
                 if not args.retrain and (target.exists() or target.with_suffix(".json").exists()):
                     print(f"skip {agent}/{level}/seed {seed}: {target} is shipped", file=sys.stderr)
@@ -125,29 +113,27 @@ def plan_jobs(args: TrainSweepArgs) -> list[TrainJob]:
 
 
 def job(
-    agent: str, level: str, seed: int, recipe: dict[str, Any], target: Path, args: TrainSweepArgs
+    agent: str, level: Level, seed: int, recipe: Recipe, target: Path, args: TrainSweepArgs
 ) -> TrainJob:
-    runs = (args.runs_dir / level).resolve()
+    runs = (args.runs_dir / level.name).resolve()
     stem = target.with_suffix("") if target.suffix == ".zip" else target
     train = [
         PYTHON,
         "-m",
-        *recipe["command"],
+        *recipe.argv(level),
         "--seed",
         str(seed),
-        recipe["runs_dir_flag"],
+        recipe.runs_dir_flag,
         str(runs),
     ]
     commands = [train]
-    if args.ship and "export_flag" in recipe:
-        train += [recipe["export_flag"], str(stem)]
-    elif args.ship:
+    if args.ship and recipe.export_flag is not None:
+        train += [recipe.export_flag, str(stem)]
+    elif args.ship and recipe.export_command is not None:
         # the run folder is only known after training: "{run}" is the newest of this seed
-        commands.append(
-            [PYTHON, "-m", *recipe["export_command"], "--run", "{run}", "--to", str(stem)]
-        )
+        commands.append([PYTHON, "-m", *recipe.export_command, "--run", "{run}", "--to", str(stem)])
     log = runs / f"{agent}__seed{seed}.log"
-    return TrainJob(agent, level, seed, commands, log)
+    return TrainJob(agent, level.name, seed, commands, log)
 
 
 def run_job(job: TrainJob) -> str:

@@ -13,9 +13,10 @@ import pytest
 import yaml
 
 from analysis.agents import AGENTS, agents_for
-from analysis.sweep_train import load_recipes
+from analysis.recipes import load_recipes
 from baselines.ppo.config import TrainConfig
-from envs.levels import LEVELS
+from envs.errors import UserError
+from envs.levels import LEVELS, bank_path
 from tests.conftest import REPO_ROOT
 
 MAKEFILE = (REPO_ROOT / "Makefile").read_text()
@@ -53,10 +54,62 @@ def test_every_learned_agent_has_a_recipe_on_every_level_it_runs_on() -> None:
             continue
         trained = {level for level in LEVELS if spec.runs_on(level)}
         if name in recipes:
-            assert set(recipes[name]) == trained, name
+            assert {level.name for level in recipes[name]} == trained, name
     assert set(recipes) <= set(AGENTS)
-    for name, by_level in recipes.items():
-        assert set(by_level) <= set(LEVELS), name
+
+
+def test_the_makefile_trains_only_what_has_a_recipe() -> None:
+    """Each ``analysis.sweep train`` line of the Makefile names agents with a recipe on
+    every level it names (``$(LEVELS)`` and the default ``paper`` included)."""
+    recipes = {agent: {lv.name for lv in by} for agent, by in load_recipes().items()}
+    lines = re.findall(r"analysis\.sweep train((?:.*\\\n)*.*)", MAKEFILE)
+    assert len(lines) >= 4
+    for line in lines:
+        line = line.replace("\\\n", " ").replace("$(LEVELS)", " ".join(_make_list("LEVELS")))
+        agents = re.search(r"--agents ((?:[a-z][\w-]* ?)+)", line)
+        levels = re.search(r"--levels ((?:[a-z][\w-]* ?)+)", line)
+        named = levels.group(1).split() if levels else ["paper"]
+        for agent in agents.group(1).split() if agents else []:
+            assert set(named) <= recipes.get(agent, set()), (agent, named)
+
+
+def test_recipes_name_splits_and_resolve_them_to_each_level_s_banks() -> None:
+    recipes = load_recipes()
+    for by_level in recipes.values():
+        for level, recipe in by_level.items():
+            assert not [a for a in recipe.command if a.endswith(".npz")], "a path, not a split"
+            argv = recipe.argv(level)
+            for flag, split in recipe.banks.items():
+                assert argv[argv.index(flag) + 1] == str(bank_path(level.name, split))
+    ppo = recipes["ppo"][LEVELS["zoom"]]
+    assert ppo.banks == {"--train-bank": "train-large", "--dev-bank": "dev"}
+
+
+@pytest.mark.parametrize(
+    ("entry", "message"),
+    [
+        ('command = ["x"]\nruns_dir_flag = "--runs"\n', "exactly one of export_flag"),
+        (
+            'command = ["x"]\nruns_dir_flag = "--runs"\nexport_flag = "--e"\nbanks = { "--b" = "tset" }\n',
+            "unknown splits",
+        ),
+        ('command = ["x"]\nruns_dir_flag = "runs"\nexport_flag = "--e"\n', "runs_dir_flag"),
+        ('command = []\nruns_dir_flag = "--runs"\nexport_flag = "--e"\n', "command"),
+        (
+            'command = ["x"]\nruns_dir_flag = "--runs"\nexport_flag = "--e"\nminutes = 9\n',
+            "minutes",
+        ),
+    ],
+)
+def test_a_bad_recipe_is_one_line_naming_its_place(tmp_path, entry: str, message: str) -> None:
+    path = tmp_path / "recipes.toml"
+    path.write_text("[aif.paper]\n" + entry)
+    with pytest.raises(UserError, match=message) as caught:
+        load_recipes(path)
+    assert "[aif.paper]" in str(caught.value) and "\n" not in str(caught.value)
+    path.write_text('[aif.moon]\ncommand = ["x"]\nruns_dir_flag = "--r"\nexport_flag = "--e"\n')
+    with pytest.raises(UserError, match="names no level"):
+        load_recipes(path)
 
 
 ZOO_KEYS = {
@@ -89,3 +142,6 @@ def test_the_zoo_hyperparameters_are_the_suite_s_own(file: str) -> None:
         scale = next(w for w in entry["env_wrapper"] if isinstance(w, dict))
         assert scale["baselines.ppo.train.ScaleReward"]["scale"] == defaults.reward_scale
     assert zoo["PandaActiveSearchBank-v1"]["env_kwargs"]["bank"] == str(defaults.train_bank)
+    # and the bank the paper level's PPO recipe trains on
+    recipe = load_recipes()["ppo"][LEVELS["paper"]]
+    assert str(defaults.train_bank) == str(bank_path("paper", recipe.banks["--train-bank"]))
