@@ -265,8 +265,21 @@ def headline() -> str:
     )
 
 
+def splits_table() -> str:
+    """The scene splits (``envs.splits``): seeds, count and use."""
+    from envs.splits import SPLIT_USES, SPLITS
+
+    rows = ["| split | seeds | scenes | use |", "|---|---|---:|---|"]
+    for name, seeds in SPLITS.items():
+        rows.append(
+            f"| `{name}` | {seeds.start}-{seeds.stop - 1} | {len(seeds):,} | {SPLIT_USES[name]} |"
+        )
+    return "\n".join(rows)
+
+
 TABLES: dict[str, Callable[[], str]] = {
     "headline": headline,
+    "splits": splits_table,
     "agents": agents_table,
     "heldout": heldout_table,
     "heldout-claims": heldout_claims,
@@ -276,7 +289,8 @@ TABLES: dict[str, Callable[[], str]] = {
 
 PAGES: dict[Path, tuple[str, ...]] = {
     README: ("headline", "agents", "heldout", "seeds"),
-    RESULTS_PAGE: ("heldout-claims",),  # seed 0's sentences: the README leads with the seeds'
+    RESULTS_PAGE: ("heldout-claims",),
+    REPO / "docs" / "task.md": ("splits",),  # seed 0's sentences: the README leads with the seeds'
 }
 """Each page with generated tables, and the tables it holds."""
 

@@ -36,6 +36,15 @@ SPLITS: dict[str, range] = {
     "test": range(30_000, 30_300),
     "select": range(40_000, 40_300),
 }
+SPLIT_USES: dict[str, str] = {
+    "train": "the paper's 250 training scenes (PPO, the paper-configuration model `gqn_paper`)",
+    "train-large": "a superset of `train` for the map model (on 250 scenes it overfits)",
+    "dev": "training-time evaluation and tuning",
+    "validation": "the held-out scenes of the README's main command and the golden files",
+    "test": "the held-out scenes of every table (`analysis.sweep`)",
+    "select": "choosing `aif`'s checkpoint and finding stuck runs (`analysis.selection`)",
+}
+"""What each split is for (docs/task.md's table is generated from this and ``SPLITS``)."""
 TRAINING_SPLITS = ("train", "train-large")
 """Splits whose scenes some shipped model has trained on: never evaluated on."""
 HELD_OUT_SPLITS = ("validation", "test")

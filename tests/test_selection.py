@@ -25,7 +25,7 @@ from analysis.selection import (
 from envs.errors import UserError
 from envs.levels import get_level
 from envs.runs import write_run_files
-from envs.splits import HELD_OUT_SPLITS, SELECTION_SPLITS, SPLITS, TRAINING_SPLITS
+from envs.splits import HELD_OUT_SPLITS, SELECTION_SPLITS, SPLIT_USES, SPLITS, TRAINING_SPLITS
 
 
 def test_the_selection_split_has_300_scenes_apart_from_every_other() -> None:
@@ -36,6 +36,7 @@ def test_the_selection_split_has_300_scenes_apart_from_every_other() -> None:
             assert not select & set(seeds), name
     assert "select" in SELECTION_SPLITS
     assert not set(SELECTION_SPLITS) & {*TRAINING_SPLITS, *HELD_OUT_SPLITS}
+    assert list(SPLIT_USES) == list(SPLITS)  # docs/task.md's table has a use for each
 
 
 def _runs(scores: dict[int, float]) -> dict[int, list[Candidate]]:
