@@ -18,12 +18,12 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
-import tyro  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
 
 from aif.checkpoint import GQN_MODEL, load_model  # noqa: E402
 from aif.model import encode_context  # noqa: E402
 from envs.io import atomic_write  # noqa: E402
+from envs.runs import parse_args, run_cli
 from envs.view_bank import ViewBank  # noqa: E402
 
 
@@ -57,7 +57,7 @@ def mosaic(images: np.ndarray, rows: int, cols: int, pad: int = 2) -> np.ndarray
 
 
 def main(argv: list[str] | None = None) -> None:
-    args = tyro.cli(ModelFigureArgs, args=argv)
+    args = parse_args(ModelFigureArgs, argv, "aif.model_figure")
     bank = ViewBank.load(args.bank)
     model, meta = load_model(args.model, expect=bank.config)
     rng = np.random.default_rng(args.seed)
@@ -106,4 +106,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -16,13 +16,13 @@ from pathlib import Path
 import gymnasium as gym
 import imageio.v3 as iio
 import numpy as np
-import tyro
 
 import envs  # noqa: F401
 from analysis.agents import build_policy
 from envs.config import SearchConfig
 from envs.io import atomic_write
 from envs.policy import run_episode
+from envs.runs import parse_args, run_cli
 from envs.splits import target_for
 from envs.wrappers import SingleEnvNumpy
 
@@ -89,7 +89,7 @@ class VideoArgs:
 
 
 def main(argv: list[str] | None = None) -> None:
-    args = tyro.cli(VideoArgs, args=argv)
+    args = parse_args(VideoArgs, argv, "analysis.video")
     with tempfile.TemporaryDirectory() as tmp:
         left = record(args.left, args.scene_seed, args.search, Path(tmp), args.fps)
         right = record(args.right, args.scene_seed, args.search, Path(tmp), args.fps)
@@ -110,4 +110,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -250,16 +250,44 @@ def exclusive_folder(folder: str | Path, what: str = "output folder") -> Iterato
 def parse_args(spec: Any, argv: Sequence[str] | None, module: str, default: Any = None) -> Any:
     """``tyro.cli(spec)`` on ``argv``, its defaults from ``default`` (a preset) when given.
 
-    tyro reports a bad option itself (its panel names the option and what it expected)
-    and exits 2; ``--help`` prints tyro's help and exits 0. What the suite checks after
-    parsing raises ``UserError``, which ``run_cli`` prints as one line.
+    ``--help`` prints tyro's help and exits 0. A bad option or value, which tyro reports in a
+    panel and exits 2 on, is a ``UserError`` instead: the panel's text in one line, which
+    ``run_cli`` prints as ``error: ...`` (the one convention of every command).
     """
+    import contextlib
+    import io
+
     import tyro
 
     preset = {} if default is None else {"default": default}  # a None default warns
-    return tyro.cli(
-        spec, args=None if argv is None else list(argv), prog=f"python -m {module}", **preset
-    )
+    shown = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(shown), contextlib.redirect_stderr(shown):
+            return tyro.cli(
+                spec, args=None if argv is None else list(argv), prog=f"python -m {module}", **preset
+            )
+    except SystemExit as exc:
+        if exc.code in (0, None):  # --help
+            sys.stdout.write(shown.getvalue())
+            raise
+        raise UserError(panel_line(shown.getvalue())) from None
+
+
+_PANEL_EDGES = "│╭╮╰╯─┃┏┓┗┛━ |+"
+
+
+def panel_line(text: str) -> str:
+    """A tyro error panel's text as one line: its frame, title, rules, the option's help
+    and the help pointer dropped."""
+    kept = []
+    for line in text.splitlines():
+        line = line.strip(_PANEL_EDGES)
+        if line.startswith(("Argument helptext", "For full helptext")):
+            break
+        if line and set(line) - set(_PANEL_EDGES + "-="):
+            kept.append(" ".join(line.split()))
+    kept = kept[1:] if len(kept) > 1 else kept  # the panel's title ("Value error")
+    return " ".join(kept) or "bad command line (see --help)"
 
 
 class ArgParser(argparse.ArgumentParser):

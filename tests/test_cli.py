@@ -52,41 +52,57 @@ def test_compare_command_writes_its_folder_and_resumes(small_bank, tmp_path) -> 
     )
 
 
-ARGPARSE_TOOLS = {
+BAD_ARGUMENTS = {
     "analysis.heldout": ["--records", "/nonexistent/records"],
     "analysis.report": ["--records", "/nonexistent/records"],
     "analysis.training_seeds": ["--sweeps", "/nonexistent/sweep"],
     "analysis.golden": ["--level", "no-such-level"],
-    "analysis.tables": ["--no-such-flag"],
-    "analysis.regret_phases": ["--no-such-flag"],
-    "analysis.levels_table": ["--no-such-flag"],
-    "analysis.checkpoints": ["--no-such-flag"],
     "aif.checkpoint": ["--seal"],
     "analysis.rescore": ["/nonexistent/records"],
+    "analysis.compare": ["--workers", "x"],
+    "analysis.sweep": ["train", "--training-seeds", "4-1"],
+    "baselines.ppo": ["train", "--n-envs", "x"],
+    "analysis.selection": ["score", "--training-seed", "0", "--level", "moon"],
 }
-"""Every argparse entry point, with a mistake a user makes (issue #44/#45: these exited 1,
-some with a 29-line traceback)."""
+"""A mistake a user makes with an entry point; every other one gets an unknown flag (these
+exited 1, some with a 29-line traceback, or printed tyro's 5-line panel: issues #44, #45)."""
 
 
-def test_every_argparse_tool_refuses_a_bad_argument_in_one_line() -> None:
+def entry_points() -> list[str]:
+    """Every module of the suite's packages that runs as ``python -m``."""
+    found = []
+    for package in ("envs", "aif", "baselines", "analysis"):
+        for path in sorted((REPO_ROOT / package).rglob("*.py")):
+            if '__name__ == "__main__"' in path.read_text():
+                parts = path.relative_to(REPO_ROOT).with_suffix("").parts
+                found.append(".".join(parts[:-1] if parts[-1] == "__main__" else parts))
+    return found
+
+
+def test_every_entry_point_refuses_a_bad_argument_in_one_line() -> None:
     """Exit 2 and one line, ``error: ...``, naming what was wrong; nothing on stdout."""
-    running = {
-        module: subprocess.Popen(
-            [sys.executable, "-m", module, *args],
-            cwd=REPO_ROOT,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-        for module, args in ARGPARSE_TOOLS.items()
-    }
-    for module, process in running.items():
-        out, err = process.communicate(timeout=300)
+    modules = entry_points()
+    assert len(modules) >= 20 and "baselines.ppo" in modules
+    results = {}
+    for batch in (modules[: len(modules) // 2], modules[len(modules) // 2 :]):
+        running = {
+            module: subprocess.Popen(
+                [sys.executable, "-m", module, *BAD_ARGUMENTS.get(module, ["--no-such-flag"])],
+                cwd=REPO_ROOT,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+            )
+            for module in batch
+        }
+        results.update({m: (p, *p.communicate(timeout=300)) for m, p in running.items()})
+    for module, (process, out, err) in results.items():
         lines = [line for line in err.splitlines() if line.strip() and "WARNING" not in line]
         assert process.returncode == 2, (module, err[-2000:])
         assert len(lines) == 1 and lines[0].startswith("error: "), (module, err[-2000:])
-        bad = ARGPARSE_TOOLS[module][-1]
+        bad = BAD_ARGUMENTS.get(module, ["--no-such-flag"])[-1]
         assert bad in lines[0] or "unrecognized arguments" in lines[0], (module, lines[0])
+        assert out == "", (module, out)
 
 
 def test_only_a_user_error_is_one_line_a_numpy_or_os_error_keeps_its_traceback(capsys) -> None:

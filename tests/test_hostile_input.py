@@ -169,12 +169,15 @@ def test_command_line_errors_are_one_line(command: tuple[str, ...], message: str
         (("analysis.compare", "--no-such-flag"), "no-such-flag"),
     ],
 )
-def test_bad_flags_get_tyros_own_report(command: tuple[str, ...], message: str) -> None:
-    """A flag tyro cannot parse is tyro's to report (issue #26: no scraping of its panel):
-    its panel names the flag, exit status 2, no traceback, nothing on stdout."""
+def test_bad_flags_are_one_line_with_tyros_words(command: tuple[str, ...], message: str) -> None:
+    """A flag tyro cannot parse is reported in tyro's words (its panel's text, frame and
+    option help dropped: ``envs.runs.panel_line``) on one ``error:`` line, the one convention
+    of every command (issue #44), exit status 2, no traceback, nothing on stdout."""
     result = _run(*command)
     assert result.returncode == 2, result.stderr
-    assert message in result.stderr and "Traceback" not in result.stderr, result.stderr
+    lines = [line for line in result.stderr.splitlines() if line.strip() and "WARNING" not in line]
+    assert len(lines) == 1 and lines[0].startswith("error: "), result.stderr
+    assert message in lines[0] and "Traceback" not in result.stderr, result.stderr
     assert result.stdout == ""
 
 
