@@ -264,7 +264,10 @@ def parse_args(spec: Any, argv: Sequence[str] | None, module: str, default: Any 
     try:
         with contextlib.redirect_stdout(shown), contextlib.redirect_stderr(shown):
             return tyro.cli(
-                spec, args=None if argv is None else list(argv), prog=f"python -m {module}", **preset
+                spec,
+                args=None if argv is None else list(argv),
+                prog=f"python -m {module}",
+                **preset,
             )
     except SystemExit as exc:
         if exc.code in (0, None):  # --help
