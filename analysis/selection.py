@@ -3,6 +3,7 @@
     python -m analysis.selection score --level zoom --training-seed 2     # its shipped model
     python -m analysis.selection score --level zoom --training-seed 5 --run runs/select/zoom/<run>
     python -m analysis.selection judge                                    # -> selection.md
+    python -m analysis.selection ship --level zoom --training-seed 5 --run runs/select/zoom/<run>
 
 The rule, written before any run it judges was scored (2026-12-25), and never looking at
 the ``validation`` or ``test`` scenes:
@@ -32,6 +33,7 @@ from __future__ import annotations
 import statistics
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Annotated, NamedTuple
 
@@ -236,6 +238,23 @@ def repo_relative(stem: str | Path) -> str:
     return str(path.relative_to(REPO)) if path.is_relative_to(REPO) else str(path)
 
 
+@dataclass
+class Ship:
+    """Ship an accepted run's kept candidate as ``aif``'s checkpoint of its training seed,
+    with the run's log and command beside it (a rejected run is refused)."""
+
+    level: str
+    """Task level."""
+    training_seed: int
+    """The run's training seed."""
+    run: Path
+    """Its run folder."""
+    scores: Path = SCORES
+    """The scores file (rule 2 and 3 are applied to it)."""
+    to: Path | None = None
+    """Checkpoint stem to write (None: ``aif``'s shipped one of that seed on the level)."""
+
+
 def read_scores(path: Path) -> pd.DataFrame:
     if not path.exists():
         return pd.DataFrame(columns=COLUMNS)
@@ -333,16 +352,60 @@ def judge(args: Judge) -> str:
     return text
 
 
+def _copy(source: Path, target: Path) -> None:
+    target.write_bytes(source.read_bytes())
+
+
+def ship(args: Ship) -> Path:
+    """Copy the kept candidate of an accepted run to its shipped checkpoint, with the run's
+    log and command beside it; returns the stem."""
+    from aif.checkpoint import load_model
+    from analysis.agents import AGENTS
+    from envs.io import atomic_write, atomic_write_text
+    from envs.runs import file_sha256
+
+    level = get_level(args.level)
+    found = verdicts_of(read_scores(args.scores), level.name)
+    verdict = next((v for v in found if v.training_seed == args.training_seed), None)
+    what = f"training seed {args.training_seed} on {level.name!r}"
+    if verdict is None:
+        raise UserError(f"{what} has no score in {args.scores}")
+    if not verdict.accepted:
+        raise UserError(f"{what} was not accepted: {verdict.reason}")
+    stem = REPO / verdict.kept.stem
+    if not stem.resolve().is_relative_to(args.run.resolve()):
+        raise UserError(f"the kept candidate {verdict.kept.stem} is not of the run {args.run}")
+    target = args.to or AGENTS["aif"].checkpoint_for(level.name, args.training_seed)
+    assert target is not None
+    if target.with_suffix(".json").exists():
+        raise UserError(f"{target} is shipped already; remove it first to replace it")
+    load_model(stem, expect=level.config)  # verified before anything is written
+    target.parent.mkdir(parents=True, exist_ok=True)
+    for suffix in (".safetensors", ".json"):
+        source = stem.with_suffix(suffix)
+        atomic_write(target.with_suffix(suffix), partial(_copy, source))
+    if file_sha256(target.with_suffix(".safetensors")) != file_sha256(
+        stem.with_suffix(".safetensors")
+    ):
+        raise UserError(f"{target}: the copy differs from {stem}")
+    for name in ("train_log.csv", "command.txt"):
+        atomic_write_text(target.with_name(f"{target.name}_{name}"), (args.run / name).read_text())
+    return target
+
+
 def main(argv: list[str]) -> None:
     from envs.runs import parse_args
 
     spec = (
         Annotated[Score, tyro.conf.subcommand("score")]
         | Annotated[Judge, tyro.conf.subcommand("judge")]
+        | Annotated[Ship, tyro.conf.subcommand("ship")]
     )
     args = parse_args(spec, argv, "analysis.selection")
     if isinstance(args, Score):
         print(score(args).to_string(index=False))
+    elif isinstance(args, Ship):
+        print(f"shipped {ship(args)}")
     else:
         print(judge(args))
 

@@ -191,3 +191,31 @@ def test_judge_writes_each_level_s_verdicts(tmp_path) -> None:
     scores.write_text(rows[0].replace("expected_regret", "regret") + "\n" + rows[1] + "\n")
     with pytest.raises(UserError, match="columns"):
         judge(Judge(scores=scores, out=tmp_path / "x.md"))
+
+
+def test_ship_copies_an_accepted_run_s_kept_candidate_and_refuses_a_rejected_one(
+    snapshotted_run, tmp_path
+) -> None:
+    from analysis.selection import COLUMNS, Ship, ship
+    from envs.runs import file_sha256
+
+    run, _ = snapshotted_run
+    rows = [",".join(COLUMNS)]
+    for seed, value in enumerate([1.0, 1.0, 9.0, 1.0, 1.0]):
+        rows.append(f"paper,{seed},12,12,stem{seed},abc,300,{value},3.0")
+    for it, value in ((8, 0.9), (12, 1.1)):  # seed 5 keeps iteration 8, its best
+        rows.append(f"paper,5,{it},12,{run / 'snapshots' / f'model_{it:06d}'},abc,300,{value},3.0")
+    scores = tmp_path / "scores.csv"
+    scores.write_text("\n".join(rows) + "\n")
+    to = tmp_path / "shipped" / "spatial_default_seed5"
+    ship(Ship(level="paper", training_seed=5, run=run, scores=scores, to=to))
+    assert file_sha256(to.with_suffix(".safetensors")) == file_sha256(
+        snapshot_stem(run, 8).with_suffix(".safetensors")
+    )
+    assert (tmp_path / "shipped" / "spatial_default_seed5_train_log.csv").read_text() == (
+        run / "train_log.csv"
+    ).read_text()
+    with pytest.raises(UserError, match="shipped already"):
+        ship(Ship(level="paper", training_seed=5, run=run, scores=scores, to=to))
+    with pytest.raises(UserError, match="not accepted: stuck"):
+        ship(Ship(level="paper", training_seed=2, run=run, scores=scores, to=tmp_path / "x"))
