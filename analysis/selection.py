@@ -30,6 +30,7 @@ model's checksum); ``judge`` applies rules 2 and 3 to it and writes ``selection.
 
 from __future__ import annotations
 
+import fcntl
 import statistics
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -206,7 +207,8 @@ def shipped_candidate(level: Level, seed: int) -> tuple[int, int, Path]:
 
 @dataclass
 class Score:
-    """Score the candidates of one run on the ``select`` scenes and record them in scores.csv."""
+    """Score the candidates of one run on the ``select`` scenes and record them in scores.csv
+    (a candidate whose weights are scored there already is skipped)."""
 
     level: str
     """Task level."""
@@ -277,7 +279,10 @@ def score(args: Score) -> pd.DataFrame:
     found = run_candidates(args.run) if args.run else [shipped_candidate(level, args.training_seed)]
     old = read_scores(args.scores)
     rows = []
+    done = set(old["weights_sha256"]) if len(old) else set()
     for iteration, budget, stem in found:
+        if file_sha256(stem.with_suffix(".safetensors")) in done:  # scored already
+            continue
         regret, steps, scenes = score_model(level, stem)
         rows.append(
             dict(
@@ -294,14 +299,16 @@ def score(args: Score) -> pd.DataFrame:
         )
     new = pd.DataFrame(rows, columns=COLUMNS)
     key = ["level", "training_seed", "iteration"]
-    if len(old):
-        replaced = old.set_index(key).index.isin(new.set_index(key).index)
-        old = old[~replaced]
-    merged = pd.concat([old, new] if len(old) else [new], ignore_index=True)
-    merged = merged.sort_values(key, kind="stable")
-    merged["candidate"] = merged["candidate"].map(repo_relative)
     args.scores.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(args.scores, merged.to_csv(index=False))
+    with open(args.scores.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # two scorings side by side: neither loses rows
+        old = read_scores(args.scores)
+        if len(old):
+            old = old[~old.set_index(key).index.isin(new.set_index(key).index)]
+        merged = pd.concat([old, new] if len(old) else [new], ignore_index=True)
+        merged = merged.sort_values(key, kind="stable")
+        merged["candidate"] = merged["candidate"].map(repo_relative)
+        atomic_write_text(args.scores, merged.to_csv(index=False))
     return new
 
 
