@@ -42,6 +42,7 @@ import pandas as pd
 import tyro
 from tqdm import tqdm
 
+from analysis.per_seed import STUCK_FACTOR
 from envs.errors import MissingFileError, UserError
 from envs.levels import LEVELS, Level, bank_path, get_level
 from envs.splits import SPLITS
@@ -52,8 +53,8 @@ POLICY_SEED = 0
 """The ``aif`` policy seed of every score."""
 CANDIDATE_FROM = 0.6
 """A snapshot is a candidate from this fraction of its run's budget on."""
-STUCK_FACTOR = 1.5
-"""A run is stuck above this multiple of the median of the level's first runs."""
+# A run is stuck above STUCK_FACTOR times the median of the level's first runs: the factor
+# the per-seed table flags a stuck seed by on the test split (#47's goal), one constant.
 FIRST_RUNS = 5
 """How many runs a level ships, and how many first runs (seeds 0..4) set the median."""
 REPO = Path(__file__).resolve().parent.parent
