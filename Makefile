@@ -10,7 +10,7 @@ setup:
 
 ## The README's test command: fast tests with real rendering.
 test:
-	$(SETUP) && $(PY) -m pytest -m "not slow" -q
+	$(SETUP) && $(PY) -m pytest -m "not slow" -q -n 2 --dist loadfile --durations 15
 
 test-all:
 	$(SETUP) && $(PY) -m pytest -q

@@ -10,6 +10,9 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
+if os.environ.get("PYTEST_XDIST_WORKER"):  # ``make test``: two workers of one thread each
+    os.environ["OMP_NUM_THREADS"] = "1"  # (two 2-thread processes stall on 2 cores)
+    os.environ.setdefault("LP_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "2")
 
 import envs  # noqa: E402,F401  (registers PandaActiveSearch-v1)
