@@ -192,6 +192,13 @@ def run_candidates(run: Path) -> list[tuple[int, int, Path]]:
     return chosen
 
 
+def shipped_seeds(level: Level) -> list[int]:
+    """The training seeds of ``aif``'s map model shipped on ``level``."""
+    from analysis.agents import AGENTS
+
+    return AGENTS["aif"].training_seeds(level.name)
+
+
 def shipped_candidate(level: Level, seed: int) -> tuple[int, int, Path]:
     """(iteration, budget, stem) of the shipped ``aif`` model of ``seed`` on ``level``."""
     import json
@@ -348,11 +355,21 @@ def judge(args: Judge) -> str:
             "|---:|---:|---:|---:|---|",
         ]
         counts = frame[frame["level"] == level.name].groupby("training_seed").size()
-        for v in verdicts_of(frame, level.name):
+        verdicts = verdicts_of(frame, level.name)
+        for v in verdicts:
             verdict = "accepted" if v.accepted else "rejected"
             lines.append(
                 f"| {v.training_seed} | {v.kept.iteration} | {counts[v.training_seed]} | "
                 f"{v.kept.score:.3f} | {verdict} ({v.reason}) |"
+            )
+        accepted = [v.training_seed for v in verdicts if v.accepted]
+        shipped = shipped_seeds(level)
+        lines += ["", f"Accepted: seeds {accepted}; shipped: seeds {shipped}."]
+        if len(accepted) < FIRST_RUNS:
+            following = max(v.training_seed for v in verdicts) + 1
+            lines.append(
+                f"Needs {FIRST_RUNS - len(accepted)} more accepted run(s): train seed {following} "
+                "by the recipe, score it, judge."
             )
         lines.append("")
     text = "\n".join(lines)
