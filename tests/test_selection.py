@@ -219,3 +219,16 @@ def test_ship_copies_an_accepted_run_s_kept_candidate_and_refuses_a_rejected_one
         ship(Ship(level="paper", training_seed=5, run=run, scores=scores, to=to))
     with pytest.raises(UserError, match="not accepted: stuck"):
         ship(Ship(level="paper", training_seed=2, run=run, scores=scores, to=tmp_path / "x"))
+
+
+def test_the_report_is_current_and_no_rejected_run_is_shipped(tmp_path) -> None:
+    """The shipped report is the rule applied to the shipped scores, and a run the rule
+    rejected ships no checkpoint (it is withdrawn and replaced: #47)."""
+    from analysis.selection import REPORT, SCORES, read_scores, shipped_seeds, verdicts_of
+
+    frame = read_scores(SCORES)
+    assert len(frame), "no selection scores shipped"
+    assert judge(Judge(out=tmp_path / "selection.md")) == REPORT.read_text(), "run judge"
+    for name in sorted(set(frame["level"])):
+        rejected = {v.training_seed for v in verdicts_of(frame, name) if not v.accepted}
+        assert not rejected & set(shipped_seeds(get_level(name))), (name, rejected)
