@@ -49,19 +49,21 @@ def evaluate(
     training_seed: int = 0,
     name: str | None = None,
     progress: bool = True,
+    model: Path | None = None,
 ) -> Evaluation:
     """Run ``agent`` on ``level``'s scenes and summarise it.
 
     ``agent``: a registered name, an installed entry point, ``"module:factory"``, or an
     ``AgentFactory`` itself (``factory(config, options) -> Policy``; ``name`` or its
     ``__name__`` labels it). ``backend``: ``bank`` (the level's view bank of the scenes,
-    rendered once if missing; ``bank`` names another file of them) or ``live``.
+    rendered once if missing; ``bank`` names another file of them) or ``live``. ``model``
+    replaces an active-inference agent's shipped model (a checkpoint stem, as ``--model``).
     """
     check_policy_seed(policy_seed)
     seeds = parse_seeds(scene_seeds)
     refuse_splits(seeds, TRAINING_SPLITS, "evaluation")
     config = get_level(level).config
-    options = BuildOptions(level=level, training_seed=training_seed)
+    options = BuildOptions(level=level, training_seed=training_seed, model=model)
     env = open_env(level, backend, bank, config, seeds, scene_seeds)
     try:
         if isinstance(agent, str):

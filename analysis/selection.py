@@ -40,7 +40,6 @@ from typing import Annotated, NamedTuple
 
 import pandas as pd
 import tyro
-from tqdm import tqdm
 
 from analysis.per_seed import STUCK_FACTOR
 from envs.errors import MissingFileError, UserError
@@ -146,33 +145,22 @@ def score_model(
     """Rule 1: (mean expected regret, mean steps, scenes) of ``aif`` with the model at
     ``stem`` on ``level``'s ``select`` bank (rendered once if missing). ``seeds`` and
     ``bank`` replace the split and its bank (tests score a handful of scenes)."""
-    from analysis.agents import BuildOptions, build_policy
-    from analysis.compare import episode_row, open_env
-    from analysis.regret import Limit, expected_regrets
-    from envs.policy import episode_seed, run_episode
-    from envs.splits import target_for
+    from analysis.api import evaluate
 
-    seeds = list(SPLITS[SPLIT]) if seeds is None else list(seeds)
+    spec = SPLIT if seeds is None else ",".join(str(s) for s in seeds)
     bank = bank_path(level.name, SPLIT) if bank is None else bank
-    env = open_env(level.name, "bank", bank, level.config, seeds, SPLIT)
-    try:
-        options = BuildOptions(level=level.name, model=stem)
-        policy = build_policy("aif", env, level.config, options)
-        rows = []
-        for seed in tqdm(seeds, desc=f"{level.name} {stem.name}", unit="ep", disable=not progress):
-            result = run_episode(
-                env,
-                policy,
-                seed,
-                target=target_for(seed),
-                policy_seed=episode_seed(seed, POLICY_SEED),
-            )
-            rows.append(episode_row("aif", seed, result))
-    finally:
-        env.close()
-    episodes = pd.DataFrame(rows)
-    regrets = expected_regrets(episodes, Limit.of_level(level.name))
-    return float(regrets.mean()), float(episodes["steps"].mean()), len(seeds)
+    result = evaluate(
+        "aif",
+        level=level.name,
+        scene_seeds=spec,
+        backend="bank",
+        bank=bank,
+        policy_seed=POLICY_SEED,
+        progress=progress,
+        model=stem,
+    )
+    summary = result.summary.iloc[0]  # its expected regret: analysis.regret, exact
+    return float(summary["expected_regret"]), float(summary["mean_steps"]), len(result.episodes)
 
 
 def run_candidates(run: Path) -> list[tuple[int, int, Path]]:
