@@ -94,7 +94,9 @@ SPECS: tuple[AgentSpec, ...] = (
             loads=aif_files,
             reads=_MAP_READS,
             written_in=(_MAP_MODEL, _AIF_RULES),
-            dev_tuned=f"{_MAP_DEV}; the variance clamp (the paper's kept) and reuse_unchanged",
+            dev_tuned=f"{_MAP_DEV}; the variance clamp (the paper's kept) and reuse_unchanged; "
+            "which training runs ship (expected regret on the select scenes: a stuck run is "
+            "replaced, analysis.selection)",
             options=("model", "num_samples"),
         )
     ),
