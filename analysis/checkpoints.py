@@ -17,6 +17,7 @@ the latent's variance after 3 dev views (``dev_latent_var_k3``: a ``zoom`` model
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -26,7 +27,7 @@ from analysis.agents import AGENTS
 from envs.errors import UserError
 from envs.io import write_generated
 from envs.levels import LEVELS
-from envs.runs import ArgParser, run_cli
+from envs.runs import parse_args, run_cli
 
 REPO = Path(__file__).resolve().parent.parent
 OUT = REPO / "docs" / "results"
@@ -180,13 +181,18 @@ def markdown(table: pd.DataFrame) -> str:
     return "\n".join(lines) + "\n\n" + caption + "\n"
 
 
+@dataclass
+class CheckpointsArgs:
+    """The shipped checkpoints' training table (checkpoints.csv and checkpoints.md)."""
+
+    out: Path = OUT
+    """Folder of the two files."""
+    check: bool = False
+    """Change nothing; exit 1 if the files are out of date."""
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = ArgParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, default=OUT, help="folder of the two files")
-    parser.add_argument(
-        "--check", action="store_true", help="change nothing; exit 1 if the files are out of date"
-    )
-    args = parser.parse_args(argv)
+    args = parse_args(CheckpointsArgs, argv, "analysis.checkpoints")
     table = checkpoint_rows()
     files = {
         args.out / "checkpoints.csv": table.to_csv(index=False, float_format="%.6g"),

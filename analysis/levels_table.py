@@ -12,6 +12,7 @@ heuristic against ``aif`` with the paired Wilcoxon test, per level.
 from __future__ import annotations
 
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import pandas as pd
@@ -22,7 +23,7 @@ from analysis.stats import equivalence_margin, paired_against
 from envs.errors import UserError
 from envs.io import atomic_write_text
 from envs.levels import LEVELS, results_dir
-from envs.runs import ArgParser, run_cli
+from envs.runs import parse_args, run_cli
 
 
 def load(root: Path = Path(".")) -> tuple[pd.DataFrame, dict[str, pd.DataFrame]]:
@@ -83,10 +84,16 @@ def markdown(table: pd.DataFrame, episodes: dict[str, pd.DataFrame]) -> str:
     )
 
 
+@dataclass
+class LevelsTableArgs:
+    """The 30 validation scenes' compact table of every level."""
+
+    out: Path | None = None
+    """Also write the Markdown here."""
+
+
 def main(argv: list[str] | None = None) -> None:
-    parser = ArgParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, default=None, help="also write the Markdown here")
-    args = parser.parse_args(argv)
+    args = parse_args(LevelsTableArgs, argv, "analysis.levels_table")
     table, episodes = load()
     if table.empty:
         raise UserError(

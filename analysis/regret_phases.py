@@ -27,6 +27,7 @@ files are out of date. Deterministic: no random draws.
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from enum import StrEnum
 from pathlib import Path
 from typing import NamedTuple
@@ -41,7 +42,7 @@ from baselines.bayes import decision_gaps, object_cells, replay_beliefs, scene_f
 from envs.errors import UserError
 from envs.io import file_part, write_generated
 from envs.levels import LEVELS, get_level
-from envs.runs import ArgParser, run_cli
+from envs.runs import parse_args, run_cli
 from envs.scene import sample_scene
 
 __all__ = [
@@ -244,26 +245,31 @@ def markdown(table: pd.DataFrame, goals: dict[str, float]) -> str:
     return "\n".join(lines)
 
 
+@dataclass
+class RegretPhasesArgs:
+    """Where each agent's expected regret goes: search, reach and the rest, per level."""
+
+    agents: list[str] = field(default_factory=lambda: list(DEFAULT_AGENTS))
+    """Agents to tabulate."""
+    levels: list[str] = field(default_factory=lambda: list(LEVELS))
+    """Task levels."""
+    records: list[Path] = field(default_factory=lambda: [HELDOUT_RECORDS, SEED_RECORDS])
+    """Result-record files or folders (default: the held-out and the seeds' records)."""
+    out: Path = OUT
+    """Folder of the two files."""
+    check: bool = False
+    """Change nothing; exit 1 if the files are out of date."""
+    progress: bool = True
+    """Show a progress bar."""
+
+
 def main(argv: list[str] | None = None) -> int:
     """Write (or ``--check``) the two files of the module doc; returns the exit status."""
-    parser = ArgParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--agents", nargs="+", default=list(DEFAULT_AGENTS))
-    parser.add_argument("--levels", nargs="+", default=list(LEVELS), choices=list(LEVELS))
-    parser.add_argument(
-        "--records",
-        type=Path,
-        nargs="+",
-        default=[HELDOUT_RECORDS, SEED_RECORDS],
-        help="result-record files or folders (default: the held-out and the seeds' records)",
-    )
-    parser.add_argument("--out", type=Path, default=OUT, help="folder of the two files")
-    parser.add_argument(
-        "--check", action="store_true", help="change nothing; exit 1 if the files are out of date"
-    )
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-    args = parser.parse_args(argv)
+    args = parse_args(RegretPhasesArgs, argv, "analysis.regret_phases")
+    for level in args.levels:
+        get_level(level)  # an unknown one: one line
     episodes = episodes_of(args.levels, args.agents, args.records)
-    table = phase_table(episodes, progress=not args.no_progress)
+    table = phase_table(episodes, progress=args.progress)
     goals = {
         str(level): regret_goal(str(level), sorted(set(rows["scene_seed"])))
         for level, rows in episodes.groupby("level")

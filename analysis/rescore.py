@@ -13,17 +13,19 @@ seeds and the provenance stay as they are: the steps came from the run, not the 
 from __future__ import annotations
 
 import dataclasses
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import tyro
 from tqdm import tqdm
 
 from analysis.records import read_record, record_files, record_path, write_record
 from analysis.regret import Limit, expected_regrets
 from envs.errors import UserError
 from envs.levels import get_level
-from envs.runs import ArgParser, run_cli
+from envs.runs import parse_args, run_cli
 
 __all__ = ["rescore"]
 
@@ -59,15 +61,23 @@ def rescore(path: Path, write: bool) -> tuple[float, float, int]:
     return float(old.mean()), float(new.mean()), changed
 
 
+@dataclass
+class RescoreArgs:
+    """Rescore result records' expected regret with today's exact limit."""
+
+    paths: tyro.conf.Positional[list[Path]]
+    """Record files or folders."""
+    check: bool = False
+    """Write nothing; exit 2 if a record would change."""
+    progress: bool = True
+    """Show a progress bar."""
+
+
 def main(argv: list[str] | None = None) -> None:
     """Rescore the records in the given files and folders."""
-    parser = ArgParser(description=__doc__.splitlines()[0])
-    parser.add_argument("paths", type=Path, nargs="+", help="record files or folders")
-    parser.add_argument(
-        "--check", action="store_true", help="write nothing; exit 2 if a record would change"
-    )
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-    args = parser.parse_args(argv)
+    args = parse_args(RescoreArgs, argv, "analysis.rescore")
+    if not args.paths:
+        raise UserError("give the record files or folders to rescore")
     missing = [str(p) for p in args.paths if not p.exists()]
     if missing:
         raise UserError(f"no such record file or folder: {', '.join(missing)}")
@@ -75,7 +85,7 @@ def main(argv: list[str] | None = None) -> None:
     if not files:
         raise UserError(f"no record files in {[str(p) for p in args.paths]}")
     stale = []
-    for path in tqdm(files, desc="rescore", unit="record", disable=args.no_progress):
+    for path in tqdm(files, desc="rescore", unit="record", disable=not args.progress):
         before, after, changed = rescore(path, write=not args.check)
         if changed:
             stale.append(path)

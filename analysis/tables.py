@@ -12,12 +12,13 @@ from __future__ import annotations
 
 import re
 from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from envs.errors import UserError
 from envs.io import atomic_write_text
-from envs.runs import ArgParser, run_cli
+from envs.runs import parse_args, run_cli
 
 if TYPE_CHECKING:
     from analysis.agent_spec import AgentSpec
@@ -315,18 +316,18 @@ def render(text: str, tables: Mapping[str, Callable[[], str]] | None = None) -> 
     return text
 
 
+@dataclass
+class TablesArgs:
+    """Regenerate every generated table between its markers."""
+
+    readme: Path | None = None
+    """Update this file's README tables only (default: every page of PAGES)."""
+    check: bool = False
+    """Change nothing; exit 1 if a table is out of date."""
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = ArgParser(description=__doc__.splitlines()[0])
-    parser.add_argument(
-        "--readme",
-        type=Path,
-        default=None,
-        help="update this file's README tables only (default: every page of PAGES)",
-    )
-    parser.add_argument(
-        "--check", action="store_true", help="change nothing; exit 1 if a table is out of date"
-    )
-    args = parser.parse_args(argv)
+    args = parse_args(TablesArgs, argv, "analysis.tables")
     pages = {args.readme: PAGES[README]} if args.readme is not None else PAGES
     stale = 0
     for page, names in pages.items():
