@@ -22,6 +22,7 @@ which adds the checksums to ``NAME.json`` and leaves the weights byte-identical.
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +34,7 @@ from aif.model import GenerativeModel, ModelConfig
 from envs.config import SearchConfig
 from envs.errors import UserError
 from envs.io import atomic_write, atomic_write_json, refuse_non_finite, sha256_bytes
-from envs.runs import ArgParser, check_format, json_sha256, run_cli
+from envs.runs import check_format, json_sha256, parse_args, run_cli
 
 CHECKPOINT_FORMAT = 1
 CHECKPOINTS = Path(__file__).resolve().parent / "checkpoints"
@@ -223,15 +224,18 @@ def seal(stem: str | Path) -> bool:
     return True
 
 
+@dataclass
+class SealArgs:
+    """Add checksums to checkpoints saved without them."""
+
+    seal: list[Path]
+    """Checkpoint stems."""
+
+
 def main(argv: list[str]) -> None:
-    parser = ArgParser(
-        prog="python -m aif.checkpoint",
-        description="Add checksums to checkpoints saved without them.",
-    )
-    parser.add_argument(
-        "--seal", nargs="+", type=Path, required=True, metavar="STEM", help="checkpoint stems"
-    )
-    args = parser.parse_args(argv)
+    args = parse_args(SealArgs, argv, "aif.checkpoint")
+    if not args.seal:
+        raise UserError("--seal needs the checkpoint stems to seal")
     for stem in args.seal:
         print(f"{stem}: {'sealed' if seal(stem) else 'already sealed, checksums match'}")
 

@@ -12,6 +12,7 @@ new means (``--write`` prints them). The paper level's file is
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -24,7 +25,7 @@ from envs.errors import UserError
 from envs.io import atomic_write_json
 from envs.levels import LEVELS, get_level
 from envs.policy import episode_seed, run_episode
-from envs.runs import ArgParser, file_sha256, run_cli
+from envs.runs import file_sha256, parse_args, run_cli
 from envs.splits import SPLITS, target_for
 
 GOLDEN_DIR = Path(__file__).resolve().parents[1] / "tests" / "golden"
@@ -76,16 +77,22 @@ def measure(
     return out
 
 
+@dataclass
+class GoldenArgs:
+    """Measure (or check) the golden step counts of the validation scenes."""
+
+    level: list[str] = field(default_factory=lambda: list(LEVELS))
+    """Task levels."""
+    write: bool = False
+    """Overwrite the golden file(s)."""
+    agents: list[str] | None = None
+    """Measure only these (e.g. a new agent); the others keep their pinned steps."""
+
+
 def main(argv: list[str] | None = None) -> None:
-    parser = ArgParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--level", choices=list(LEVELS), nargs="+", default=list(LEVELS))
-    parser.add_argument("--write", action="store_true", help="overwrite the golden file(s)")
-    parser.add_argument(
-        "--agents",
-        nargs="+",
-        help="measure only these (e.g. a new agent); the others keep their pinned steps",
-    )
-    args = parser.parse_args(argv)
+    args = parse_args(GoldenArgs, argv, "analysis.golden")
+    for name in args.level:
+        get_level(name)  # an unknown one: one line
     for level in args.level:
         path = golden_path(level)
         old = json.loads(path.read_text()) if path.exists() else {}

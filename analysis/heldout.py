@@ -29,10 +29,12 @@ from __future__ import annotations
 import json
 import platform
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import pandas as pd
+import tyro
 from tqdm import tqdm
 
 from analysis.agents import agents_for, failure_reason, get_agent, table_order
@@ -48,7 +50,7 @@ from analysis.stats import (
 from envs.errors import UserError
 from envs.io import atomic_write, atomic_write_text, read_json
 from envs.levels import LEVELS, get_level
-from envs.runs import ArgParser, git_commit, run_cli
+from envs.runs import git_commit, parse_args, run_cli
 from envs.splits import parse_seeds
 from envs.threads import free_cores
 
@@ -376,34 +378,29 @@ def sweep_record(
     )
 
 
+@dataclass
+class HeldoutArgs:
+    """The held-out comparison's tables from sweeps and result records."""
+
+    sweeps: list[Path] = field(default_factory=list)
+    """Sweep folders."""
+    records: list[Path] = field(default_factory=list)
+    """Result records (files or folders) to rebuild the tables from; a sweep's (level,
+    agent) replaces its record."""
+    out: Path = OUT
+    """Where the tables go."""
+    commit: str | None = None
+    """The commit that ran sweeps that recorded none in their commits.json (older sweeps;
+    default: this checkout)."""
+    sweep_commit: Annotated[list[tuple[Path, str]], tyro.conf.UseAppendAction] = field(
+        default_factory=list
+    )
+    """FOLDER COMMIT: the commit that ran one sweep that recorded none, where it differs
+    from --commit (repeatable)."""
+
+
 def main(argv: list[str] | None = None) -> None:
-    parser = ArgParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sweeps", type=Path, nargs="*", default=[], help="sweep folders")
-    parser.add_argument(
-        "--records",
-        type=Path,
-        nargs="*",
-        default=[],
-        help="result records (files or folders) to rebuild the tables from; a sweep's "
-        "(level, agent) replaces its record",
-    )
-    parser.add_argument("--out", type=Path, default=OUT, help="where the tables go")
-    parser.add_argument(
-        "--commit",
-        default=None,
-        help="the commit that ran sweeps that recorded none in their commits.json (older "
-        "sweeps; default: this checkout)",
-    )
-    parser.add_argument(
-        "--sweep-commit",
-        nargs=2,
-        action="append",
-        default=[],
-        metavar=("FOLDER", "COMMIT"),
-        help="the commit that ran one sweep that recorded none, where it differs from "
-        "--commit (repeatable)",
-    )
-    args = parser.parse_args(argv)
+    args = parse_args(HeldoutArgs, argv, "analysis.heldout")
     for folder in args.sweeps:
         if not (folder / "shards").is_dir():
             raise UserError(f"{folder} is not a sweep folder (no shards/): run analysis.sweep")

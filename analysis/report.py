@@ -18,6 +18,7 @@ import hashlib
 import io
 import os
 import re
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -40,7 +41,7 @@ from envs.config import SearchConfig
 from envs.errors import UserError
 from envs.io import atomic_write_text
 from envs.levels import LEVELS, bank_path, get_level
-from envs.runs import ArgParser, run_cli
+from envs.runs import parse_args, run_cli
 
 __all__ = ["REPORT", "report_html"]
 
@@ -353,22 +354,24 @@ def find_records(paths: list[Path]) -> list[Path]:
     return found
 
 
+@dataclass
+class ReportArgs:
+    """One static HTML page of every result record."""
+
+    records: list[Path] | None = None
+    """Record files or folders (default: docs/results/records and results/)."""
+    scene: int | None = None
+    """The scene of the trajectories."""
+    sweeps: list[Path] = field(default_factory=list)
+    """Sweep folders."""
+    banks: list[Path] = field(default_factory=list)
+    """View banks to draw the views from."""
+    out: Path = REPORT
+    """The page to write."""
+
+
 def main(argv: list[str] | None = None) -> None:
-    parser = ArgParser(description=__doc__.splitlines()[0])
-    parser.add_argument(
-        "--records",
-        type=Path,
-        nargs="+",
-        default=None,
-        help="record files or folders (default: docs/results/records and results/)",
-    )
-    parser.add_argument("--scene", type=int, default=None, help="the scene of the trajectories")
-    parser.add_argument("--sweeps", type=Path, nargs="*", default=[], help="sweep folders")
-    parser.add_argument(
-        "--banks", type=Path, nargs="*", default=[], help="view banks to draw the views from"
-    )
-    parser.add_argument("--out", type=Path, default=REPORT)
-    args = parser.parse_args(argv)
+    args = parse_args(ReportArgs, argv, "analysis.report")
     given = args.records or [p for p in DEFAULT_RECORDS if p.exists()]
     episodes, records = merge(find_records(given))  # a RecordError is a UserError: one line
     episodes = recompute_expected_regret(episodes)  # derived from the poses, never read

@@ -37,6 +37,7 @@ console. ``--records DIR`` rebuilds from other records than ``<out>/records``.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -61,7 +62,7 @@ from analysis.stats import (
 from envs.errors import UserError
 from envs.io import atomic_write, atomic_write_text, read_json
 from envs.levels import LEVELS
-from envs.runs import ArgParser, run_cli
+from envs.runs import parse_args, run_cli
 from envs.threads import free_cores
 
 __all__ = [
@@ -359,32 +360,27 @@ def write_seed_records(
         write_record(sweep_record(mine, entry, policy_seed=0, training_seed=int(seed)), folder)
 
 
+@dataclass
+class TrainingSeedsArgs:
+    """The learned agents across training seeds on the 300 `test` scenes, as tables."""
+
+    sweeps: list[Path] = field(default_factory=list)
+    """Sweep folders."""
+    records: list[Path] = field(default_factory=list)
+    """Result records of training seeds other than 0 (files or folders; default:
+    <out>/records); a sweep's (level, agent, training seed) replaces its record."""
+    heldout_records: Path = HELDOUT_RECORDS
+    """The held-out records (training seed 0, every agent)."""
+    out: Path = OUT
+    """Where the tables go."""
+    commit: str | None = None
+    """The commit that ran sweeps that recorded none in their commits.json (older sweeps;
+    default: this checkout)."""
+
+
 def main(argv: list[str] | None = None) -> None:
     """Build the across-seed tables from sweeps and records (the module's docstring)."""
-    parser = ArgParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sweeps", type=Path, nargs="*", default=[], help="sweep folders")
-    parser.add_argument(
-        "--records",
-        type=Path,
-        nargs="*",
-        default=[],
-        help="result records of training seeds other than 0 (files or folders; default: "
-        "<out>/records); a sweep's (level, agent, training seed) replaces its record",
-    )
-    parser.add_argument(
-        "--heldout-records",
-        type=Path,
-        default=HELDOUT_RECORDS,
-        help="the held-out records (training seed 0, every agent)",
-    )
-    parser.add_argument("--out", type=Path, default=OUT, help="where the tables go")
-    parser.add_argument(
-        "--commit",
-        default=None,
-        help="the commit that ran sweeps that recorded none in their commits.json (older "
-        "sweeps; default: this checkout)",
-    )
-    args = parser.parse_args(argv)
+    args = parse_args(TrainingSeedsArgs, argv, "analysis.training_seeds")
     for folder in args.sweeps:
         if not (folder / "shards").is_dir():
             raise UserError(f"{folder} is not a sweep folder (no shards/): run analysis.sweep")

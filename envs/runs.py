@@ -11,7 +11,6 @@ traceback behind ``--debug``).
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import fcntl
 import json
@@ -291,15 +290,6 @@ def panel_line(text: str) -> str:
             kept.append(" ".join(line.split()))
     kept = kept[1:] if len(kept) > 1 else kept  # the panel's title ("Value error")
     return " ".join(kept) or "bad command line (see --help)"
-
-
-class ArgParser(argparse.ArgumentParser):
-    """``argparse.ArgumentParser`` whose refusals are a ``UserError``: under ``run_cli`` a
-    bad flag or value is one line, ``error: ...``, and exit 2, like every other command's
-    (argparse's own prints its usage first). ``--help`` is unchanged."""
-
-    def error(self, message: str) -> typing.NoReturn:
-        raise UserError(f"{self.prog}: {message} (see --help)")
 
 
 WORKER_THREADS = "compare"
