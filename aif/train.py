@@ -291,16 +291,25 @@ def snapshot_stem(run_dir: Path, iteration: int) -> Path:
 
 
 def keep_snapshot(
-    cfg: TrainConfig, state: TrainingState, task: SearchConfig, run_dir: Path
+    cfg: TrainConfig, state: TrainingState, task: SearchConfig, run_dir: Path, dev: dict[str, float]
 ) -> None:
     """Save the model as a selection candidate where ``snapshot_every`` asks for one: every
-    N iterations past the warm-up, and at the end of the budget."""
+    N iterations past the warm-up, and at the end of the budget. Its metrics are those a
+    finished run records, at its iteration (``dev``: the dev error just measured)."""
     it = state.iteration
     every = cfg.snapshot_every
     if every is None or it <= cfg.warmup_iterations:
         return
     if it % every == 0 or it == cfg.iterations:
-        extra = dict(train_config=config_to_json(cfg), metrics=dict(iteration=it))
+        metrics = dict(
+            iterations=it,
+            train_time_s=round(state.elapsed_s, 1),
+            tolerance_sse=tolerance_sse(cfg),
+            time_to_tolerance_s=state.time_to_tolerance_s,
+            final_lagrange=state.geco.lagrange,
+            **dev,
+        )
+        extra = dict(train_config=config_to_json(cfg), metrics=metrics)
         stem = snapshot_stem(run_dir, it)
         stem.parent.mkdir(exist_ok=True)
         save_model(stem, state.model, task, extra)
@@ -343,7 +352,7 @@ def run_loop(
             if step % cfg.eval_every == 0 or step == cfg.iterations:
                 state.elapsed_s = time.perf_counter() - t0
                 dev = record_dev_error(state, banks, run_dir, tol, losses, window.take(), writer)
-                keep_snapshot(cfg, state, banks.train.config, run_dir)
+                keep_snapshot(cfg, state, banks.train.config, run_dir, dev)
     finally:  # also when training diverged: its error then starts a line of its own
         bar.close()
         writer.close()

@@ -125,7 +125,9 @@ def judge_level(runs: Mapping[int, Sequence[Candidate]]) -> list[Verdict]:
     for seed in sorted(kept):
         k = kept[seed]
         if accepted >= FIRST_RUNS:
-            verdicts.append(Verdict(seed, k, False, f"not needed: {FIRST_RUNS} runs accepted"))
+            verdicts.append(
+                Verdict(seed, k, False, f"not needed: {FIRST_RUNS} runs accepted before it")
+            )
         elif k.score > limit:
             reason = f"stuck: {k.score:.3f} > {STUCK_FACTOR} x median {median:.3f} = {limit:.3f}"
             verdicts.append(Verdict(seed, k, False, reason))
@@ -346,6 +348,8 @@ def judge(args: Judge) -> str:
         verdicts = verdicts_of(frame, level.name)
         for v in verdicts:
             verdict = "accepted" if v.accepted else "rejected"
+            if v.reason.startswith("not needed"):
+                verdict = "not shipped"
             lines.append(
                 f"| {v.training_seed} | {v.kept.iteration} | {counts[v.training_seed]} | "
                 f"{v.kept.score:.3f} | {verdict} ({v.reason}) |"
@@ -393,6 +397,11 @@ def ship(args: Ship) -> Path:
     if target.with_suffix(".json").exists():
         raise UserError(f"{target} is shipped already; remove it first to replace it")
     load_model(stem, expect=level.config)  # verified before anything is written
+    final = args.run / "model"
+    if final.with_suffix(".json").exists() and file_sha256(
+        final.with_suffix(".safetensors")
+    ) == file_sha256(stem.with_suffix(".safetensors")):
+        stem = final  # the same weights, with the finished run's metrics
     target.parent.mkdir(parents=True, exist_ok=True)
     for suffix in (".safetensors", ".json"):
         source = stem.with_suffix(suffix)

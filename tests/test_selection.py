@@ -123,7 +123,7 @@ def test_training_keeps_the_snapshots_the_rule_scores(snapshotted_run) -> None:
     assert kept == ["model_000004.json", "model_000008.json", "model_000012.json"]
     final, _ = load_model(run / "model")
     last, meta = load_model(snapshot_stem(run, 12))
-    assert meta["metrics"]["iteration"] == 12
+    assert meta["metrics"]["iterations"] == 12 and "dev_sse" in meta["metrics"]
     assert all(
         (a == b).all()
         for a, b in zip(final.state_dict().values(), last.state_dict().values(), strict=True)
