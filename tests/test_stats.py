@@ -150,7 +150,9 @@ def test_the_two_way_difference_holds_its_size_over_the_shipped_variance_shares(
     The earlier rule (smallest degrees of freedom, noise counted twice) fails it."""
     both = [s for s in shipped if s.other_seeds > 1]
     chosen = [shipped[0], shipped[len(shipped) // 2], shipped[-1], both[0], both[-1]]
-    assert chosen[0].seed_share < 0.01 and chosen[2].seed_share > 0.9  # the range is covered
+    # the range is covered: the largest share is 0.86 (zoom's ppo-lstm against aif) since
+    # the selection rule withdrew zoom's stuck aif seed, whose comparisons passed 0.9
+    assert chosen[0].seed_share < 0.01 and chosen[2].seed_share > 0.8
     rates = {
         f"{s.level}/{s.agent} ({s.seed_share:.3f})": null_rejection_rate(
             s.reference, s.other, replications=2000, seed=1
